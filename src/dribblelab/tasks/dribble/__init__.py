@@ -1,0 +1,24 @@
+"""The dribbling task: registered ids for the stages, the depth task and the
+evaluation conditions (see :mod:`dribblelab.tasks.dribble.stages`)."""
+
+from mjlab.tasks.registry import register_mjlab_task
+
+from dribblelab.tasks.dribble import stages
+from dribblelab.tasks.dribble.env_cfg import make_dribble_env_cfg
+from dribblelab.tasks.dribble.rl_cfg import dribble_runner_cfg
+
+
+def _register(task_id: str, scene: stages.SceneParams, vision: bool = False) -> None:
+  register_mjlab_task(
+    task_id=task_id,
+    env_cfg=make_dribble_env_cfg(scene, vision=vision),
+    play_env_cfg=make_dribble_env_cfg(scene, vision=vision, play=True),
+    rl_cfg=dribble_runner_cfg(),
+  )
+
+
+for _stage, _scene in stages.STAGES.items():
+  _register(stages.stage_task_id(_stage), _scene)
+_register(stages.DEPTH_TASK_ID, stages.STAGES[3], vision=True)
+for _condition, _scene in stages.CONDITIONS.items():
+  _register(stages.CONDITION_TASK_IDS[_condition], _scene)

@@ -1,0 +1,393 @@
+"""One factory for every dribbling variant: stages 0-3, the depth task, the
+evaluation conditions. Rewards, with the paper's weights, are in one table here."""
+
+from __future__ import annotations
+
+import math
+
+from mjlab.envs import ManagerBasedRlEnvCfg
+from mjlab.envs import mdp as envs_mdp
+from mjlab.envs.mdp.actions import JointPositionActionCfg
+from mjlab.managers.event_manager import EventTermCfg
+from mjlab.managers.metrics_manager import MetricsTermCfg
+from mjlab.managers.observation_manager import ObservationGroupCfg, ObservationTermCfg
+from mjlab.managers.reward_manager import RewardTermCfg
+from mjlab.managers.scene_entity_config import SceneEntityCfg
+from mjlab.managers.termination_manager import TerminationTermCfg
+from mjlab.scene import SceneCfg
+from mjlab.sensor import CameraSensorCfg, ContactMatch, ContactSensorCfg
+from mjlab.sim import MujocoCfg, SimulationCfg
+from mjlab.tasks.velocity import mdp as velocity_mdp
+from mjlab.terrains import TerrainEntityCfg
+from mjlab.utils.noise import UniformNoiseCfg as Unoise
+from mjlab.viewer import ViewerConfig
+
+from dribblelab.robots import t1
+from dribblelab.scene import get_ball_cfg, get_obstacle_cfg
+from dribblelab.tasks.dribble import stages
+from dribblelab.tasks.dribble.mdp import (
+  actions,
+  commands,
+  events,
+  geometry,
+  metrics,
+  observations,
+  rewards,
+  terminations,
+)
+
+DEPTH_SENSOR = "head_depth"
+DEPTH_NEAR_M = 0.1
+DEPTH_FAR_M = 6.0
+"""Depth is clipped to [0.1, 6] m and divided by 6: beyond 6 m a D455-class
+camera's depth error grows past the size of the ball."""
+BODY_JOINTS = SceneEntityCfg("robot", joint_names=t1.BODY_JOINTS, preserve_order=True)
+FEET_SITES = SceneEntityCfg("robot", site_names=t1.FOOT_SITES, preserve_order=True)
+# Bodies that carry collision geoms, feet excluded (non-foot ball contact).
+NON_FOOT_BODIES = (
+  "Trunk",
+  "H2",
+  "AL3",
+  "left_hand_link",
+  "AR3",
+  "right_hand_link",
+  "Hip_Yaw_Left",
+  "Shank_Left",
+  "Hip_Yaw_Right",
+  "Shank_Right",
+)
+
+
+def _contact_sensors() -> tuple[ContactSensorCfg, ...]:
+  robot_tree = ContactMatch(mode="subtree", pattern=t1.TRUNK_BODY, entity="robot")
+  obstacle = ContactMatch(mode="body", pattern="obstacle", entity="obstacle")
+  ball = ContactMatch(mode="body", pattern="ball", entity="ball")
+  return (
+    ContactSensorCfg(
+      name="feet_ground_contact",
+      primary=ContactMatch(mode="body", pattern=t1.FOOT_BODIES, entity="robot"),
+      secondary=ContactMatch(mode="body", pattern="terrain"),
+      fields=("found", "force"),
+      reduce="netforce",
+      track_air_time=True,
+    ),
+    ContactSensorCfg(
+      name="foot_foot_contact",
+      primary=ContactMatch(mode="body", pattern=t1.FOOT_BODIES[0], entity="robot"),
+      secondary=ContactMatch(mode="body", pattern=t1.FOOT_BODIES[1], entity="robot"),
+      fields=("found",),
+    ),
+    ContactSensorCfg(
+      name="nonfoot_ball_contact",
+      primary=ContactMatch(mode="body", pattern=NON_FOOT_BODIES, entity="robot"),
+      secondary=ball,
+      fields=("found",),
+    ),
+    ContactSensorCfg(
+      name="robot_obstacle_contact",
+      primary=robot_tree,
+      secondary=obstacle,
+      fields=("found",),
+    ),
+    ContactSensorCfg(
+      name="ball_obstacle_contact",
+      primary=ball,
+      secondary=obstacle,
+      fields=("found",),
+    ),
+    ContactSensorCfg(
+      name="self_collision",
+      primary=robot_tree,
+      secondary=robot_tree,
+      fields=("found", "force"),
+      reduce="none",
+      history_length=4,
+    ),
+  )
+
+
+def _actor_terms() -> dict[str, ObservationTermCfg]:
+  """The deployable proprioception, in the paper's order (73 values)."""
+  return {
+    "base_ang_vel": ObservationTermCfg(
+      func=envs_mdp.builtin_sensor,
+      params={"sensor_name": f"robot/{t1.SENSOR_GYRO}"},
+      noise=Unoise(n_min=-0.2, n_max=0.2),
+    ),
+    "projected_gravity": ObservationTermCfg(
+      func=envs_mdp.projected_gravity, noise=Unoise(n_min=-0.05, n_max=0.05)
+    ),
+    "joint_pos": ObservationTermCfg(
+      func=envs_mdp.joint_pos_rel,
+      params={"asset_cfg": BODY_JOINTS},
+      noise=Unoise(n_min=-0.01, n_max=0.01),
+    ),
+    "joint_vel": ObservationTermCfg(
+      func=envs_mdp.joint_vel_rel,
+      params={"asset_cfg": BODY_JOINTS},
+      noise=Unoise(n_min=-1.5, n_max=1.5),
+    ),
+    "actions": ObservationTermCfg(func=envs_mdp.last_action),
+    "gait_phase": ObservationTermCfg(
+      func=envs_mdp.generated_commands, params={"command_name": "gait"}
+    ),
+    "ball_velocity_command": ObservationTermCfg(
+      func=envs_mdp.generated_commands, params={"command_name": "target"}
+    ),
+  }
+
+
+def _privileged_terms() -> dict[str, ObservationTermCfg]:
+  """Ball and nearest obstacle in the robot frame, and the presence flag (11)."""
+  return {
+    "ball_pos": ObservationTermCfg(func=observations.ball_pos_b),
+    "ball_vel": ObservationTermCfg(func=observations.ball_vel_b),
+    "obstacle_pos": ObservationTermCfg(func=observations.obstacle_pos_b),
+    "obstacle_vel": ObservationTermCfg(func=observations.obstacle_vel_b),
+    "obstacle_present": ObservationTermCfg(func=observations.obstacle_present),
+  }
+
+
+def _observations(vision: bool) -> dict[str, ObservationGroupCfg]:
+  actor = _actor_terms()
+  critic = {name: ObservationTermCfg(func=t.func, params=t.params) for name, t in actor.items()}
+  critic.update(_privileged_terms())
+  critic["base_lin_vel"] = ObservationTermCfg(
+    func=envs_mdp.builtin_sensor, params={"sensor_name": f"robot/{t1.SENSOR_VELOCIMETER}"}
+  )
+  critic["target_pos"] = ObservationTermCfg(func=observations.target_pos_b)
+  critic["foot_contact"] = ObservationTermCfg(
+    func=velocity_mdp.foot_contact, params={"sensor_name": "feet_ground_contact"}
+  )
+  groups = {
+    "actor": ObservationGroupCfg(terms=actor, enable_corruption=True),
+    "privileged": ObservationGroupCfg(terms=_privileged_terms(), enable_corruption=False),
+    "critic": ObservationGroupCfg(terms=critic, enable_corruption=False),
+  }
+  if vision:
+    groups["depth"] = ObservationGroupCfg(
+      terms={
+        "depth": ObservationTermCfg(
+          func=observations.depth_image,
+          params={"sensor_name": DEPTH_SENSOR, "near": DEPTH_NEAR_M, "far": DEPTH_FAR_M},
+        )
+      },
+      enable_corruption=False,
+    )
+  return groups
+
+
+def _rewards() -> dict[str, RewardTermCfg]:
+  """The paper's 25 reward terms with exactly its weights (its Table of rewards)."""
+  feet = "feet_ground_contact"
+  return {
+    # Task.
+    "ball_velocity_tracking": RewardTermCfg(
+      func=rewards.ball_velocity_tracking, weight=3.0, params={"std": 0.5}
+    ),
+    "ball_speed_tracking": RewardTermCfg(
+      func=rewards.ball_speed_tracking, weight=2.0, params={"std": 0.3}
+    ),
+    "ball_heading_tracking": RewardTermCfg(
+      func=rewards.ball_heading_tracking, weight=2.0, params={"std": 0.5}
+    ),
+    "robot_ball_distance": RewardTermCfg(
+      func=rewards.robot_ball_distance, weight=0.05, params={"std": 1.0}
+    ),
+    "robot_ball_yaw": RewardTermCfg(func=rewards.robot_ball_yaw, weight=2.0, params={"std": 0.6}),
+    "ball_target_progress": RewardTermCfg(func=rewards.ball_target_progress, weight=2.0),
+    "ball_target_reached": RewardTermCfg(func=rewards.ball_target_reached, weight=50.0),
+    # Gait.
+    "swing_phase": RewardTermCfg(
+      func=rewards.swing_phase, weight=3.0, params={"sensor_name": feet, "command_name": "gait"}
+    ),
+    "stance_phase": RewardTermCfg(
+      func=rewards.stance_phase, weight=2.0, params={"sensor_name": feet, "command_name": "gait"}
+    ),
+    "pose_arms": RewardTermCfg(
+      func=envs_mdp.posture,
+      weight=1.0,
+      params={
+        "std": {".*": 0.3},
+        "asset_cfg": SceneEntityCfg("robot", joint_names=(t1.ARM_JOINT_PATTERN,)),
+      },
+    ),
+    "pose_legs": RewardTermCfg(
+      func=envs_mdp.posture,
+      weight=1.0,
+      params={
+        "std": {".*": 0.5},
+        "asset_cfg": SceneEntityCfg("robot", joint_names=(t1.LEG_JOINT_PATTERN,)),
+      },
+    ),
+    "feet_distance": RewardTermCfg(
+      func=rewards.feet_distance,
+      weight=-6.0,
+      params={"min_distance": 0.16, "max_distance": 0.35, "asset_cfg": FEET_SITES},
+    ),
+    "foot_foot_contact": RewardTermCfg(
+      func=rewards.contact_indicator, weight=-5.0, params={"sensor_name": "foot_foot_contact"}
+    ),
+    "nonfoot_ball_contact": RewardTermCfg(
+      func=rewards.contact_indicator, weight=-2.0, params={"sensor_name": "nonfoot_ball_contact"}
+    ),
+    # Obstacles.
+    "robot_obstacle_collision": RewardTermCfg(
+      func=rewards.contact_indicator,
+      weight=-10.0,
+      params={"sensor_name": "robot_obstacle_contact"},
+    ),
+    "ball_obstacle_collision": RewardTermCfg(
+      func=rewards.contact_indicator,
+      weight=-10.0,
+      params={"sensor_name": "ball_obstacle_contact"},
+    ),
+    # Regularisation (mjlab's locomotion terms where they exist).
+    "foot_slip": RewardTermCfg(
+      func=rewards.foot_slip, weight=-0.1, params={"sensor_name": feet, "asset_cfg": FEET_SITES}
+    ),
+    "upright": RewardTermCfg(
+      func=velocity_mdp.upright,
+      weight=1.0,
+      params={"std": math.sqrt(0.2), "asset_cfg": SceneEntityCfg("robot", body_names=("Trunk",))},
+    ),
+    "body_angular_velocity": RewardTermCfg(
+      func=velocity_mdp.body_angular_velocity_penalty,
+      weight=-0.05,
+      params={"asset_cfg": SceneEntityCfg("robot", body_names=("Trunk",))},
+    ),
+    "angular_momentum": RewardTermCfg(
+      func=velocity_mdp.angular_momentum_penalty,
+      weight=-0.5,
+      params={"sensor_name": f"robot/{t1.SENSOR_ANGMOM}"},
+    ),
+    "dof_pos_limits": RewardTermCfg(
+      func=envs_mdp.joint_pos_limits, weight=-1.0, params={"asset_cfg": BODY_JOINTS}
+    ),
+    "action_rate_l2": RewardTermCfg(func=envs_mdp.action_rate_l2, weight=-0.1),
+    "foot_swing_height": RewardTermCfg(
+      func=rewards.foot_swing_height,
+      weight=-0.25,
+      params={"sensor_name": feet, "target_height": 0.08, "asset_cfg": FEET_SITES},
+    ),
+    "soft_landing": RewardTermCfg(
+      func=velocity_mdp.soft_landing, weight=-1e-5, params={"sensor_name": feet}
+    ),
+    "self_collisions": RewardTermCfg(
+      func=velocity_mdp.self_collision_cost,
+      weight=-1.0,
+      params={"sensor_name": "self_collision", "force_threshold": 10.0},
+    ),
+  }
+
+
+def _terminations(scene: stages.SceneParams) -> dict[str, TerminationTermCfg]:
+  return {
+    "time_out": TerminationTermCfg(func=envs_mdp.time_out, time_out=True),
+    "success": TerminationTermCfg(func=terminations.ball_at_target),
+    "fall": TerminationTermCfg(
+      func=terminations.robot_fell,
+      params={"min_height": stages.FALL_HEIGHT, "max_tilt": stages.FALL_TILT_RAD},
+    ),
+    "ball_lost": TerminationTermCfg(
+      func=terminations.ball_lost, params={"max_distance": scene.ball_lost_distance}
+    ),
+  }
+
+
+def _metrics() -> dict[str, MetricsTermCfg]:
+  return {
+    "robot_obstacle_contact": MetricsTermCfg(func=metrics.robot_obstacle_contact),
+    "ball_obstacle_contact": MetricsTermCfg(func=metrics.ball_obstacle_contact),
+    "ball_obstacle_clearance": MetricsTermCfg(func=metrics.finite_clearance, reduce="max"),
+    "blocked": MetricsTermCfg(func=metrics.blocked),
+    "ball_in_view": MetricsTermCfg(func=metrics.ball_in_view),
+  }
+
+
+def make_dribble_env_cfg(
+  scene: stages.SceneParams,
+  vision: bool = False,
+  play: bool = False,
+  head_mode: str = "track_ball",
+) -> ManagerBasedRlEnvCfg:
+  """Build the dribbling env for one row of :mod:`stages` (a stage or a condition).
+
+  ``vision`` adds the head depth camera and the ``depth`` observation group.
+  ``play`` removes observation noise (for viewing and evaluation).
+  """
+  sensors: tuple = _contact_sensors()
+  if vision:
+    sensors += (
+      CameraSensorCfg(
+        name=DEPTH_SENSOR,
+        camera_name=geometry.CAMERA_MODEL_NAME,
+        width=t1.DEPTH_WIDTH,
+        height=t1.DEPTH_HEIGHT,
+        data_types=("depth",),
+        # Everything physical is in group 0; primitives render fast.
+        enabled_geom_groups=(0,),
+        use_shadows=False,
+        use_textures=False,
+      ),
+    )
+  cfg = ManagerBasedRlEnvCfg(
+    scene=SceneCfg(
+      terrain=TerrainEntityCfg(terrain_type="plane"),
+      entities={
+        "robot": t1.get_t1_robot_cfg(),
+        "ball": get_ball_cfg(),
+        "obstacle": get_obstacle_cfg(),
+      },
+      sensors=sensors,
+      num_envs=1,
+      extent=2.0,
+    ),
+    observations=_observations(vision),
+    actions={
+      "joint_pos": JointPositionActionCfg(
+        entity_name="robot",
+        actuator_names=tuple(f"^{j}$" for j in t1.BODY_JOINTS),
+        scale=t1.ACTION_SCALE_RAD,
+        use_default_offset=True,
+      ),
+      "head": actions.HeadControllerCfg(mode=head_mode),  # type: ignore[arg-type]
+    },
+    commands={
+      "target": commands.TargetCommandCfg(scene=scene, debug_vis=True),
+      "gait": commands.GaitCommandCfg(),
+    },
+    events={
+      "reset_robot_joints": EventTermCfg(
+        func=velocity_mdp.reset_joints_by_offset,
+        mode="reset",
+        params={
+          "position_range": (0.0, 0.0),
+          "velocity_range": (0.0, 0.0),
+          "asset_cfg": SceneEntityCfg("robot", joint_names=(".*",)),
+        },
+      ),
+      "chase_ball": EventTermCfg(func=events.chase_ball, mode="step"),
+    },
+    rewards=_rewards(),
+    terminations=_terminations(scene),
+    metrics=_metrics(),
+    viewer=ViewerConfig(
+      origin_type=ViewerConfig.OriginType.ASSET_BODY,
+      entity_name="robot",
+      body_name=t1.TRUNK_BODY,
+      distance=4.0,
+      elevation=-25.0,
+      azimuth=135.0,
+    ),
+    sim=SimulationCfg(
+      nconmax=60,
+      njmax=400,
+      mujoco=MujocoCfg(timestep=0.005, iterations=10, ls_iterations=20),
+    ),
+    decimation=4,
+    episode_length_s=stages.EPISODE_LENGTH_S,
+  )
+  if play:
+    cfg.observations["actor"].enable_corruption = False
+  return cfg

@@ -1,0 +1,1 @@
+"""MDP terms of the dribbling task: one module per kind, as in mjlab's velocity task."""

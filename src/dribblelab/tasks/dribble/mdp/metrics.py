@@ -1,0 +1,54 @@
+"""Per-step signals that evaluation needs, as mjlab metrics terms.
+
+The evaluation protocol calls these same functions each step; during training the
+metrics manager logs their episode averages.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import torch
+
+from dribblelab.eval.metrics import is_blocked
+from dribblelab.scene import BALL_RADIUS, OBSTACLE_RADIUS
+from dribblelab.tasks.dribble.mdp import geometry
+from dribblelab.tasks.dribble.mdp.rewards import contact_indicator
+
+if TYPE_CHECKING:
+  from mjlab.envs.manager_based_rl_env import ManagerBasedRlEnv
+
+IN_VIEW_MAX_DEPTH = 6.0
+"""Beyond this depth the camera's image is clipped, so the ball is not "seen"."""
+
+
+def robot_obstacle_contact(env: ManagerBasedRlEnv) -> torch.Tensor:
+  return contact_indicator(env, "robot_obstacle_contact")
+
+
+def ball_obstacle_contact(env: ManagerBasedRlEnv) -> torch.Tensor:
+  return contact_indicator(env, "ball_obstacle_contact")
+
+
+def ball_obstacle_clearance(env: ManagerBasedRlEnv) -> torch.Tensor:
+  """Surface-to-surface planar gap between ball and obstacle, m (inf if absent)."""
+  term = geometry.target_term(env)
+  centre = torch.norm(geometry.ball(env).data.root_link_pos_w[:, :2] - term.obstacle_xy_w, dim=-1)
+  gap = centre - BALL_RADIUS - OBSTACLE_RADIUS
+  return torch.where(term.obstacle_present, gap, torch.full_like(gap, float("inf")))
+
+
+def blocked(env: ManagerBasedRlEnv) -> torch.Tensor:
+  """1 when the obstacle blocks the ball's way (the paper's definition)."""
+  term = geometry.target_term(env)
+  ball_xy = geometry.ball(env).data.root_link_pos_w[:, :2]
+  return is_blocked(ball_xy, term.target_w, term.obstacle_xy_w, term.obstacle_present).float()
+
+
+def ball_in_view(env: ManagerBasedRlEnv) -> torch.Tensor:
+  return geometry.ball_in_view(env, IN_VIEW_MAX_DEPTH).float()
+
+
+def finite_clearance(env: ManagerBasedRlEnv) -> torch.Tensor:
+  """Clearance for logging: absent obstacles count as 10 m, not infinity."""
+  return ball_obstacle_clearance(env).clamp(max=10.0)

@@ -1,0 +1,64 @@
+"""Observation terms that mjlab does not already provide."""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import torch
+
+from mjlab.sensor import CameraSensor
+
+from dribblelab.tasks.dribble.mdp import geometry
+
+if TYPE_CHECKING:
+  from mjlab.envs.manager_based_rl_env import ManagerBasedRlEnv
+
+PRIVILEGED_DIM = 11
+"""ball pos (3) + ball vel (3) + obstacle pos (2) + obstacle vel (2) + present (1)."""
+
+
+def ball_pos_b(env: ManagerBasedRlEnv) -> torch.Tensor:
+  """Ball position in the trunk frame [B, 3]."""
+  return geometry.ball_pos_b(env)
+
+
+def ball_vel_b(env: ManagerBasedRlEnv) -> torch.Tensor:
+  """Ball velocity in the trunk frame [B, 3]."""
+  return geometry.ball_vel_b(env)
+
+
+def obstacle_pos_b(env: ManagerBasedRlEnv) -> torch.Tensor:
+  """Nearest (the only) obstacle in the heading frame [B, 2], zero when absent."""
+  return geometry.obstacle_pos_yaw(env)
+
+
+def obstacle_vel_b(env: ManagerBasedRlEnv) -> torch.Tensor:
+  """Obstacle velocity in the heading frame [B, 2], zero when absent."""
+  return geometry.obstacle_vel_yaw(env)
+
+
+def obstacle_present(env: ManagerBasedRlEnv) -> torch.Tensor:
+  """1 when an obstacle is active in this episode [B, 1]."""
+  return geometry.target_term(env).obstacle_present.float()[:, None]
+
+
+def target_pos_b(env: ManagerBasedRlEnv) -> torch.Tensor:
+  """Target relative to the trunk in the heading frame [B, 2] (critic only)."""
+  rel = geometry.target_term(env).target_w - geometry.robot(env).data.root_link_pos_w[:, :2]
+  return geometry.to_yaw_frame(env, rel)
+
+
+def depth_image(
+  env: ManagerBasedRlEnv, sensor_name: str, near: float, far: float
+) -> torch.Tensor:
+  """Planar depth [B, 1, H, W], clipped to [near, far] and divided by far.
+
+  MuJoCo Warp reads 0.0 where a ray hits nothing; those pixels become the far value
+  (1.0), so "nothing there" and "far away" look alike, as on a real depth camera.
+  """
+  sensor: CameraSensor = env.scene[sensor_name]
+  depth = sensor.data.depth
+  assert depth is not None, f"Camera '{sensor_name}' renders no depth."
+  depth = depth.permute(0, 3, 1, 2)  # [B, 1, H, W]
+  depth = torch.where(depth <= 0.0, torch.full_like(depth, far), depth)
+  return depth.clamp(min=near, max=far) / far

@@ -1,0 +1,172 @@
+"""Reward terms of the paper's table that mjlab does not already provide.
+
+The paper gives names and weights but no formulas; each docstring states the
+standard form chosen. Weights live in one table in ``env_cfg.py``.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import torch
+
+from mjlab.managers.reward_manager import RewardTermCfg
+from mjlab.managers.scene_entity_config import SceneEntityCfg
+from mjlab.sensor import ContactSensor
+from mjlab.utils.lab_api.math import wrap_to_pi
+
+from dribblelab.tasks.dribble.mdp import geometry
+from dribblelab.tasks.dribble.stages import SUCCESS_RADIUS
+
+if TYPE_CHECKING:
+  from mjlab.envs.manager_based_rl_env import ManagerBasedRlEnv
+
+  from dribblelab.tasks.dribble.mdp.commands import GaitCommand
+
+MOVING_BALL_SPEED = 0.1
+"""Below this speed (m/s) the ball's heading is undefined and not rewarded."""
+
+
+def _ball_vel_xy(env: ManagerBasedRlEnv) -> torch.Tensor:
+  return geometry.ball(env).data.root_link_lin_vel_w[:, :2]
+
+
+def _contact(env: ManagerBasedRlEnv, sensor_name: str) -> torch.Tensor:
+  sensor: ContactSensor = env.scene[sensor_name]
+  assert sensor.data.found is not None
+  return sensor.data.found > 0  # [B, N]
+
+
+def ball_velocity_tracking(env: ManagerBasedRlEnv, std: float) -> torch.Tensor:
+  """exp(-|v_ball - v_cmd|^2 / std^2), planar, world frame."""
+  error = _ball_vel_xy(env) - geometry.target_term(env).ball_cmd_w
+  return torch.exp(-torch.sum(error**2, dim=-1) / std**2)
+
+
+def ball_speed_tracking(env: ManagerBasedRlEnv, std: float) -> torch.Tensor:
+  """exp(-(|v_ball| - |v_cmd|)^2 / std^2)."""
+  speed = torch.norm(_ball_vel_xy(env), dim=-1)
+  speed_cmd = torch.norm(geometry.target_term(env).ball_cmd_w, dim=-1)
+  return torch.exp(-((speed - speed_cmd) ** 2) / std**2)
+
+
+def ball_heading_tracking(env: ManagerBasedRlEnv, std: float) -> torch.Tensor:
+  """exp(-angle(v_ball, v_cmd)^2 / std^2) while the ball moves and a command is
+  active, else 0."""
+  vel = _ball_vel_xy(env)
+  cmd = geometry.target_term(env).ball_cmd_w
+  angle = wrap_to_pi(torch.atan2(vel[:, 1], vel[:, 0]) - torch.atan2(cmd[:, 1], cmd[:, 0]))
+  moving = (torch.norm(vel, dim=-1) > MOVING_BALL_SPEED) & (torch.norm(cmd, dim=-1) > 0)
+  return torch.exp(-(angle**2) / std**2) * moving.float()
+
+
+def robot_ball_distance(env: ManagerBasedRlEnv, std: float) -> torch.Tensor:
+  """exp(-d / std) of the planar robot-ball distance: a broad pull toward the ball."""
+  return torch.exp(-geometry.robot_ball_distance_xy(env) / std)
+
+
+def robot_ball_yaw(env: ManagerBasedRlEnv, std: float) -> torch.Tensor:
+  """exp(-yaw_error^2 / std^2): the robot faces the ball."""
+  to_ball = geometry.to_yaw_frame(
+    env,
+    geometry.ball(env).data.root_link_pos_w[:, :2]
+    - geometry.robot(env).data.root_link_pos_w[:, :2],
+  )
+  yaw_error = torch.atan2(to_ball[:, 1], to_ball[:, 0])
+  return torch.exp(-(yaw_error**2) / std**2)
+
+
+class ball_target_progress:
+  """Ball-target distance closed since the last step, in m/s (negative when the
+  ball moves away). The first step of an episode earns nothing."""
+
+  def __init__(self, cfg: RewardTermCfg, env: ManagerBasedRlEnv):
+    del cfg
+    self._previous = torch.zeros(env.num_envs, device=env.device)
+    self._fresh = torch.ones(env.num_envs, dtype=torch.bool, device=env.device)
+
+  def __call__(self, env: ManagerBasedRlEnv) -> torch.Tensor:
+    distance = geometry.ball_target_distance(env)
+    previous = torch.where(self._fresh, distance, self._previous)
+    progress = (previous - distance) / env.step_dt
+    self._previous = distance
+    self._fresh[:] = False
+    return progress
+
+  def reset(self, env_ids: torch.Tensor | slice | None = None) -> None:
+    self._fresh[env_ids if env_ids is not None else slice(None)] = True
+
+
+def _gait(env: ManagerBasedRlEnv, command_name: str) -> GaitCommand:
+  return env.command_manager.get_term(command_name)  # type: ignore[return-value]
+
+
+def swing_phase(env: ManagerBasedRlEnv, sensor_name: str, command_name: str) -> torch.Tensor:
+  """Number of feet in the air while the gait clock says they should swing."""
+  in_air = (~_contact(env, sensor_name)).float()
+  return torch.sum(_gait(env, command_name).swing_mask() * in_air, dim=-1)
+
+
+def stance_phase(env: ManagerBasedRlEnv, sensor_name: str, command_name: str) -> torch.Tensor:
+  """Number of feet on the ground while the gait clock says they should stand."""
+  on_ground = _contact(env, sensor_name).float()
+  return torch.sum((1.0 - _gait(env, command_name).swing_mask()) * on_ground, dim=-1)
+
+
+def feet_distance(
+  env: ManagerBasedRlEnv, min_distance: float, max_distance: float, asset_cfg: SceneEntityCfg
+) -> torch.Tensor:
+  """How far the feet's lateral spacing (heading frame) leaves [min, max], in m."""
+  feet = geometry.robot(env).data.site_pos_w[:, asset_cfg.site_ids, :2]  # [B, 2, 2]
+  lateral = geometry.to_yaw_frame(env, feet[:, 0] - feet[:, 1])[:, 1].abs()
+  return (min_distance - lateral).clamp(min=0.0) + (lateral - max_distance).clamp(min=0.0)
+
+
+def contact_indicator(env: ManagerBasedRlEnv, sensor_name: str) -> torch.Tensor:
+  """1 while any primary of the contact sensor touches its secondary.
+
+  Used for foot-foot contact, non-foot ball contact and both obstacle collisions.
+  """
+  return _contact(env, sensor_name).any(dim=-1).float()
+
+
+def ball_target_reached(env: ManagerBasedRlEnv) -> torch.Tensor:
+  """1 on the step the ball is within the success radius (the episode then ends)."""
+  return (geometry.ball_target_distance(env) <= SUCCESS_RADIUS).float()
+
+
+def foot_slip(env: ManagerBasedRlEnv, sensor_name: str, asset_cfg: SceneEntityCfg) -> torch.Tensor:
+  """Sum over feet in contact of the squared planar foot speed."""
+  in_contact = _contact(env, sensor_name).float()
+  foot_vel = geometry.robot(env).data.site_lin_vel_w[:, asset_cfg.site_ids, :2]
+  return torch.sum(torch.sum(foot_vel**2, dim=-1) * in_contact, dim=-1)
+
+
+class foot_swing_height:
+  """At each landing, (peak swing height / target - 1)^2, summed over feet.
+
+  Flat ground: a foot's height is its sole site's z.
+  """
+
+  def __init__(self, cfg: RewardTermCfg, env: ManagerBasedRlEnv):
+    del cfg
+    self._peak = torch.zeros(env.num_envs, 2, device=env.device)
+
+  def __call__(
+    self,
+    env: ManagerBasedRlEnv,
+    sensor_name: str,
+    target_height: float,
+    asset_cfg: SceneEntityCfg,
+  ) -> torch.Tensor:
+    sensor: ContactSensor = env.scene[sensor_name]
+    height = geometry.robot(env).data.site_pos_w[:, asset_cfg.site_ids, 2]  # [B, 2]
+    in_air = ~_contact(env, sensor_name)
+    self._peak = torch.where(in_air, torch.maximum(self._peak, height), self._peak)
+    landed = sensor.compute_first_contact(dt=env.step_dt)
+    cost = torch.sum(((self._peak / target_height - 1.0) ** 2) * landed.float(), dim=-1)
+    self._peak = torch.where(landed, torch.zeros_like(self._peak), self._peak)
+    return cost
+
+  def reset(self, env_ids: torch.Tensor | slice | None = None) -> None:
+    self._peak[env_ids if env_ids is not None else slice(None)] = 0.0

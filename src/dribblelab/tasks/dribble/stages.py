@@ -1,0 +1,96 @@
+"""Curriculum stages and evaluation conditions, as rows of one table.
+
+Adding a stage or a condition is one new row here; :func:`make_dribble_env_cfg`
+turns any row into an environment. Distances are in metres, angles in radians,
+speeds in m/s. Bearings are measured from the robot's heading (ball) or from the
+robot-to-ball direction (target).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+ObstacleMode = Literal["absent", "static", "attacker"]
+OBSTACLE_MODE_IDS: dict[str, int] = {"absent": 0, "static": 1, "attacker": 2}
+
+
+@dataclass(frozen=True)
+class SceneParams:
+  """What one episode's scene is drawn from."""
+
+  ball_distance: tuple[float, float]
+  """Initial robot-to-ball distance range."""
+  ball_bearing: tuple[float, float]
+  """Ball bearing relative to the robot's heading."""
+  target_distance: tuple[float, float]
+  """Ball-to-target distance range."""
+  target_bearing: tuple[float, float]
+  """Target bearing relative to the robot-to-ball direction."""
+  obstacle_mode: ObstacleMode
+  blocker_fraction: tuple[float, float] = (0.35, 0.65)
+  """Static blocker: position along the ball-to-target segment (0 ball, 1 target)."""
+  blocker_lateral: tuple[float, float] = (-0.3, 0.3)
+  """Static blocker: offset across the ball-to-target line."""
+  attacker_fraction: tuple[float, float] = (0.5, 0.9)
+  """Attacker spawn: position along the ball-to-target segment."""
+  attacker_lateral: tuple[float, float] = (0.6, 1.2)
+  """Attacker spawn: distance beside the line (side drawn at random)."""
+  attacker_speed: tuple[float, float] = (0.1, 0.4)
+  """Attacker chase speed, drawn once per episode (the paper's range)."""
+  ball_speed_command: tuple[float, float] = (0.5, 0.8)
+  """Commanded ball speed toward the target, drawn once per episode."""
+  ball_lost_distance: float = 2.0
+  """Robot-ball distance above which the episode ends as ball lost."""
+
+
+_NEAR_BALL = dict(ball_distance=(0.35, 0.6), ball_bearing=(-0.3, 0.3))
+_TARGET = dict(target_distance=(3.0, 5.0), target_bearing=(-math.pi / 3, math.pi / 3))
+
+STAGES: dict[int, SceneParams] = {
+  # Stage 0: ball far, no obstacle. The ball starts up to 3 m away, so the
+  # ball-lost limit is raised to 4 m to leave room for the approach.
+  0: SceneParams(
+    ball_distance=(1.0, 3.0),
+    ball_bearing=(-math.pi / 2, math.pi / 2),
+    obstacle_mode="absent",
+    ball_lost_distance=4.0,
+    **_TARGET,
+  ),
+  1: SceneParams(obstacle_mode="absent", **_NEAR_BALL, **_TARGET),
+  2: SceneParams(obstacle_mode="static", **_NEAR_BALL, **_TARGET),
+  3: SceneParams(obstacle_mode="attacker", **_NEAR_BALL, **_TARGET),
+}
+
+CONDITIONS: dict[str, SceneParams] = {
+  "no_obstacle": SceneParams(obstacle_mode="absent", **_NEAR_BALL, **_TARGET),
+  "static": SceneParams(obstacle_mode="static", **_NEAR_BALL, **_TARGET),
+  "attacker": SceneParams(obstacle_mode="attacker", **_NEAR_BALL, **_TARGET),
+}
+CONDITION_LABELS: dict[str, str] = {
+  "no_obstacle": "No obstacles",
+  "static": "Static obstacle",
+  "attacker": "Ball attacker",
+}
+CONDITION_TASK_IDS: dict[str, str] = {
+  "no_obstacle": "Dribble-T1-Eval-NoObstacle",
+  "static": "Dribble-T1-Eval-Static",
+  "attacker": "Dribble-T1-Eval-Attacker",
+}
+
+SUCCESS_RADIUS = 0.75
+"""Ball-target distance that counts as reaching the target (the paper)."""
+EPISODE_LENGTH_S = 30.0
+"""Trial timeout (the paper)."""
+FALL_HEIGHT = 0.35
+"""Trunk height below which the robot counts as fallen."""
+FALL_TILT_RAD = math.radians(60.0)
+"""Trunk tilt above which the robot counts as fallen."""
+
+
+def stage_task_id(stage: int) -> str:
+  return f"Dribble-T1-Stage{stage}"
+
+
+DEPTH_TASK_ID = "Dribble-T1-Depth"
