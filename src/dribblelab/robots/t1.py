@@ -12,7 +12,6 @@ import math
 
 import mujoco
 import numpy as np
-
 from mjlab.actuator import BuiltinPositionActuatorCfg
 from mjlab.entity import EntityArticulationInfoCfg, EntityCfg
 from mjlab.utils.spec_config import CollisionCfg

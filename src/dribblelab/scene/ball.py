@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import mujoco
-
 from mjlab.entity import EntityCfg
 
 from dribblelab.scene.collision_bits import DYNAMIC_CONAFFINITY, GROUND_BIT

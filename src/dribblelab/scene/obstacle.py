@@ -9,7 +9,6 @@ lower cap lies below the ground, which it never touches (see collision_bits).
 from __future__ import annotations
 
 import mujoco
-
 from mjlab.entity import EntityCfg
 
 from dribblelab.scene.collision_bits import OBSTACLE_BIT

@@ -150,10 +150,13 @@ def _privileged_terms() -> dict[str, ObservationTermCfg]:
 
 def _observations(vision: bool) -> dict[str, ObservationGroupCfg]:
   actor = _actor_terms()
-  critic = {name: ObservationTermCfg(func=t.func, params=t.params) for name, t in actor.items()}
+  critic = {
+    name: ObservationTermCfg(func=t.func, params=t.params) for name, t in actor.items()
+  }
   critic.update(_privileged_terms())
   critic["base_lin_vel"] = ObservationTermCfg(
-    func=envs_mdp.builtin_sensor, params={"sensor_name": f"robot/{t1.SENSOR_VELOCIMETER}"}
+    func=envs_mdp.builtin_sensor,
+    params={"sensor_name": f"robot/{t1.SENSOR_VELOCIMETER}"},
   )
   critic["target_pos"] = ObservationTermCfg(func=observations.target_pos_b)
   critic["foot_contact"] = ObservationTermCfg(
@@ -161,7 +164,9 @@ def _observations(vision: bool) -> dict[str, ObservationGroupCfg]:
   )
   groups = {
     "actor": ObservationGroupCfg(terms=actor, enable_corruption=True),
-    "privileged": ObservationGroupCfg(terms=_privileged_terms(), enable_corruption=False),
+    "privileged": ObservationGroupCfg(
+      terms=_privileged_terms(), enable_corruption=False
+    ),
     "critic": ObservationGroupCfg(terms=critic, enable_corruption=False),
   }
   if vision:
@@ -169,7 +174,11 @@ def _observations(vision: bool) -> dict[str, ObservationGroupCfg]:
       terms={
         "depth": ObservationTermCfg(
           func=observations.depth_image,
-          params={"sensor_name": DEPTH_SENSOR, "near": DEPTH_NEAR_M, "far": DEPTH_FAR_M},
+          params={
+            "sensor_name": DEPTH_SENSOR,
+            "near": DEPTH_NEAR_M,
+            "far": DEPTH_FAR_M,
+          },
         )
       },
       enable_corruption=False,
@@ -194,15 +203,23 @@ def _rewards() -> dict[str, RewardTermCfg]:
     "robot_ball_distance": RewardTermCfg(
       func=rewards.robot_ball_distance, weight=0.05, params={"std": 1.0}
     ),
-    "robot_ball_yaw": RewardTermCfg(func=rewards.robot_ball_yaw, weight=2.0, params={"std": 0.6}),
-    "ball_target_progress": RewardTermCfg(func=rewards.ball_target_progress, weight=2.0),
+    "robot_ball_yaw": RewardTermCfg(
+      func=rewards.robot_ball_yaw, weight=2.0, params={"std": 0.6}
+    ),
+    "ball_target_progress": RewardTermCfg(
+      func=rewards.ball_target_progress, weight=2.0
+    ),
     "ball_target_reached": RewardTermCfg(func=rewards.ball_target_reached, weight=50.0),
     # Gait.
     "swing_phase": RewardTermCfg(
-      func=rewards.swing_phase, weight=3.0, params={"sensor_name": feet, "command_name": "gait"}
+      func=rewards.swing_phase,
+      weight=3.0,
+      params={"sensor_name": feet, "command_name": "gait"},
     ),
     "stance_phase": RewardTermCfg(
-      func=rewards.stance_phase, weight=2.0, params={"sensor_name": feet, "command_name": "gait"}
+      func=rewards.stance_phase,
+      weight=2.0,
+      params={"sensor_name": feet, "command_name": "gait"},
     ),
     "pose_arms": RewardTermCfg(
       func=envs_mdp.posture,
@@ -226,10 +243,14 @@ def _rewards() -> dict[str, RewardTermCfg]:
       params={"min_distance": 0.16, "max_distance": 0.35, "asset_cfg": FEET_SITES},
     ),
     "foot_foot_contact": RewardTermCfg(
-      func=rewards.contact_indicator, weight=-5.0, params={"sensor_name": "foot_foot_contact"}
+      func=rewards.contact_indicator,
+      weight=-5.0,
+      params={"sensor_name": "foot_foot_contact"},
     ),
     "nonfoot_ball_contact": RewardTermCfg(
-      func=rewards.contact_indicator, weight=-2.0, params={"sensor_name": "nonfoot_ball_contact"}
+      func=rewards.contact_indicator,
+      weight=-2.0,
+      params={"sensor_name": "nonfoot_ball_contact"},
     ),
     # Obstacles.
     "robot_obstacle_collision": RewardTermCfg(
@@ -244,12 +265,17 @@ def _rewards() -> dict[str, RewardTermCfg]:
     ),
     # Regularisation (mjlab's locomotion terms where they exist).
     "foot_slip": RewardTermCfg(
-      func=rewards.foot_slip, weight=-0.1, params={"sensor_name": feet, "asset_cfg": FEET_SITES}
+      func=rewards.foot_slip,
+      weight=-0.1,
+      params={"sensor_name": feet, "asset_cfg": FEET_SITES},
     ),
     "upright": RewardTermCfg(
       func=velocity_mdp.upright,
       weight=1.0,
-      params={"std": math.sqrt(0.2), "asset_cfg": SceneEntityCfg("robot", body_names=("Trunk",))},
+      params={
+        "std": math.sqrt(0.2),
+        "asset_cfg": SceneEntityCfg("robot", body_names=("Trunk",)),
+      },
     ),
     "body_angular_velocity": RewardTermCfg(
       func=velocity_mdp.body_angular_velocity_penalty,
@@ -299,7 +325,9 @@ def _metrics() -> dict[str, MetricsTermCfg]:
   return {
     "robot_obstacle_contact": MetricsTermCfg(func=metrics.robot_obstacle_contact),
     "ball_obstacle_contact": MetricsTermCfg(func=metrics.ball_obstacle_contact),
-    "ball_obstacle_clearance": MetricsTermCfg(func=metrics.finite_clearance, reduce="max"),
+    "ball_obstacle_clearance": MetricsTermCfg(
+      func=metrics.finite_clearance, reduce="max"
+    ),
     "blocked": MetricsTermCfg(func=metrics.blocked),
     "ball_in_view": MetricsTermCfg(func=metrics.ball_in_view),
   }

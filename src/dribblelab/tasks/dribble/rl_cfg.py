@@ -9,9 +9,15 @@ def dribble_runner_cfg() -> RslRlOnPolicyRunnerCfg:
       hidden_dims=(512, 256, 128),
       activation="elu",
       obs_normalization=True,
-      distribution_cfg={"class_name": "GaussianDistribution", "init_std": 1.0, "std_type": "scalar"},
+      distribution_cfg={
+        "class_name": "GaussianDistribution",
+        "init_std": 1.0,
+        "std_type": "scalar",
+      },
     ),
-    critic=RslRlModelCfg(hidden_dims=(512, 256, 128), activation="elu", obs_normalization=True),
+    critic=RslRlModelCfg(
+      hidden_dims=(512, 256, 128), activation="elu", obs_normalization=True
+    ),
     algorithm=RslRlPpoAlgorithmCfg(entropy_coef=0.01, learning_rate=1.0e-3),
     obs_groups={"actor": ("actor", "privileged"), "critic": ("critic",)},
     experiment_name="dribble_t1",

@@ -12,7 +12,6 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Literal
 
 import torch
-
 from mjlab.managers.action_manager import ActionTerm, ActionTermCfg
 from mjlab.utils.lab_api.math import quat_apply_inverse
 
@@ -65,7 +64,9 @@ class HeadController(ActionTerm):
       goal = self.desired_angles()
     max_step = self.cfg.max_rate * self._env.step_dt
     step = (goal - self._target).clamp(-max_step, max_step)
-    self._target = torch.maximum(torch.minimum(self._target + step, self._high), self._low)
+    self._target = torch.maximum(
+      torch.minimum(self._target + step, self._high), self._low
+    )
 
   def apply_actions(self) -> None:
     self._entity.set_joint_position_target(self._target, joint_ids=self._joint_ids)

@@ -8,7 +8,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
-
 from mjlab.entity import Entity
 from mjlab.managers.command_manager import CommandTerm, CommandTermCfg
 from mjlab.utils.lab_api.math import quat_apply_inverse, quat_from_euler_xyz, yaw_quat
@@ -107,14 +106,18 @@ class TargetCommand(CommandTerm):
     robot_pose[:, 2] = HOME_KEYFRAME.pos[2]
     robot_pose[:, 3:] = quat_from_euler_xyz(zeros, zeros, scenes.robot_yaw)
     self.robot.write_root_link_pose_to_sim(robot_pose, env_ids=env_ids)
-    self.robot.write_root_link_velocity_to_sim(torch.zeros(n, 6, device=self.device), env_ids)
+    self.robot.write_root_link_velocity_to_sim(
+      torch.zeros(n, 6, device=self.device), env_ids
+    )
 
     ball_pose = torch.zeros(n, 7, device=self.device)
     ball_pose[:, :2] = origin + scenes.ball_xy
     ball_pose[:, 2] = BALL_RADIUS
     ball_pose[:, 3] = 1.0
     self.ball.write_root_link_pose_to_sim(ball_pose, env_ids=env_ids)
-    self.ball.write_root_link_velocity_to_sim(torch.zeros(n, 6, device=self.device), env_ids)
+    self.ball.write_root_link_velocity_to_sim(
+      torch.zeros(n, 6, device=self.device), env_ids
+    )
     write_obstacle_pose(self.obstacle, self.obstacle_xy_w[env_ids], env_ids)
 
   def _update_command(self, env_ids: torch.Tensor | None) -> None:
@@ -139,7 +142,9 @@ class TargetCommand(CommandTerm):
       )
 
 
-def write_obstacle_pose(obstacle: Entity, xy_w: torch.Tensor, env_ids: torch.Tensor) -> None:
+def write_obstacle_pose(
+  obstacle: Entity, xy_w: torch.Tensor, env_ids: torch.Tensor
+) -> None:
   pose = torch.zeros(len(env_ids), 7, device=xy_w.device)
   pose[:, :2] = xy_w
   pose[:, 3] = 1.0
@@ -185,7 +190,9 @@ class GaitCommand(CommandTerm):
 
   def _update_command(self, env_ids: torch.Tensor | None) -> None:
     if env_ids is None:
-      self.phase = torch.remainder(self.phase + self._env.step_dt / self.cfg.period_s, 1.0)
+      self.phase = torch.remainder(
+        self.phase + self._env.step_dt / self.cfg.period_s, 1.0
+      )
     angle = 2.0 * math.pi * self.phase
     self._clock = torch.stack([torch.sin(angle), torch.cos(angle)], dim=-1)
 

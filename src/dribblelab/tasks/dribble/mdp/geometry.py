@@ -10,7 +10,6 @@ import math
 from typing import TYPE_CHECKING
 
 import torch
-
 from mjlab.entity import Entity
 from mjlab.utils.lab_api.math import quat_apply_inverse, yaw_quat
 
@@ -75,7 +74,9 @@ def robot_ball_distance_xy(env: ManagerBasedRlEnv) -> torch.Tensor:
 
 
 def ball_target_distance(env: ManagerBasedRlEnv) -> torch.Tensor:
-  return torch.norm(ball(env).data.root_link_pos_w[:, :2] - target_term(env).target_w, dim=-1)
+  return torch.norm(
+    ball(env).data.root_link_pos_w[:, :2] - target_term(env).target_w, dim=-1
+  )
 
 
 def camera_id(env: ManagerBasedRlEnv) -> int:

@@ -33,7 +33,9 @@ def ball_obstacle_contact(env: ManagerBasedRlEnv) -> torch.Tensor:
 def ball_obstacle_clearance(env: ManagerBasedRlEnv) -> torch.Tensor:
   """Surface-to-surface planar gap between ball and obstacle, m (inf if absent)."""
   term = geometry.target_term(env)
-  centre = torch.norm(geometry.ball(env).data.root_link_pos_w[:, :2] - term.obstacle_xy_w, dim=-1)
+  centre = torch.norm(
+    geometry.ball(env).data.root_link_pos_w[:, :2] - term.obstacle_xy_w, dim=-1
+  )
   gap = centre - BALL_RADIUS - OBSTACLE_RADIUS
   return torch.where(term.obstacle_present, gap, torch.full_like(gap, float("inf")))
 
@@ -42,7 +44,9 @@ def blocked(env: ManagerBasedRlEnv) -> torch.Tensor:
   """1 when the obstacle blocks the ball's way (the paper's definition)."""
   term = geometry.target_term(env)
   ball_xy = geometry.ball(env).data.root_link_pos_w[:, :2]
-  return is_blocked(ball_xy, term.target_w, term.obstacle_xy_w, term.obstacle_present).float()
+  return is_blocked(
+    ball_xy, term.target_w, term.obstacle_xy_w, term.obstacle_present
+  ).float()
 
 
 def ball_in_view(env: ManagerBasedRlEnv) -> torch.Tensor:

@@ -5,7 +5,6 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 import torch
-
 from mjlab.sensor import CameraSensor
 
 from dribblelab.tasks.dribble.mdp import geometry
@@ -44,7 +43,9 @@ def obstacle_present(env: ManagerBasedRlEnv) -> torch.Tensor:
 
 def target_pos_b(env: ManagerBasedRlEnv) -> torch.Tensor:
   """Target relative to the trunk in the heading frame [B, 2] (critic only)."""
-  rel = geometry.target_term(env).target_w - geometry.robot(env).data.root_link_pos_w[:, :2]
+  rel = (
+    geometry.target_term(env).target_w - geometry.robot(env).data.root_link_pos_w[:, :2]
+  )
   return geometry.to_yaw_frame(env, rel)
 
 

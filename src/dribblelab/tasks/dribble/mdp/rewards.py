@@ -9,7 +9,6 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 import torch
-
 from mjlab.managers.reward_manager import RewardTermCfg
 from mjlab.managers.scene_entity_config import SceneEntityCfg
 from mjlab.sensor import ContactSensor
@@ -55,7 +54,9 @@ def ball_heading_tracking(env: ManagerBasedRlEnv, std: float) -> torch.Tensor:
   active, else 0."""
   vel = _ball_vel_xy(env)
   cmd = geometry.target_term(env).ball_cmd_w
-  angle = wrap_to_pi(torch.atan2(vel[:, 1], vel[:, 0]) - torch.atan2(cmd[:, 1], cmd[:, 0]))
+  angle = wrap_to_pi(
+    torch.atan2(vel[:, 1], vel[:, 0]) - torch.atan2(cmd[:, 1], cmd[:, 0])
+  )
   moving = (torch.norm(vel, dim=-1) > MOVING_BALL_SPEED) & (torch.norm(cmd, dim=-1) > 0)
   return torch.exp(-(angle**2) / std**2) * moving.float()
 
@@ -101,25 +102,34 @@ def _gait(env: ManagerBasedRlEnv, command_name: str) -> GaitCommand:
   return env.command_manager.get_term(command_name)  # type: ignore[return-value]
 
 
-def swing_phase(env: ManagerBasedRlEnv, sensor_name: str, command_name: str) -> torch.Tensor:
+def swing_phase(
+  env: ManagerBasedRlEnv, sensor_name: str, command_name: str
+) -> torch.Tensor:
   """Number of feet in the air while the gait clock says they should swing."""
   in_air = (~_contact(env, sensor_name)).float()
   return torch.sum(_gait(env, command_name).swing_mask() * in_air, dim=-1)
 
 
-def stance_phase(env: ManagerBasedRlEnv, sensor_name: str, command_name: str) -> torch.Tensor:
+def stance_phase(
+  env: ManagerBasedRlEnv, sensor_name: str, command_name: str
+) -> torch.Tensor:
   """Number of feet on the ground while the gait clock says they should stand."""
   on_ground = _contact(env, sensor_name).float()
   return torch.sum((1.0 - _gait(env, command_name).swing_mask()) * on_ground, dim=-1)
 
 
 def feet_distance(
-  env: ManagerBasedRlEnv, min_distance: float, max_distance: float, asset_cfg: SceneEntityCfg
+  env: ManagerBasedRlEnv,
+  min_distance: float,
+  max_distance: float,
+  asset_cfg: SceneEntityCfg,
 ) -> torch.Tensor:
   """How far the feet's lateral spacing (heading frame) leaves [min, max], in m."""
   feet = geometry.robot(env).data.site_pos_w[:, asset_cfg.site_ids, :2]  # [B, 2, 2]
   lateral = geometry.to_yaw_frame(env, feet[:, 0] - feet[:, 1])[:, 1].abs()
-  return (min_distance - lateral).clamp(min=0.0) + (lateral - max_distance).clamp(min=0.0)
+  return (min_distance - lateral).clamp(min=0.0) + (lateral - max_distance).clamp(
+    min=0.0
+  )
 
 
 def contact_indicator(env: ManagerBasedRlEnv, sensor_name: str) -> torch.Tensor:
@@ -135,7 +145,9 @@ def ball_target_reached(env: ManagerBasedRlEnv) -> torch.Tensor:
   return (geometry.ball_target_distance(env) <= SUCCESS_RADIUS).float()
 
 
-def foot_slip(env: ManagerBasedRlEnv, sensor_name: str, asset_cfg: SceneEntityCfg) -> torch.Tensor:
+def foot_slip(
+  env: ManagerBasedRlEnv, sensor_name: str, asset_cfg: SceneEntityCfg
+) -> torch.Tensor:
   """Sum over feet in contact of the squared planar foot speed."""
   in_contact = _contact(env, sensor_name).float()
   foot_vel = geometry.robot(env).data.site_lin_vel_w[:, asset_cfg.site_ids, :2]

@@ -32,7 +32,9 @@ class SceneBatch:
   ball_speed_command: torch.Tensor
 
   def to(self, device: str | torch.device) -> SceneBatch:
-    return SceneBatch(**{f.name: getattr(self, f.name).to(device) for f in fields(self)})
+    return SceneBatch(
+      **{f.name: getattr(self, f.name).to(device) for f in fields(self)}
+    )
 
   def select(self, index: torch.Tensor | slice) -> SceneBatch:
     return SceneBatch(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
@@ -40,7 +42,10 @@ class SceneBatch:
   @staticmethod
   def cat(batches: list[SceneBatch]) -> SceneBatch:
     return SceneBatch(
-      **{f.name: torch.cat([getattr(b, f.name) for b in batches]) for f in fields(SceneBatch)}
+      **{
+        f.name: torch.cat([getattr(b, f.name) for b in batches])
+        for f in fields(SceneBatch)
+      }
     )
 
   def row(self, i: int) -> dict[str, list[float] | float | int]:
@@ -75,7 +80,9 @@ def sample_scenes(
   )
   target_heading = ball_bearing + _uniform(params.target_bearing, n, generator)
   target_dir = _unit(target_heading)
-  target_xy = ball_xy + _uniform(params.target_distance, n, generator)[:, None] * target_dir
+  target_xy = (
+    ball_xy + _uniform(params.target_distance, n, generator)[:, None] * target_dir
+  )
   normal = torch.stack([-target_dir[:, 1], target_dir[:, 0]], dim=-1)
   segment = target_xy - ball_xy
 
@@ -115,7 +122,9 @@ def trial_seed(condition: str, seed: int, trial: int) -> int:
   return int.from_bytes(digest[:8], "little") & ((1 << 63) - 1)
 
 
-def trial_scene(params: SceneParams, condition: str, seed: int, trial: int) -> SceneBatch:
+def trial_scene(
+  params: SceneParams, condition: str, seed: int, trial: int
+) -> SceneBatch:
   """The one scene of evaluation trial (condition, seed, trial)."""
   generator = torch.Generator().manual_seed(trial_seed(condition, seed, trial))
   return sample_scenes(params, 1, generator)

@@ -13,12 +13,16 @@ if TYPE_CHECKING:
   from mjlab.envs.manager_based_rl_env import ManagerBasedRlEnv
 
 
-def ball_at_target(env: ManagerBasedRlEnv, radius: float = SUCCESS_RADIUS) -> torch.Tensor:
+def ball_at_target(
+  env: ManagerBasedRlEnv, radius: float = SUCCESS_RADIUS
+) -> torch.Tensor:
   """Success: the ball is within ``radius`` of the target."""
   return geometry.ball_target_distance(env) <= radius
 
 
-def robot_fell(env: ManagerBasedRlEnv, min_height: float, max_tilt: float) -> torch.Tensor:
+def robot_fell(
+  env: ManagerBasedRlEnv, min_height: float, max_tilt: float
+) -> torch.Tensor:
   """Fall: the trunk drops below ``min_height`` or tilts beyond ``max_tilt`` rad."""
   data = geometry.robot(env).data
   tilt = torch.acos((-data.projected_gravity_b[:, 2]).clamp(-1.0, 1.0))
