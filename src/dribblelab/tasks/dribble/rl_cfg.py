@@ -1,11 +1,33 @@
-"""rsl_rl runner configuration for mjlab's own ``train`` on the dribbling tasks."""
+"""rsl_rl configuration of the phase-1 policy, shared by `dribble train` and by
+mjlab's own ``train`` on the dribbling tasks."""
+
+from dataclasses import dataclass
 
 from mjlab.rl import RslRlModelCfg, RslRlOnPolicyRunnerCfg, RslRlPpoAlgorithmCfg
+
+from dribblelab.policy.actor import LATENT_DIM
+from dribblelab.train.dagger import IMITATION_COEF_DEFAULT
+
+
+@dataclass
+class PrivilegedActorCfg(RslRlModelCfg):
+  latent_dim: int = LATENT_DIM
+  """Size of the privileged latent z (the paper: 64)."""
+  encoder_hidden_dims: tuple[int, ...] = (128,)
+  """Hidden layers of the privileged encoder MLP."""
+  class_name: str = "dribblelab.policy.actor:PrivilegedEncoderModel"
+
+
+@dataclass
+class DaggerPpoCfg(RslRlPpoAlgorithmCfg):
+  imitation_coef: float = IMITATION_COEF_DEFAULT
+  """lambda_imit: weight of the imitation term toward the stage-0 teacher."""
+  class_name: str = "dribblelab.train.dagger:DaggerPPO"
 
 
 def dribble_runner_cfg() -> RslRlOnPolicyRunnerCfg:
   return RslRlOnPolicyRunnerCfg(
-    actor=RslRlModelCfg(
+    actor=PrivilegedActorCfg(
       hidden_dims=(512, 256, 128),
       activation="elu",
       obs_normalization=True,
@@ -18,7 +40,7 @@ def dribble_runner_cfg() -> RslRlOnPolicyRunnerCfg:
     critic=RslRlModelCfg(
       hidden_dims=(512, 256, 128), activation="elu", obs_normalization=True
     ),
-    algorithm=RslRlPpoAlgorithmCfg(entropy_coef=0.01, learning_rate=1.0e-3),
+    algorithm=DaggerPpoCfg(entropy_coef=0.01, learning_rate=1.0e-3),
     obs_groups={"actor": ("actor", "privileged"), "critic": ("critic",)},
     experiment_name="dribble_t1",
     logger="tensorboard",

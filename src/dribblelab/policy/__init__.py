@@ -1,0 +1,1 @@
+"""Networks: privileged encoder + actor, visual adaptation module, deployable policy."""

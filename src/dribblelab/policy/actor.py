@@ -1,0 +1,100 @@
+"""The phase-1 policy: a privileged encoder feeding an MLP actor.
+
+``z = encoder(privileged)`` with ``privileged`` the ball and nearest obstacle in the
+robot frame (11 values); the actor is an MLP on ``[normalize(proprio), z]`` whose
+output is the mean of a Gaussian over the 21 body-joint targets. That input layout
+is the contract with phase 2: only the producer of ``z`` changes.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+from rsl_rl.models import MLPModel
+from rsl_rl.modules import MLP, EmpiricalNormalization, HiddenState
+from tensordict import TensorDict
+
+PROPRIO_GROUP = "actor"
+PRIVILEGED_GROUP = "privileged"
+LATENT_DIM = 64
+
+
+class PrivilegedEncoderModel(MLPModel):
+  """rsl_rl's MLP model with a privileged encoder in front of the actor MLP.
+
+  Only proprioception is normalised (rsl_rl's empirical normaliser). The privileged
+  group enters the encoder raw: it is already in metres and m/s, and in stage 0 its
+  obstacle entries never vary, so a running normaliser would divide them by ~0 once
+  obstacles appear in stages 2 and 3.
+  """
+
+  def __init__(
+    self,
+    obs: TensorDict,
+    obs_groups: dict[str, list[str]],
+    obs_set: str,
+    output_dim: int,
+    hidden_dims: tuple[int, ...] | list[int] = (512, 256, 128),
+    activation: str = "elu",
+    obs_normalization: bool = True,
+    distribution_cfg: dict | None = None,
+    latent_dim: int = LATENT_DIM,
+    encoder_hidden_dims: tuple[int, ...] | list[int] = (128,),
+  ) -> None:
+    groups = list(obs_groups[obs_set])
+    if groups != [PROPRIO_GROUP, PRIVILEGED_GROUP]:
+      raise ValueError(
+        f"PrivilegedEncoderModel needs obs_groups['{obs_set}'] == "
+        f"['{PROPRIO_GROUP}', '{PRIVILEGED_GROUP}'], got {groups}."
+      )
+    self.proprio_dim = int(obs[PROPRIO_GROUP].shape[-1])
+    self.privileged_dim = int(obs[PRIVILEGED_GROUP].shape[-1])
+    self.latent_dim = latent_dim
+    super().__init__(
+      obs,
+      obs_groups,
+      obs_set,
+      output_dim,
+      hidden_dims,
+      activation,
+      obs_normalization,
+      distribution_cfg,
+    )
+    if obs_normalization:
+      self.obs_normalizer = EmpiricalNormalization(self.proprio_dim)
+    self.encoder = MLP(self.privileged_dim, latent_dim, encoder_hidden_dims, activation)
+
+  def _get_latent_dim(self) -> int:
+    return self.proprio_dim + self.latent_dim
+
+  def encode(self, privileged: torch.Tensor) -> torch.Tensor:
+    """The privileged latent z [B, 64]."""
+    return self.encoder(privileged)
+
+  def actor_input(self, proprio: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    """[normalize(proprio), z]: the input whose layout phase 2 keeps."""
+    return torch.cat([self.obs_normalizer(proprio), z], dim=-1)
+
+  def action_mean(self, proprio: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    """Deterministic action (the Gaussian's mean) for a given latent."""
+    out = self.mlp(self.actor_input(proprio, z))
+    return self.distribution.deterministic_output(out) if self.distribution else out
+
+  def get_latent(
+    self,
+    obs: TensorDict,
+    masks: torch.Tensor | None = None,
+    hidden_state: HiddenState = None,
+  ) -> torch.Tensor:
+    del masks, hidden_state
+    return self.actor_input(obs[PROPRIO_GROUP], self.encode(obs[PRIVILEGED_GROUP]))
+
+  def update_normalization(self, obs: TensorDict) -> None:
+    if self.obs_normalization:
+      self.obs_normalizer.update(obs[PROPRIO_GROUP])  # type: ignore[operator]
+
+  def as_jit(self) -> nn.Module:
+    raise NotImplementedError("Use `dribble export` for this model.")
+
+  def as_onnx(self, verbose: bool) -> nn.Module:
+    raise NotImplementedError("Use `dribble export` for this model.")

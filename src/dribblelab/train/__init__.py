@@ -1,0 +1,1 @@
+"""Training: DAgger-regularised PPO, the curriculum runner, phase-2 distillation."""

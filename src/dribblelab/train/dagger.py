@@ -1,0 +1,85 @@
+"""DAgger-regularised PPO (stages 1-3 of the paper's curriculum).
+
+L = L_PPO + lambda_imit * E_s[ || mu_theta(s) - mu_0(s) ||^2 ]
+
+with pi_0 the frozen stage-0 policy (its own encoder included) evaluated on the
+same minibatch states. rsl_rl's PPO has exactly one hook for an extra loss term on
+each minibatch, after the actor's forward pass: the symmetry extension's
+``compute_loss``. The imitation term plugs into that hook, so PPO's ``update`` is
+used unchanged.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn as nn
+from rsl_rl.algorithms import PPO
+from rsl_rl.models import MLPModel
+from tensordict import TensorDict
+
+IMITATION_COEF_DEFAULT = 1.0
+"""lambda_imit. The squared error is summed over the 21 action dimensions, so at
+1.0 a 0.1 rad mean deviation on every joint costs 0.21, the order of PPO's
+surrogate and value losses early in a stage: strong enough to hold the stage-0 gait,
+weak enough for the new skill to move it."""
+
+
+def imitation_loss(
+  student_mean: torch.Tensor, teacher_mean: torch.Tensor
+) -> torch.Tensor:
+  """E over the batch of the squared L2 distance between action means."""
+  return torch.sum((student_mean - teacher_mean.detach()) ** 2, dim=-1).mean()
+
+
+class ImitationTerm:
+  """The extra-loss object rsl_rl's PPO calls on each minibatch.
+
+  It implements the symmetry extension's interface: ``augment_batch`` (nothing to
+  augment), ``compute_loss`` and the ``use_mirror_loss`` / ``mirror_loss_coeff``
+  switches PPO reads.
+  """
+
+  use_mirror_loss = True
+
+  def __init__(self, teacher: MLPModel, coef: float) -> None:
+    self.teacher = teacher
+    self.mirror_loss_coeff = coef
+    self.teacher.eval()
+    for parameter in self.teacher.parameters():
+      parameter.requires_grad_(False)
+
+  def augment_batch(self, batch, original_batch_size: int) -> None:
+    del batch, original_batch_size
+
+  def compute_loss(
+    self, actor: MLPModel, batch, original_batch_size: int
+  ) -> torch.Tensor:
+    observations: TensorDict = batch.observations[:original_batch_size]
+    with torch.no_grad():
+      teacher_mean = self.teacher(observations)
+    return imitation_loss(actor.output_mean[:original_batch_size], teacher_mean)
+
+
+class DaggerPPO(PPO):
+  """PPO with an optional frozen teacher. Without one it is plain PPO (stage 0)."""
+
+  def __init__(
+    self, *args, imitation_coef: float = IMITATION_COEF_DEFAULT, **kwargs
+  ) -> None:
+    super().__init__(*args, **kwargs)
+    self.imitation_coef = imitation_coef
+    self.teacher: MLPModel | None = None
+
+  def set_teacher(self, teacher: MLPModel) -> None:
+    """Attach the frozen stage-0 policy; its parameters never change."""
+    self.teacher = teacher.to(self.device)
+    self.symmetry = ImitationTerm(self.teacher, self.imitation_coef)  # type: ignore[assignment]
+
+  def update(self) -> dict[str, float]:
+    losses = super().update()
+    if "symmetry" in losses:
+      losses["imitation"] = losses.pop("symmetry")
+    return losses
+
+  def teacher_parameters(self) -> list[nn.Parameter]:
+    return list(self.teacher.parameters()) if self.teacher is not None else []

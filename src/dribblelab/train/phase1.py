@@ -1,0 +1,353 @@
+"""Phase 1: stage-0 PPO, DAgger-regularised PPO for stages 1-3, the curriculum.
+
+A run directory holds one folder per stage (``stage0`` ... ``stage3``), each with
+its tensorboard logs, its ``model_<it>.pt`` interval checkpoints and, once the
+stage's budget is spent, ``final.pt``. A stage with ``final.pt`` is finished.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from dataclasses import asdict, dataclass, field, replace
+from datetime import datetime
+from pathlib import Path
+from typing import Any, Literal
+
+import torch
+
+from dribblelab.train.checkpoints import (
+  META_KEY,
+  DribbleError,
+  atomic_save,
+  checkpoint_meta,
+  final_checkpoint,
+  interval_checkpoints,
+  load_checkpoint,
+  stage_dir,
+)
+from dribblelab.train.dagger import IMITATION_COEF_DEFAULT
+
+STAGE_IDS = (0, 1, 2, 3)
+PresetName = Literal["auto", "smoke", "paper"]
+
+
+@dataclass(frozen=True)
+class Preset:
+  num_envs: int
+  iterations: tuple[int, int, int, int]
+  """Iteration budget of stages 0, 1, 2, 3."""
+  num_steps_per_env: int
+  save_interval: int
+
+
+PRESETS: dict[str, Preset] = {
+  # CPU: a few envs, two iterations per stage; the whole curriculum in minutes.
+  "smoke": Preset(
+    num_envs=4, iterations=(2, 2, 2, 2), num_steps_per_env=16, save_interval=1
+  ),
+  # One GPU: 4096 envs x 24 steps = 98k samples per iteration (see docs/training.md
+  # for why these budgets).
+  "paper": Preset(
+    num_envs=4096,
+    iterations=(4000, 1500, 2000, 3000),
+    num_steps_per_env=24,
+    save_interval=100,
+  ),
+}
+
+
+@dataclass
+class TrainConfig:
+  """Train one phase-1 stage (or, through `dribble curriculum`, all four)."""
+
+  stage: int = 0
+  """Curriculum stage: 0 (ball far), 1 (ball near), 2 (static blocker), 3 (attacker)."""
+  run_dir: Path | None = None
+  """Run directory; default: a fresh timestamped folder under runs/."""
+  preset: PresetName = "auto"
+  """smoke (CPU, minutes) or paper (GPU scale); auto picks smoke without CUDA."""
+  num_envs: int | None = None
+  """Parallel environments (default: the preset's)."""
+  iterations: int | None = None
+  """PPO iterations for this stage (default: the preset's budget for the stage)."""
+  learning_rate: float = 1.0e-3
+  """Initial Adam learning rate (PPO's adaptive KL schedule adjusts it)."""
+  imitation_coef: float = IMITATION_COEF_DEFAULT
+  """lambda_imit of the DAgger term in stages 1-3 (ignored in stage 0)."""
+  init: Path | None = None
+  """Checkpoint to start stage N>0 from; default: the run's stage N-1 final.pt."""
+  teacher: Path | None = None
+  """Frozen teacher for stages 1-3; default: the run's stage-0 final.pt."""
+  resume: bool = False
+  """Continue this stage from its last interval checkpoint."""
+  overwrite: bool = False
+  """Replace this stage's existing checkpoints and logs."""
+  device: str = "auto"
+  """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
+  seed: int = 42
+  save_interval: int | None = None
+  """Iterations between checkpoints (default: the preset's)."""
+  num_steps_per_env: int | None = None
+  """Rollout length per iteration (default: the preset's)."""
+
+
+@dataclass
+class ResolvedStage:
+  """A :class:`TrainConfig` with every default filled in and validated."""
+
+  stage: int
+  run_dir: Path
+  preset: str
+  num_envs: int
+  iterations: int
+  num_steps_per_env: int
+  save_interval: int
+  learning_rate: float
+  imitation_coef: float
+  device: str
+  seed: int
+  init: Path | None
+  teacher: Path | None
+  resume_from: Path | None
+  overwrite: bool
+  extra: dict[str, Any] = field(default_factory=dict)
+
+
+def resolve_device(device: str) -> str:
+  if device == "auto":
+    return "cuda:0" if torch.cuda.is_available() else "cpu"
+  if device.startswith("cuda") and not torch.cuda.is_available():
+    raise DribbleError(
+      f"--device {device} asked for CUDA, but none is available: use --device cpu."
+    )
+  return device
+
+
+def resolve_preset(name: str, device: str) -> str:
+  if name == "auto":
+    return "paper" if device.startswith("cuda") else "smoke"
+  return name
+
+
+def default_run_dir() -> Path:
+  return Path("runs") / datetime.now().strftime("%Y-%m-%d_%H-%M-%S")
+
+
+def resolve_stage(cfg: TrainConfig) -> ResolvedStage:
+  """Validate a stage request before anything is written."""
+  if cfg.stage not in STAGE_IDS:
+    raise DribbleError(f"unknown stage {cfg.stage}: choose one of 0, 1, 2, 3.")
+  device = resolve_device(cfg.device)
+  preset_name = resolve_preset(cfg.preset, device)
+  preset = PRESETS[preset_name]
+  for name in ("num_envs", "iterations", "save_interval", "num_steps_per_env"):
+    value = getattr(cfg, name)
+    if value is not None and value <= 0:
+      raise DribbleError(f"--{name.replace('_', '-')} must be positive, got {value}.")
+  if cfg.learning_rate <= 0:
+    raise DribbleError(f"--learning-rate must be positive, got {cfg.learning_rate}.")
+  if cfg.imitation_coef < 0:
+    raise DribbleError(f"--imitation-coef must be >= 0, got {cfg.imitation_coef}.")
+  if cfg.resume and cfg.overwrite:
+    raise DribbleError("--resume and --overwrite contradict each other: pick one.")
+  run_dir = cfg.run_dir if cfg.run_dir is not None else default_run_dir()
+  here = stage_dir(run_dir, cfg.stage)
+
+  resume_from = None
+  if cfg.resume:
+    checkpoints = interval_checkpoints(here)
+    if not checkpoints:
+      raise DribbleError(
+        f"--resume: '{here}' has no model_<it>.pt checkpoint to resume from; drop --resume."
+      )
+    resume_from = checkpoints[-1]
+  elif not cfg.overwrite and (
+    final_checkpoint(run_dir, cfg.stage).exists() or interval_checkpoints(here)
+  ):
+    raise DribbleError(
+      f"stage {cfg.stage} already has checkpoints in '{here}': pass --resume to continue it, "
+      "--overwrite to replace it, or choose another --run-dir."
+    )
+
+  init = teacher = None
+  if cfg.stage > 0:
+    init = (
+      cfg.init if cfg.init is not None else final_checkpoint(run_dir, cfg.stage - 1)
+    )
+    teacher = cfg.teacher if cfg.teacher is not None else final_checkpoint(run_dir, 0)
+    if not teacher.is_file():
+      raise DribbleError(
+        f"stage {cfg.stage} needs the frozen stage-0 teacher, but '{teacher}' does not exist: "
+        "train stage 0 first or pass --teacher PATH."
+      )
+    if resume_from is None and not init.is_file():
+      raise DribbleError(
+        f"stage {cfg.stage} starts from the previous stage, but '{init}' does not exist: "
+        f"train stage {cfg.stage - 1} first or pass --init PATH."
+      )
+  return ResolvedStage(
+    stage=cfg.stage,
+    run_dir=run_dir,
+    preset=preset_name,
+    num_envs=cfg.num_envs or preset.num_envs,
+    iterations=cfg.iterations or preset.iterations[cfg.stage],
+    num_steps_per_env=cfg.num_steps_per_env or preset.num_steps_per_env,
+    save_interval=cfg.save_interval or preset.save_interval,
+    learning_rate=cfg.learning_rate,
+    imitation_coef=cfg.imitation_coef,
+    device=device,
+    seed=cfg.seed,
+    init=init,
+    teacher=teacher,
+    resume_from=resume_from,
+    overwrite=cfg.overwrite,
+  )
+
+
+def runner_cfg_dict(stage: ResolvedStage) -> dict[str, Any]:
+  """The rsl_rl runner configuration, as the dict rsl_rl consumes."""
+  from dribblelab.tasks.dribble.rl_cfg import dribble_runner_cfg
+
+  cfg = dribble_runner_cfg()
+  cfg.seed = stage.seed
+  cfg.num_steps_per_env = stage.num_steps_per_env
+  cfg.max_iterations = stage.iterations
+  cfg.save_interval = stage.save_interval
+  cfg.algorithm.learning_rate = stage.learning_rate
+  cfg.algorithm.imitation_coef = stage.imitation_coef
+  cfg.upload_model = False
+  return asdict(cfg)
+
+
+def build_vec_env(
+  task_id: str, num_envs: int, device: str, seed: int, play: bool = False
+):
+  """An mjlab env of ``task_id`` wrapped for rsl_rl."""
+  import mjlab.tasks  # noqa: F401  (registers the tasks of every installed package)
+  from mjlab.envs import ManagerBasedRlEnv
+  from mjlab.rl import RslRlVecEnvWrapper
+  from mjlab.tasks.registry import load_env_cfg
+
+  env_cfg = load_env_cfg(task_id, play=play)
+  env_cfg.scene.num_envs = num_envs
+  env_cfg.seed = seed
+  return RslRlVecEnvWrapper(ManagerBasedRlEnv(env_cfg, device=device))
+
+
+def check_matches(data: dict[str, Any], runner, path: Path, what: str) -> None:
+  """Refuse a checkpoint whose observation or action sizes differ from the task."""
+  expected = runner.alg.get_policy().state_dict()
+  got = data["actor_state_dict"]
+  for key, tensor in expected.items():
+    if key not in got or tuple(got[key].shape) != tuple(tensor.shape):
+      found = tuple(got[key].shape) if key in got else "missing"
+      raise DribbleError(
+        f"{what} '{path}' does not fit this task: '{key}' is {found}, the task needs "
+        f"{tuple(tensor.shape)} (other observation or action sizes); use a checkpoint "
+        "of this project's phase-1 policy."
+      )
+
+
+def make_teacher(runner, data: dict[str, Any]):
+  """A frozen copy of the policy architecture holding the teacher's weights."""
+  import copy
+
+  teacher = copy.deepcopy(runner.alg.get_policy())
+  teacher.load_state_dict(data["actor_state_dict"])
+  return teacher
+
+
+def train_stage(cfg: TrainConfig) -> Path:
+  """Train one stage to its budget; returns its final checkpoint."""
+  from dribblelab.tasks.dribble.stages import stage_task_id
+  from dribblelab.train.runner import DribbleRunner
+
+  stage = resolve_stage(cfg)
+  # Read every input checkpoint before anything is written.
+  init_data = load_checkpoint(stage.init, "--init checkpoint") if stage.init else None
+  teacher_data = (
+    load_checkpoint(stage.teacher, "--teacher checkpoint") if stage.teacher else None
+  )
+  resume_data = (
+    load_checkpoint(stage.resume_from, "resume checkpoint")
+    if stage.resume_from
+    else None
+  )
+
+  here = stage_dir(stage.run_dir, stage.stage)
+  env = build_vec_env(
+    stage_task_id(stage.stage), stage.num_envs, stage.device, stage.seed
+  )
+  meta = {
+    "stage": stage.stage,
+    "task_id": stage_task_id(stage.stage),
+    "max_iterations": stage.iterations,
+    "config": {
+      k: str(v) if isinstance(v, Path) else v for k, v in asdict(stage).items()
+    },
+  }
+  runner = DribbleRunner(
+    env, runner_cfg_dict(stage), str(here), stage.device, meta=meta
+  )
+  try:
+    for data, path, what in (
+      (init_data, stage.init, "--init checkpoint"),
+      (teacher_data, stage.teacher, "--teacher checkpoint"),
+      (resume_data, stage.resume_from, "resume checkpoint"),
+    ):
+      if data is not None:
+        check_matches(data, runner, path, what)
+    if stage.overwrite and here.exists():
+      shutil.rmtree(here)
+    here.mkdir(parents=True, exist_ok=True)
+    (here / "train_config.json").write_text(json.dumps(meta["config"], indent=2) + "\n")
+
+    if teacher_data is not None:
+      runner.alg.set_teacher(make_teacher(runner, teacher_data))
+    if resume_data is not None:
+      runner.load_state(resume_data)
+      start = runner.current_learning_iteration
+    else:
+      if init_data is not None:
+        runner.alg.get_policy().load_state_dict(init_data["actor_state_dict"])
+        runner.alg.critic.load_state_dict(init_data["critic_state_dict"])
+      start = 0
+    remaining = stage.iterations - start
+    if remaining > 0:
+      runner.learn(num_learning_iterations=remaining)
+    final = final_checkpoint(stage.run_dir, stage.stage)
+    runner.save(str(final), finished=True)
+    return final
+  finally:
+    env.close()
+
+
+def is_finished(run_dir: Path, stage: int) -> bool:
+  path = final_checkpoint(run_dir, stage)
+  if not path.is_file():
+    return False
+  return bool(checkpoint_meta(load_checkpoint(path)).get("finished"))
+
+
+def curriculum(cfg: TrainConfig) -> list[Path]:
+  """Stages 0 to 3 in order into one run directory, skipping finished stages and
+  resuming an interrupted one."""
+  if cfg.iterations is not None:
+    raise DribbleError(
+      "--iterations sets one stage's budget; for the curriculum use --preset."
+    )
+  run_dir = cfg.run_dir if cfg.run_dir is not None else default_run_dir()
+  finals = []
+  for stage in STAGE_IDS:
+    if is_finished(run_dir, stage) and not cfg.overwrite:
+      print(f"[dribble] stage {stage} already finished in {run_dir}; skipping.")
+      finals.append(final_checkpoint(run_dir, stage))
+      continue
+    has_partial = bool(interval_checkpoints(stage_dir(run_dir, stage)))
+    stage_cfg = replace(
+      cfg, stage=stage, run_dir=run_dir, resume=has_partial and not cfg.overwrite
+    )
+    print(f"[dribble] stage {stage}: training into {stage_dir(run_dir, stage)}")
+    finals.append(train_stage(stage_cfg))
+  return finals

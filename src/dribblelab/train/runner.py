@@ -1,0 +1,54 @@
+"""The phase-1 runner: mjlab's rsl_rl runner with our checkpoint format."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from mjlab.rl.runner import MjlabOnPolicyRunner
+
+from dribblelab.train.checkpoints import META_KEY, atomic_save
+
+
+class DribbleRunner(MjlabOnPolicyRunner):
+  """Adds our metadata to every checkpoint and writes them atomically.
+
+  The metadata (stage, task, iteration budget, configuration, whether the stage
+  finished) lets ``--resume``, the curriculum and evaluation read a checkpoint
+  without guessing where it came from.
+  """
+
+  def __init__(
+    self,
+    env,
+    train_cfg: dict,
+    log_dir: str | None = None,
+    device: str = "cpu",
+    meta: dict[str, Any] | None = None,
+  ) -> None:
+    super().__init__(env, train_cfg, log_dir, device)
+    self.meta = dict(meta or {})
+
+  def save(self, path: str, infos: dict | None = None, finished: bool = False) -> None:
+    saved = self.alg.save()
+    saved["iter"] = self.current_learning_iteration
+    meta = {
+      **self.meta,
+      "iteration": self.current_learning_iteration,
+      "finished": finished,
+    }
+    saved["infos"] = {
+      **(infos or {}),
+      "env_state": {"common_step_counter": self.env.unwrapped.common_step_counter},
+      META_KEY: meta,
+    }
+    atomic_save(saved, Path(path))
+
+  def load_state(self, data: dict[str, Any]) -> None:
+    """Restore weights, optimizer and counters from a checkpoint dict, then start
+    at the iteration after the one it saved."""
+    self.alg.load(data, load_cfg=None, strict=True)
+    self.current_learning_iteration = int(data["iter"]) + 1
+    env_state = (data.get("infos") or {}).get("env_state")
+    if env_state:
+      self.env.unwrapped.common_step_counter = env_state["common_step_counter"]
