@@ -171,13 +171,19 @@ def _perception_metrics(records: list[dict[str, Any]]) -> dict[str, Any]:
   def total(key: str) -> float:
     return sum(float(p[key]) for p in parts)
 
+  def estimated(key: str, fallback: str) -> int:
+    # A policy without estimates (the privileged one) records n_estimated = 0, so
+    # its errors come out as None rather than as a perfect 0.
+    return int(sum(float(p.get(key, p[fallback])) for p in parts))
+
   n_in_view = int(total("n_in_view"))
-  n_obs_in_view = int(total("n_obs_in_view"))
+  n_estimated = estimated("n_estimated", "n_in_view")
+  n_obs_estimated = estimated("n_obs_estimated", "n_obs_in_view")
   return {
-    "e_ball_pos": _pooled(total("e_ball_pos_sum"), n_in_view),
-    "e_ball_vel": _pooled(total("e_ball_vel_sum"), n_in_view),
-    "e_obs_pos": _pooled(total("e_obs_pos_sum"), n_obs_in_view),
-    "e_obs_vel": _pooled(total("e_obs_vel_sum"), n_obs_in_view),
+    "e_ball_pos": _pooled(total("e_ball_pos_sum"), n_estimated),
+    "e_ball_vel": _pooled(total("e_ball_vel_sum"), n_estimated),
+    "e_obs_pos": _pooled(total("e_obs_pos_sum"), n_obs_estimated),
+    "e_obs_vel": _pooled(total("e_obs_vel_sum"), n_obs_estimated),
     "c_fov": _percent(n_in_view, int(total("n_steps"))),
   }
 

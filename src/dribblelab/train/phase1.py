@@ -235,13 +235,12 @@ def build_vec_env(
   return RslRlVecEnvWrapper(ManagerBasedRlEnv(env_cfg, device=device))
 
 
-def check_matches(data: dict[str, Any], runner, path: Path, what: str) -> None:
+def check_matches(data: dict[str, Any], actor, path: Path, what: str) -> None:
   """Refuse a checkpoint whose observation or action sizes differ from the task."""
-  expected = runner.alg.get_policy().state_dict()
-  got = data["actor_state_dict"]
-  for key, tensor in expected.items():
-    if key not in got or tuple(got[key].shape) != tuple(tensor.shape):
-      found = tuple(got[key].shape) if key in got else "missing"
+  for key, tensor in actor.state_dict().items():
+    got = data["actor_state_dict"].get(key)
+    if got is None or tuple(got.shape) != tuple(tensor.shape):
+      found = "missing" if got is None else tuple(got.shape)
       raise DribbleError(
         f"{what} '{path}' does not fit this task: '{key}' is {found}, the task needs "
         f"{tuple(tensor.shape)} (other observation or action sizes); use a checkpoint "
@@ -297,7 +296,7 @@ def train_stage(cfg: TrainConfig) -> Path:
       (resume_data, stage.resume_from, "resume checkpoint"),
     ):
       if data is not None:
-        check_matches(data, runner, path, what)
+        check_matches(data, runner.alg.get_policy(), path, what)
     if stage.overwrite and here.exists():
       shutil.rmtree(here)
     here.mkdir(parents=True, exist_ok=True)
@@ -351,3 +350,37 @@ def curriculum(cfg: TrainConfig) -> list[Path]:
     print(f"[dribble] stage {stage}: training into {stage_dir(run_dir, stage)}")
     finals.append(train_stage(stage_cfg))
   return finals
+
+
+def build_actor(obs, num_actions: int):
+  """A fresh phase-1 actor for observations ``obs`` (dict or TensorDict)."""
+  from tensordict import TensorDict
+
+  from dribblelab.policy.actor import PrivilegedEncoderModel
+  from dribblelab.tasks.dribble.rl_cfg import dribble_runner_cfg
+
+  cfg = dribble_runner_cfg()
+  kwargs = asdict(cfg.actor)
+  for unused in (
+    "class_name",
+    "cnn_cfg",
+    "rnn_type",
+    "rnn_hidden_dim",
+    "rnn_num_layers",
+  ):
+    kwargs.pop(unused)
+  batch = next(iter(obs.values())).shape[0]
+  obs_td = (
+    obs if isinstance(obs, TensorDict) else TensorDict(dict(obs), batch_size=[batch])
+  )
+  groups = {k: list(v) for k, v in cfg.obs_groups.items()}
+  return PrivilegedEncoderModel(obs_td, groups, "actor", num_actions, **kwargs)
+
+
+def actor_from_checkpoint(data: dict[str, Any], env, path: Path):
+  """The phase-1 actor of a checkpoint, for an unwrapped mjlab env."""
+  obs = env.observation_manager.compute()
+  actor = build_actor(obs, env.action_manager.total_action_dim)
+  check_matches(data, actor, path, "checkpoint")
+  actor.load_state_dict(data["actor_state_dict"])
+  return actor.to(env.device).eval()

@@ -1,0 +1,147 @@
+"""What evaluation can run: a phase-1 checkpoint, the deployable depth policy, or
+a random or zero baseline. Each adapter maps an env observation dict to actions."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+import torch
+
+from dribblelab.train.checkpoints import DribbleError, checkpoint_meta, load_checkpoint
+
+POLICY_KINDS = ("auto", "privileged", "deployable", "random", "zero")
+
+
+@dataclass
+class Estimates:
+  """A policy's own estimates of the scene, robot frame (same layout as the
+  privileged observation): ball pos [B, 3], ball vel [B, 3], obstacle pos [B, 2],
+  obstacle vel [B, 2]."""
+
+  ball_pos: torch.Tensor
+  ball_vel: torch.Tensor
+  obstacle_pos: torch.Tensor
+  obstacle_vel: torch.Tensor
+
+
+class EvalPolicy(Protocol):
+  kind: str
+  needs_depth: bool
+
+  def reset(self, env_ids: torch.Tensor) -> None: ...
+
+  def act(
+    self, obs: dict[str, torch.Tensor], in_view: torch.Tensor
+  ) -> torch.Tensor: ...
+
+  def estimates(self) -> Estimates | None: ...
+
+
+class BaselinePolicy:
+  """Uniform random actions in [-1, 1], or all zeros (the home pose)."""
+
+  needs_depth = False
+
+  def __init__(self, kind: str, num_actions: int, seed: int = 0) -> None:
+    self.kind = kind
+    self.num_actions = num_actions
+    self.generator = torch.Generator().manual_seed(seed)
+
+  def reset(self, env_ids: torch.Tensor) -> None:
+    del env_ids
+
+  def act(self, obs: dict[str, torch.Tensor], in_view: torch.Tensor) -> torch.Tensor:
+    del in_view
+    batch = obs["actor"].shape[0]
+    if self.kind == "zero":
+      return torch.zeros(batch, self.num_actions)
+    return torch.rand(batch, self.num_actions, generator=self.generator) * 2.0 - 1.0
+
+  def estimates(self) -> Estimates | None:
+    return None
+
+
+class PrivilegedPolicy:
+  """A phase-1 stage checkpoint: the actor on [proprio, z_priv]."""
+
+  kind = "privileged"
+  needs_depth = False
+
+  def __init__(self, actor: torch.nn.Module) -> None:
+    self.actor = actor.eval()
+
+  def reset(self, env_ids: torch.Tensor) -> None:
+    del env_ids
+
+  @torch.no_grad()
+  def act(self, obs: dict[str, torch.Tensor], in_view: torch.Tensor) -> torch.Tensor:
+    del in_view
+    return self.actor(obs)
+
+  def estimates(self) -> Estimates | None:
+    return None
+
+
+def infer_kind(data: dict[str, Any]) -> str:
+  """A distilled checkpoint carries the visual module; a phase-1 one does not."""
+  return "deployable" if "visual_state_dict" in data else "privileged"
+
+
+def describe_policy(
+  checkpoint: Path | None, kind: str
+) -> tuple[dict[str, Any] | None, dict[str, Any]]:
+  """Read the checkpoint (if any) and settle which kind of policy it is."""
+  if kind not in POLICY_KINDS:
+    raise DribbleError(
+      f"unknown --policy {kind}: choose one of {', '.join(POLICY_KINDS)}."
+    )
+  if kind in ("random", "zero"):
+    if checkpoint is not None:
+      raise DribbleError(
+        f"--policy {kind} takes no CHECKPOINT: drop it or pick another --policy."
+      )
+    return None, {"policy": kind, "checkpoint": None}
+  if checkpoint is None:
+    raise DribbleError(f"--policy {kind} needs a CHECKPOINT argument.")
+  data = load_checkpoint(checkpoint, "checkpoint")
+  found = infer_kind(data)
+  if kind == "auto":
+    kind = found
+  elif kind != found:
+    raise DribbleError(
+      f"checkpoint '{checkpoint}' holds a {found} policy, not a {kind} one: "
+      f"pass --policy {found} or another checkpoint."
+    )
+  return data, {
+    "policy": kind,
+    "checkpoint": str(checkpoint),
+    "checkpoint_meta": _plain(checkpoint_meta(data)),
+  }
+
+
+def load_policy(
+  data: dict[str, Any] | None, description: dict[str, Any], env, out_of_view: str
+) -> EvalPolicy:
+  """Build the policy that :func:`describe_policy` settled on, for this env."""
+  kind = description["policy"]
+  num_actions = env.action_manager.total_action_dim
+  if kind in ("random", "zero"):
+    return BaselinePolicy(kind, num_actions)
+  assert data is not None
+  path = Path(description["checkpoint"])
+  if kind == "privileged":
+    from dribblelab.train.phase1 import actor_from_checkpoint
+
+    return PrivilegedPolicy(actor_from_checkpoint(data, env, path))
+  from dribblelab.train.distill import deployable_eval_policy
+
+  return deployable_eval_policy(data, env, path, out_of_view)
+
+
+def _plain(meta: dict[str, Any]) -> dict[str, Any]:
+  """Metadata reduced to what JSON can hold."""
+  return {
+    k: v for k, v in meta.items() if isinstance(v, (str, int, float, bool, type(None)))
+  }
