@@ -27,3 +27,22 @@ def depth_env():
   env = build_env("Dribble-T1-Depth")
   yield env
   env.close()
+
+
+@pytest.fixture(scope="session")
+def smoke_run(tmp_path_factory):
+  """A finished smoke curriculum (stages 0-3, two iterations each) on the CPU."""
+  from dribblelab.train.phase1 import TrainConfig, curriculum
+
+  run_dir = tmp_path_factory.mktemp("runs") / "smoke"
+  curriculum(TrainConfig(run_dir=run_dir, preset="smoke", device="cpu"))
+  return run_dir
+
+
+@pytest.fixture(scope="session")
+def distilled_run(smoke_run):
+  """The smoke run with phase 2 (three iterations) distilled into RUN/phase2."""
+  from dribblelab.train.distill import DistillConfig, distill
+
+  distill(DistillConfig(run_dir=smoke_run, preset="smoke", device="cpu"))
+  return smoke_run

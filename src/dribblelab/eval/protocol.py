@@ -15,10 +15,11 @@ import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 import torch
+import tyro
 from tqdm import tqdm
 
 from dribblelab.eval.policies import EvalPolicy, load_policy
@@ -35,7 +36,7 @@ SEGMENTS = ("all", "unblocked", "blocked")
 class EvalConfig:
   """Evaluate a policy under the paper's protocol."""
 
-  checkpoint: Path | None = None
+  checkpoint: Annotated[Path | None, tyro.conf.Positional] = None
   """A stage checkpoint (privileged) or a distilled one (deployable); omit for
   --policy random or zero."""
   out: Path | None = None

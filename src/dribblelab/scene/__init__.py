@@ -1,4 +1,9 @@
-"""The ball and the obstacle entities."""
+"""The ball and the obstacle entities.
+
+mjlab is imported first, for the reason given in :mod:`dribblelab.robots`.
+"""
+
+import mjlab  # noqa: F401
 
 from dribblelab.scene.ball import BALL_MASS, BALL_RADIUS, get_ball_cfg
 from dribblelab.scene.obstacle import (

@@ -17,9 +17,7 @@ from typing import Any, Literal
 import torch
 
 from dribblelab.train.checkpoints import (
-  META_KEY,
   DribbleError,
-  atomic_save,
   checkpoint_meta,
   final_checkpoint,
   interval_checkpoints,

@@ -1,0 +1,49 @@
+"""The curriculum ablation (the paper's Table 4): each stage's checkpoint on every
+condition."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from dribblelab.eval.metrics import summarize
+from dribblelab.eval.protocol import ALL_CONDITIONS, EvalConfig, evaluate, read_records
+from dribblelab.eval.report import plot_ablation_heatmap, write_ablation_table
+from dribblelab.train.checkpoints import DribbleError, final_checkpoint
+
+ABLATION_STAGES = (1, 2, 3)
+"""Stage 0 is left out, as in the paper: it only teaches the shared prerequisite."""
+
+
+def ablate(
+  run_dir: Path, seeds: int, trials: int, num_envs: int, device: str
+) -> list[Path]:
+  checkpoints = {stage: final_checkpoint(run_dir, stage) for stage in ABLATION_STAGES}
+  missing = [str(p) for p in checkpoints.values() if not p.is_file()]
+  if missing:
+    raise DribbleError(
+      f"the ablation needs stages 1-3 of '{run_dir}', missing: {', '.join(missing)}; "
+      "finish them with `dribble curriculum --run-dir RUN`."
+    )
+  out = run_dir / "ablation"
+  success: dict[int, dict[str, float | None]] = {}
+  for stage, checkpoint in checkpoints.items():
+    stage_out = evaluate(
+      EvalConfig(
+        checkpoint=checkpoint,
+        out=out / f"stage{stage}",
+        seeds=seeds,
+        trials=trials,
+        num_envs=num_envs,
+        device=device,
+        policy="privileged",
+        trajectories=0,
+      )
+    )
+    records = read_records(stage_out / "trials.jsonl")
+    success[stage] = {
+      condition: summarize([r for r in records if r["condition"] == condition])["SR"]
+      for condition in ALL_CONDITIONS
+    }
+  paths = write_ablation_table(success, out)
+  paths.append(plot_ablation_heatmap(success, out / "ablation_heatmap.png"))
+  return paths

@@ -1,0 +1,44 @@
+"""The deployable policy: the visual module feeding the frozen phase-1 actor.
+
+Its forward takes proprioception, the depth frame and the recurrent state, and
+nothing else: no privileged quantity can reach it.
+"""
+
+from __future__ import annotations
+
+import copy
+
+import torch
+import torch.nn as nn
+
+from dribblelab.policy.visual import VisualAdaptationModule
+
+
+class DeployablePolicy(nn.Module):
+  """forward(proprio [B, 73], depth [B, 1, 108, 192], hidden [B, 256]) ->
+  (action [B, 21], hidden [B, 256], ball_pos [B, 3], ball_vel [B, 3],
+  obstacle_pos [B, 2], obstacle_vel [B, 2])."""
+
+  def __init__(self, visual: VisualAdaptationModule, actor: nn.Module) -> None:
+    super().__init__()
+    self.visual = copy.deepcopy(visual)
+    # Only what maps [proprio, z] to the action: the normaliser and the MLP. The
+    # privileged encoder is left out on purpose.
+    self.obs_normalizer = copy.deepcopy(actor.obs_normalizer)
+    self.mlp = copy.deepcopy(actor.mlp)
+    self.eval()
+
+  def forward(
+    self, proprio: torch.Tensor, depth: torch.Tensor, hidden: torch.Tensor
+  ) -> tuple[torch.Tensor, ...]:
+    out = self.visual.step(depth, hidden)
+    action = self.mlp(torch.cat([self.obs_normalizer(proprio), out.z], dim=-1))
+    aux = out.aux
+    return (
+      action,
+      out.hidden,
+      aux["ball_pos"],
+      aux["ball_vel"],
+      aux["obstacle_pos"],
+      aux["obstacle_vel"],
+    )

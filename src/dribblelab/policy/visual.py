@@ -1,0 +1,129 @@
+"""The phase-2 visual adaptation module: depth frames to the policy's latent.
+
+e_t = f_cnn(D_t) in R^64,  h_t = GRU(e_t, h_{t-1}) in R^256,  z_t = f_proj(h_t) in R^64,
+with auxiliary heads regressing the ball and nearest-obstacle state from z_t.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn as nn
+
+from dribblelab.robots.t1 import DEPTH_HEIGHT, DEPTH_WIDTH
+
+EMBED_DIM = 64
+HIDDEN_DIM = 256
+LATENT_DIM = 64
+AUX_DIMS = {"ball_pos": 3, "ball_vel": 3, "obstacle_pos": 2, "obstacle_vel": 2}
+"""Auxiliary targets, in the privileged observation's order and frames."""
+CONV_LAYERS = (
+  (1, 16, 5, 2, 2),
+  (16, 32, 3, 2, 1),
+  (32, 64, 3, 2, 1),
+  (64, 64, 3, 2, 1),
+)
+"""(in channels, out channels, kernel, stride, padding) of each convolution."""
+
+
+class DepthCNN(nn.Module):
+  """f_cnn: four strided convolutions (ELU) and a linear layer to R^64.
+
+  On a 1 x 108 x 192 frame the feature maps are 16x54x96, 32x27x48, 64x14x24 and
+  64x7x12; the flattened 5376 values feed the linear layer. Cost per frame:
+  35.36 MFLOPs (multiply-adds counted as 2) and 404,608 parameters, most of them
+  (344,128) in the linear layer, which keeps where in the image the ball is.
+  """
+
+  def __init__(self) -> None:
+    super().__init__()
+    layers: list[nn.Module] = []
+    for c_in, c_out, kernel, stride, padding in CONV_LAYERS:
+      layers += [nn.Conv2d(c_in, c_out, kernel, stride, padding), nn.ELU()]
+    self.conv = nn.Sequential(*layers)
+    with torch.no_grad():
+      flat = self.conv(torch.zeros(1, 1, DEPTH_HEIGHT, DEPTH_WIDTH)).numel()
+    self.head = nn.Sequential(nn.Flatten(), nn.Linear(flat, EMBED_DIM), nn.ELU())
+
+  def forward(self, depth: torch.Tensor) -> torch.Tensor:
+    """[B, 1, 108, 192] -> [B, 64]."""
+    return self.head(self.conv(depth))
+
+
+def cnn_cost(cnn: DepthCNN) -> tuple[int, int]:
+  """(FLOPs, parameters) of one forward pass on one frame, counted from the layers."""
+  flops, h, w = 0, DEPTH_HEIGHT, DEPTH_WIDTH
+  for c_in, c_out, kernel, stride, padding in CONV_LAYERS:
+    h = (h + 2 * padding - kernel) // stride + 1
+    w = (w + 2 * padding - kernel) // stride + 1
+    flops += 2 * c_in * c_out * kernel * kernel * h * w
+  linear = cnn.head[1]
+  flops += 2 * linear.in_features * linear.out_features
+  return flops, sum(p.numel() for p in cnn.parameters())
+
+
+@dataclass
+class VisualOutput:
+  z: torch.Tensor
+  """[..., 64] the latent handed to the actor."""
+  hidden: torch.Tensor
+  """[B, 256] the GRU state after the last frame."""
+  aux: dict[str, torch.Tensor]
+  """Auxiliary estimates keyed as AUX_DIMS."""
+
+
+class VisualAdaptationModule(nn.Module):
+  """CNN + GRU + projection, with auxiliary ball and obstacle heads."""
+
+  def __init__(self) -> None:
+    super().__init__()
+    self.cnn = DepthCNN()
+    self.gru = nn.GRUCell(EMBED_DIM, HIDDEN_DIM)
+    self.proj = nn.Sequential(
+      nn.Linear(HIDDEN_DIM, 128), nn.ELU(), nn.Linear(128, LATENT_DIM)
+    )
+    self.aux_heads = nn.ModuleDict(
+      {name: nn.Linear(LATENT_DIM, dim) for name, dim in AUX_DIMS.items()}
+    )
+
+  def initial_hidden(
+    self, batch: int, device: torch.device | str = "cpu"
+  ) -> torch.Tensor:
+    return torch.zeros(batch, HIDDEN_DIM, device=device)
+
+  def step(self, depth: torch.Tensor, hidden: torch.Tensor) -> VisualOutput:
+    """One frame per env: depth [B, 1, H, W], hidden [B, 256]."""
+    hidden = self.gru(self.cnn(depth), hidden)
+    z = self.proj(hidden)
+    return VisualOutput(
+      z=z, hidden=hidden, aux={k: head(z) for k, head in self.aux_heads.items()}
+    )
+
+  def sequence(
+    self, depth: torch.Tensor, hidden: torch.Tensor, episode_start: torch.Tensor
+  ) -> VisualOutput:
+    """Frames [T, B, 1, H, W] from state ``hidden``; ``episode_start`` [T, B] marks
+    frames that begin a new episode, where the GRU state is zeroed first."""
+    steps, batch = depth.shape[:2]
+    embeddings = self.cnn(depth.flatten(0, 1)).view(steps, batch, EMBED_DIM)
+    states = []
+    for t in range(steps):
+      hidden = hidden * (~episode_start[t]).float().unsqueeze(-1)
+      hidden = self.gru(embeddings[t], hidden)
+      states.append(hidden)
+    z = self.proj(torch.stack(states))
+    return VisualOutput(
+      z=z, hidden=hidden, aux={k: head(z) for k, head in self.aux_heads.items()}
+    )
+
+
+def split_privileged(privileged: torch.Tensor) -> dict[str, torch.Tensor]:
+  """The privileged observation [..., 11] cut into the auxiliary targets and the
+  presence flag (key ``present``)."""
+  out, start = {}, 0
+  for name, dim in AUX_DIMS.items():
+    out[name] = privileged[..., start : start + dim]
+    start += dim
+  out["present"] = privileged[..., start]
+  return out

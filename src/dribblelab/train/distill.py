@@ -1,0 +1,404 @@
+"""Phase 2: train the visual adaptation module to reproduce the privileged latent.
+
+The stage-3 actor and its privileged encoder are loaded and frozen. Rollouts run
+the actor on the student's latent (on-policy for the student, as RMA does), with
+the teacher's latent mixed in early: each env acts on z_priv with probability
+``teacher_mix`` (annealed linearly to 0 over ``teacher_mix_iterations``). The module
+learns by truncated backpropagation through time over ``seq_len`` frames, from the
+GRU state the rollout had at the window's start.
+
+L_adapt = ||z_adapt - z_priv||^2 + sum_k lambda_k ||aux_k - truth_k||^2
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from dribblelab.train.checkpoints import (
+  DribbleError,
+  atomic_save,
+  checkpoint_meta,
+  final_checkpoint,
+  interval_checkpoints,
+  load_checkpoint,
+)
+from dribblelab.train.phase1 import PresetName, resolve_device, resolve_preset
+
+PHASE2_DIR = "phase2"
+
+
+@dataclass(frozen=True)
+class DistillPreset:
+  num_envs: int
+  iterations: int
+  num_steps_per_env: int
+  seq_len: int
+  save_interval: int
+
+
+DISTILL_PRESETS = {
+  "smoke": DistillPreset(
+    num_envs=4, iterations=3, num_steps_per_env=16, seq_len=8, save_interval=1
+  ),
+  # 1024 envs x 32 frames of 108x192 float32 = 2.7 GB of depth per rollout.
+  "paper": DistillPreset(
+    num_envs=1024, iterations=2000, num_steps_per_env=32, seq_len=32, save_interval=100
+  ),
+}
+
+
+@dataclass
+class DistillConfig:
+  """Phase 2: distil the privileged latent into the depth-based visual module."""
+
+  run_dir: Path | None = None
+  """Run directory of phase 1; phase 2 writes into RUN/phase2."""
+  checkpoint: Path | None = None
+  """Frozen stage-3 policy; default: RUN/stage3/final.pt."""
+  preset: PresetName = "auto"
+  num_envs: int | None = None
+  iterations: int | None = None
+  num_steps_per_env: int | None = None
+  """Rollout length per iteration."""
+  seq_len: int | None = None
+  """Truncated-BPTT window (frames); divides the rollout length."""
+  learning_rate: float = 5.0e-4
+  lambda_ball_pos: float = 1.0
+  """Weight of the ball-position auxiliary loss (m^2)."""
+  lambda_ball_vel: float = 0.5
+  """Weight of the ball-velocity auxiliary loss ((m/s)^2)."""
+  lambda_obs_pos: float = 0.5
+  """Weight of the obstacle-position auxiliary loss (m^2), counted while present."""
+  lambda_obs_vel: float = 0.25
+  """Weight of the obstacle-velocity auxiliary loss, counted while present."""
+  teacher_mix: float = 0.5
+  """Initial probability that an env acts on the teacher's latent."""
+  teacher_mix_iterations: int = 200
+  """Iterations over which that probability falls linearly to 0."""
+  resume: bool = False
+  overwrite: bool = False
+  device: str = "auto"
+  seed: int = 42
+  save_interval: int | None = None
+
+
+def _positive(cfg: DistillConfig) -> None:
+  for name in (
+    "num_envs",
+    "iterations",
+    "num_steps_per_env",
+    "seq_len",
+    "save_interval",
+  ):
+    value = getattr(cfg, name)
+    if value is not None and value <= 0:
+      raise DribbleError(f"--{name.replace('_', '-')} must be positive, got {value}.")
+  if cfg.learning_rate <= 0:
+    raise DribbleError(f"--learning-rate must be positive, got {cfg.learning_rate}.")
+
+
+def teacher_mix_at(cfg: DistillConfig, iteration: int) -> float:
+  if cfg.teacher_mix_iterations <= 0:
+    return 0.0
+  return max(0.0, cfg.teacher_mix * (1.0 - iteration / cfg.teacher_mix_iterations))
+
+
+def distill(cfg: DistillConfig) -> Path:
+  """Train phase 2 to its budget; returns RUN/phase2/final.pt."""
+  from tensordict import TensorDict
+
+  from dribblelab.policy.visual import VisualAdaptationModule
+  from dribblelab.tasks.dribble.stages import DEPTH_TASK_ID
+  from dribblelab.train.phase1 import actor_from_checkpoint, build_vec_env
+
+  _positive(cfg)
+  if cfg.resume and cfg.overwrite:
+    raise DribbleError("--resume and --overwrite contradict each other: pick one.")
+  if cfg.run_dir is None and cfg.checkpoint is None:
+    raise DribbleError("give --run-dir RUN (phase 1's run) or --checkpoint STAGE3.pt.")
+  device = resolve_device(cfg.device)
+  preset = DISTILL_PRESETS[resolve_preset(cfg.preset, device)]
+  num_envs = cfg.num_envs or preset.num_envs
+  iterations = cfg.iterations or preset.iterations
+  steps = cfg.num_steps_per_env or preset.num_steps_per_env
+  seq_len = cfg.seq_len or min(preset.seq_len, steps)
+  save_interval = cfg.save_interval or preset.save_interval
+  if steps % seq_len:
+    raise DribbleError(f"--seq-len {seq_len} must divide --num-steps-per-env {steps}.")
+  source = cfg.checkpoint or final_checkpoint(cfg.run_dir, 3)  # type: ignore[arg-type]
+  out_dir = (cfg.run_dir or source.parent.parent) / PHASE2_DIR
+  teacher_data = load_checkpoint(source, "stage-3 checkpoint")
+  if "visual_state_dict" in teacher_data:
+    raise DribbleError(
+      f"'{source}' is already a distilled policy; pass the stage-3 checkpoint."
+    )
+  resume_data = None
+  if cfg.resume:
+    found = interval_checkpoints(out_dir)
+    if not found:
+      raise DribbleError(f"--resume: '{out_dir}' has no model_<it>.pt; drop --resume.")
+    resume_data = load_checkpoint(found[-1], "phase-2 checkpoint")
+    if "visual_state_dict" not in resume_data:
+      raise DribbleError(f"'{found[-1]}' is not a phase-2 checkpoint; use --overwrite.")
+  elif not cfg.overwrite and (
+    (out_dir / "final.pt").exists() or interval_checkpoints(out_dir)
+  ):
+    raise DribbleError(
+      f"'{out_dir}' already holds phase-2 checkpoints: pass --resume to continue, "
+      "--overwrite to replace them, or another --run-dir."
+    )
+
+  torch.manual_seed(cfg.seed)
+  vec = build_vec_env(DEPTH_TASK_ID, num_envs, device, cfg.seed)
+  env = vec.unwrapped
+  try:
+    actor = actor_from_checkpoint(teacher_data, env, source)
+    for parameter in actor.parameters():
+      parameter.requires_grad_(False)
+    visual = VisualAdaptationModule().to(device)
+    optimizer = torch.optim.Adam(visual.parameters(), lr=cfg.learning_rate)
+    start = 0
+    if resume_data is not None:
+      visual.load_state_dict(resume_data["visual_state_dict"])
+      optimizer.load_state_dict(resume_data["optimizer_state_dict"])
+      start = int(resume_data["iter"]) + 1
+    if cfg.overwrite and out_dir.exists():
+      shutil.rmtree(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    config = {k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()}
+    config.update(
+      num_envs=num_envs,
+      iterations=iterations,
+      num_steps_per_env=steps,
+      seq_len=seq_len,
+      source=str(source),
+      device=device,
+    )
+    (out_dir / "distill_config.json").write_text(json.dumps(config, indent=2) + "\n")
+
+    from torch.utils.tensorboard import SummaryWriter
+
+    writer = SummaryWriter(log_dir=str(out_dir), flush_secs=10)
+    trainer = _Trainer(cfg, env, actor, visual, optimizer, steps, seq_len)
+    obs, _ = env.reset()
+    obs = TensorDict(obs, batch_size=[env.num_envs])
+    clock = time.time()
+    for it in range(start, iterations):
+      logs, obs = trainer.iteration(obs, teacher_mix_at(cfg, it))
+      for key, value in logs.items():
+        writer.add_scalar(f"Distill/{key}", value, it)
+      done_its = it - start + 1
+      eta = (time.time() - clock) / done_its * (iterations - it - 1)
+      rate = steps * env.num_envs * done_its / (time.time() - clock)
+      print(
+        f"[distill] it {it + 1}/{iterations}  latent {logs['latent']:.4f}  "
+        f"ball_pos_err {logs['ball_pos_error_m']:.3f} m  {rate:.0f} steps/s  ETA {eta:.0f} s",
+        flush=True,
+      )
+      meta = {
+        "phase": 2,
+        "iteration": it,
+        "max_iterations": iterations,
+        "config": config,
+      }
+      if it % save_interval == 0:
+        _save(
+          out_dir / f"model_{it}.pt", visual, optimizer, teacher_data, it, meta, False
+        )
+    writer.close()
+    final = out_dir / "final.pt"
+    _save(
+      final,
+      visual,
+      optimizer,
+      teacher_data,
+      iterations - 1,
+      {"phase": 2, "config": config},
+      True,
+    )
+    return final
+  finally:
+    env.close()
+
+
+def _save(
+  path: Path, visual, optimizer, teacher_data, it: int, meta: dict, finished: bool
+) -> None:
+  atomic_save(
+    {
+      "visual_state_dict": visual.state_dict(),
+      "optimizer_state_dict": optimizer.state_dict(),
+      "actor_state_dict": teacher_data["actor_state_dict"],
+      "iter": it,
+      "infos": {
+        "dribblelab": {
+          **meta,
+          "finished": finished,
+          "stage3": checkpoint_meta(teacher_data),
+        }
+      },
+    },
+    path,
+  )
+
+
+class _Trainer:
+  """One iteration: an on-policy rollout, then TBPTT updates over its windows."""
+
+  def __init__(
+    self, cfg: DistillConfig, env, actor, visual, optimizer, steps: int, seq_len: int
+  ):
+    self.cfg, self.env, self.actor, self.visual = cfg, env, actor, visual
+    self.optimizer, self.steps, self.seq_len = optimizer, steps, seq_len
+    self.hidden = visual.initial_hidden(env.num_envs, env.device)
+    self.episode_start = torch.ones(env.num_envs, dtype=torch.bool, device=env.device)
+
+  @torch.no_grad()
+  def rollout(self, obs, mix: float):
+    depth, privileged, starts = [], [], []
+    h0 = self.hidden.clone()
+    for _ in range(self.steps):
+      self.hidden = self.hidden * (~self.episode_start).float().unsqueeze(-1)
+      out = self.visual.step(obs["depth"], self.hidden)
+      self.hidden = out.hidden
+      z_priv = self.actor.encode(obs["privileged"])
+      use_teacher = torch.rand(self.env.num_envs, 1, device=self.env.device) < mix
+      z = torch.where(use_teacher, z_priv, out.z)
+      depth.append(obs["depth"])
+      privileged.append(obs["privileged"])
+      starts.append(self.episode_start.clone())
+      action = self.actor.action_mean(obs["actor"], z)
+      next_obs, _, terminated, timed_out, _ = self.env.step(action)
+      self.episode_start = terminated | timed_out
+      obs = type(obs)(next_obs, batch_size=obs.batch_size)
+    return obs, h0, torch.stack(depth), torch.stack(privileged), torch.stack(starts)
+
+  def losses(self, out, privileged: torch.Tensor) -> dict[str, torch.Tensor]:
+    from dribblelab.policy.visual import split_privileged
+
+    with torch.no_grad():
+      z_priv = self.actor.encode(privileged)
+    truth = split_privileged(privileged)
+    present = truth["present"]
+
+    def sq(name: str) -> torch.Tensor:
+      return torch.sum((out.aux[name] - truth[name]) ** 2, dim=-1)
+
+    def masked(values: torch.Tensor) -> torch.Tensor:
+      return (values * present).sum() / present.sum().clamp(min=1.0)
+
+    return {
+      "latent": torch.sum((out.z - z_priv) ** 2, dim=-1).mean(),
+      "ball_pos": sq("ball_pos").mean(),
+      "ball_vel": sq("ball_vel").mean(),
+      "obs_pos": masked(sq("obstacle_pos")),
+      "obs_vel": masked(sq("obstacle_vel")),
+    }
+
+  def total(self, terms: dict[str, torch.Tensor]) -> torch.Tensor:
+    c = self.cfg
+    return (
+      terms["latent"]
+      + c.lambda_ball_pos * terms["ball_pos"]
+      + c.lambda_ball_vel * terms["ball_vel"]
+      + c.lambda_obs_pos * terms["obs_pos"]
+      + c.lambda_obs_vel * terms["obs_vel"]
+    )
+
+  def iteration(self, obs, mix: float) -> tuple[dict[str, float], Any]:
+    obs, h0, depth, privileged, starts = self.rollout(obs, mix)
+    hidden = h0
+    sums: dict[str, float] = {}
+    errors = {"ball_pos_error_m": 0.0, "ball_vel_error_mps": 0.0}
+    windows = self.steps // self.seq_len
+    for w in range(windows):
+      window = slice(w * self.seq_len, (w + 1) * self.seq_len)
+      out = self.visual.sequence(depth[window], hidden.detach(), starts[window])
+      terms = self.losses(out, privileged[window])
+      loss = self.total(terms)
+      self.optimizer.zero_grad()
+      loss.backward()
+      torch.nn.utils.clip_grad_norm_(self.visual.parameters(), 1.0)
+      self.optimizer.step()
+      hidden = out.hidden
+      for key, value in {**terms, "total": loss}.items():
+        sums[key] = sums.get(key, 0.0) + value.item() / windows
+      with torch.no_grad():
+        target = privileged[window]
+        errors["ball_pos_error_m"] += (out.aux["ball_pos"] - target[..., 0:3]).norm(
+          dim=-1
+        ).mean().item() / windows
+        errors["ball_vel_error_mps"] += (out.aux["ball_vel"] - target[..., 3:6]).norm(
+          dim=-1
+        ).mean().item() / windows
+    return {**sums, **errors, "teacher_mix": mix}, obs
+
+
+class DeployableEvalPolicy:
+  """Evaluation adapter for a distilled checkpoint. With ``out_of_view ==
+  "ground-truth"`` the actor gets the privileged latent while the ball is out of
+  view, as in the paper; the visual module still runs every step."""
+
+  kind = "deployable"
+  needs_depth = True
+
+  def __init__(self, visual, actor, out_of_view: str) -> None:
+    self.visual, self.actor, self.out_of_view = visual.eval(), actor.eval(), out_of_view
+    self.hidden: torch.Tensor | None = None
+    self._estimates = None
+
+  def reset(self, env_ids: torch.Tensor) -> None:
+    if self.hidden is not None:
+      self.hidden[env_ids] = 0.0
+
+  @torch.no_grad()
+  def act(self, obs, in_view: torch.Tensor) -> torch.Tensor:
+    from dribblelab.eval.policies import Estimates
+
+    depth = obs["depth"]
+    if self.hidden is None:
+      self.hidden = self.visual.initial_hidden(depth.shape[0], depth.device)
+    out = self.visual.step(depth, self.hidden)
+    self.hidden = out.hidden
+    z = out.z
+    if self.out_of_view == "ground-truth":
+      z_priv = self.actor.encode(obs["privileged"])
+      z = torch.where(in_view.to(z.device).unsqueeze(-1), z, z_priv)
+    self._estimates = Estimates(
+      out.aux["ball_pos"],
+      out.aux["ball_vel"],
+      out.aux["obstacle_pos"],
+      out.aux["obstacle_vel"],
+    )
+    return self.actor.action_mean(obs["actor"], z)
+
+  def estimates(self):
+    return self._estimates
+
+
+def load_visual(data: dict[str, Any], path: Path, device: str):
+  from dribblelab.policy.visual import VisualAdaptationModule
+
+  visual = VisualAdaptationModule()
+  try:
+    visual.load_state_dict(data["visual_state_dict"])
+  except (RuntimeError, KeyError) as exc:
+    raise DribbleError(
+      f"'{path}' holds a visual module of another architecture ({type(exc).__name__}); "
+      "retrain phase 2 with this version."
+    ) from exc
+  return visual.to(device)
+
+
+def deployable_eval_policy(data: dict[str, Any], env, path: Path, out_of_view: str):
+  from dribblelab.train.phase1 import actor_from_checkpoint
+
+  actor = actor_from_checkpoint(data, env, path)
+  return DeployableEvalPolicy(load_visual(data, path, env.device), actor, out_of_view)
