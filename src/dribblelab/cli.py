@@ -15,9 +15,9 @@ import tyro
 # rsl_rl imports torch.jit.script at import time; the deprecation is not ours to fix.
 warnings.filterwarnings("ignore", category=FutureWarning, message=".*torch.jit.script.*")
 
-from dribblelab.eval.protocol import EvalConfig
-from dribblelab.train.checkpoints import DribbleError
-from dribblelab.train.phase1 import PresetName, TrainConfig
+from dribblelab.eval.protocol import EvalConfig  # noqa: E402
+from dribblelab.train.checkpoints import DribbleError  # noqa: E402
+from dribblelab.train.phase1 import PresetName, TrainConfig  # noqa: E402
 
 
 @dataclass
