@@ -1,0 +1,107 @@
+"""The evaluation protocol end to end: records, resume, bad input, reports."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import pytest
+
+from dribblelab.cli import main
+from dribblelab.eval.metrics import summarize
+from dribblelab.eval.protocol import EvalConfig, evaluate, read_records
+from dribblelab.train.checkpoints import DribbleError, final_checkpoint
+
+pytestmark = pytest.mark.slow
+
+
+def run_eval(out, **kwargs):
+  cfg = dict(out=out, seeds=1, trials=2, device="cpu", num_envs=4)
+  cfg.update(kwargs)
+  return evaluate(EvalConfig(**cfg))
+
+
+def test_random_policy_eval_writes_every_file(tmp_path):
+  out = tmp_path / "eval"
+  argv = ["eval", "--policy", "random", "--out", str(out), "--seeds", "1", "--trials", "2"]
+  assert main(argv + ["--device", "cpu"]) == 0
+  records = read_records(out / "trials.jsonl")
+  assert len(records) == 6
+  assert {r["condition"] for r in records} == {"no_obstacle", "static", "attacker"}
+  for r in records:
+    assert r["outcome"] in {"success", "fall", "ball_lost", "timeout"}
+    assert r["episode_time_s"] > 0
+    assert (r["min_ball_obstacle_clearance_m"] is None) == (r["condition"] == "no_obstacle")
+    assert r["perception"]["n_steps"] == round(r["episode_time_s"] / 0.02)
+  protocol = json.loads((out / "protocol.json").read_text())
+  assert protocol["policy"] == "random" and protocol["out_of_view"] == "none"
+  for name in (
+    "summary.json",
+    "table1_main.md",
+    "table1_main.tex",
+    "table1_main.csv",
+    "table2_velocity.md",
+    "table3_perception.csv",
+    "outcomes.png",
+    "trajectories.png",
+  ):
+    assert (out / name).is_file(), name
+  assert len(list((out / "trajectories").glob("*.npz"))) == 6
+
+
+def test_interrupted_evaluation_resumes_to_the_same_summary(tmp_path):
+  full = run_eval(tmp_path / "full", policy="zero", conditions=("static",), trials=3)
+  expected = summarize(read_records(full / "trials.jsonl"))
+  cut = tmp_path / "cut"
+  shutil.copytree(full, cut)
+  lines = (cut / "trials.jsonl").read_text().splitlines()
+  # Killed while writing the third record: two whole lines and a torn one.
+  (cut / "trials.jsonl").write_text("\n".join(lines[:2]) + "\n" + lines[2][:40])
+  run_eval(cut, policy="zero", conditions=("static",), trials=3)
+  resumed = read_records(cut / "trials.jsonl")
+  assert len(resumed) == 3
+  got = summarize(resumed)
+  for key in ("SR", "FR", "LR", "T2T_C", "RCR", "MBC", "c_fov"):
+    assert got[key] == pytest.approx(expected[key], rel=1e-4, abs=1e-6), key
+
+
+def test_bad_input_fails_clearly_and_keeps_records(tmp_path):
+  out = run_eval(tmp_path / "eval", policy="zero", conditions=("no_obstacle",), trials=1)
+  before = (out / "trials.jsonl").read_bytes()
+  with pytest.raises(DribbleError, match="policy='zero', not 'random'"):
+    run_eval(out, policy="random", conditions=("no_obstacle",), trials=1)
+  with pytest.raises(DribbleError, match="unknown condition"):
+    run_eval(out, policy="zero", conditions=("mud",))
+  with pytest.raises(DribbleError, match="--trials must be positive"):
+    run_eval(out, policy="zero", trials=0)
+  with pytest.raises(DribbleError, match="does not exist"):
+    run_eval(out, checkpoint=tmp_path / "missing.pt")
+  assert (out / "trials.jsonl").read_bytes() == before
+  assert main(["eval", "--policy", "zero", "--seeds", "0", "--out", str(out)]) == 2
+
+
+def test_privileged_and_deployable_checkpoints_evaluate(distilled_run, tmp_path):
+  priv = run_eval(
+    tmp_path / "priv", checkpoint=final_checkpoint(distilled_run, 3), conditions=("attacker",), trials=1
+  )
+  assert json.loads((priv / "protocol.json").read_text())["policy"] == "privileged"
+  record = read_records(priv / "trials.jsonl")[0]
+  assert record["perception"]["n_estimated"] == 0  # ground truth: no estimates
+  deploy = run_eval(
+    tmp_path / "deploy",
+    checkpoint=distilled_run / "phase2" / "final.pt",
+    conditions=("static",),
+    trials=1,
+    out_of_view="ground-truth",
+  )
+  protocol = json.loads((deploy / "protocol.json").read_text())
+  assert protocol["policy"] == "deployable" and protocol["out_of_view"] == "ground-truth"
+  p = read_records(deploy / "trials.jsonl")[0]["perception"]
+  assert p["n_estimated"] == p["n_in_view"]
+
+
+def test_ablation_writes_table4(smoke_run):
+  assert main(["ablate", str(smoke_run), "--seeds", "1", "--trials", "1", "--device", "cpu"]) == 0
+  table = (smoke_run / "ablation" / "table4_curriculum.md").read_text()
+  assert "Stage 1" in table and "Stage 3" in table and "paper" in table
+  assert (smoke_run / "ablation" / "ablation_heatmap.png").is_file()
