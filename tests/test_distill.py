@@ -8,6 +8,7 @@ import re
 
 import pytest
 import torch
+from test_phase1 import make_models
 
 from dribblelab.policy.deployable import DeployablePolicy
 from dribblelab.policy.visual import (
@@ -19,7 +20,6 @@ from dribblelab.policy.visual import (
 )
 from dribblelab.train.checkpoints import DribbleError, load_checkpoint
 from dribblelab.train.distill import DistillConfig, _Trainer, distill
-from test_phase1 import make_models
 
 H, W = 108, 192
 
@@ -44,7 +44,9 @@ def test_cnn_docstring_states_its_measured_cost():
   doc = DepthCNN.__doc__ or ""
   assert f"{flops / 1e6:.2f} MFLOPs" in doc
   assert f"{params:,} parameters" in doc
-  stated = int(re.search(r"\(([\d,]+)\) in the linear layer", doc).group(1).replace(",", ""))
+  stated = int(
+    re.search(r"\(([\d,]+)\) in the linear layer", doc).group(1).replace(",", "")
+  )
   assert stated == DepthCNN().head[1].weight.numel() + DepthCNN().head[1].bias.numel()
 
 
@@ -57,8 +59,12 @@ def test_gru_state_resets_where_episodes_start():
   starts[2, 0] = True  # env 0 begins a new episode at frame 2
   with torch.no_grad():
     out = visual.sequence(depth, hidden, starts)
-    fresh = visual.sequence(depth[2:, :1], torch.zeros(1, HIDDEN_DIM), torch.zeros(2, 1, dtype=torch.bool))
-    carried = visual.sequence(depth[:, 1:], hidden[1:], torch.zeros(4, 1, dtype=torch.bool))
+    fresh = visual.sequence(
+      depth[2:, :1], torch.zeros(1, HIDDEN_DIM), torch.zeros(2, 1, dtype=torch.bool)
+    )
+    carried = visual.sequence(
+      depth[:, 1:], hidden[1:], torch.zeros(4, 1, dtype=torch.bool)
+    )
   torch.testing.assert_close(out.z[2:, 0], fresh.z[:, 0])
   torch.testing.assert_close(out.z[:, 1], carried.z[:, 0])
   assert not torch.allclose(out.z[3, 0], carried.z[3, 0])
@@ -118,29 +124,44 @@ def test_phase2_update_leaves_the_policy_bit_identical():
   before_actor = copy.deepcopy(actor.state_dict())
   before_visual = copy.deepcopy(visual.state_dict())
   trainer = _Trainer(
-    DistillConfig(), env, actor, visual, torch.optim.Adam(visual.parameters(), 1e-3), 4, 2
+    DistillConfig(),
+    env,
+    actor,
+    visual,
+    torch.optim.Adam(visual.parameters(), 1e-3),
+    4,
+    2,
   )
   first = TensorDict(env._obs(), batch_size=[2])
   logs, _ = trainer.iteration(first, mix=0.5)
   assert logs["latent"] > 0 and "ball_pos" in logs and "obs_vel" in logs
   for key, value in actor.state_dict().items():
     assert torch.equal(value, before_actor[key]), key
-  assert any(not torch.equal(v, before_visual[k]) for k, v in visual.state_dict().items())
+  assert any(
+    not torch.equal(v, before_visual[k]) for k, v in visual.state_dict().items()
+  )
 
 
 def test_deployable_forward_needs_only_proprio_depth_and_state():
   obs, actor, _ = make_models()
   policy = DeployablePolicy(VisualAdaptationModule(), actor)
-  assert list(inspect.signature(policy.forward).parameters) == ["proprio", "depth", "hidden"]
+  assert list(inspect.signature(policy.forward).parameters) == [
+    "proprio",
+    "depth",
+    "hidden",
+  ]
   assert not any(name.startswith("encoder") for name, _ in policy.named_parameters())
   proprio = obs["actor"][:2]
-  action, hidden, *aux = policy(proprio, torch.rand(2, 1, H, W), torch.zeros(2, HIDDEN_DIM))
+  action, hidden, *aux = policy(
+    proprio, torch.rand(2, 1, H, W), torch.zeros(2, HIDDEN_DIM)
+  )
   assert action.shape == (2, 4) and hidden.shape == (2, HIDDEN_DIM)
   assert [a.shape[-1] for a in aux] == [3, 3, 2, 2]
   # Same action as the actor on the same latent.
   z = policy.visual.step(torch.rand(2, 1, H, W), torch.zeros(2, HIDDEN_DIM)).z
   torch.testing.assert_close(
-    policy.mlp(torch.cat([policy.obs_normalizer(proprio), z], -1)), actor.action_mean(proprio, z)
+    policy.mlp(torch.cat([policy.obs_normalizer(proprio), z], -1)),
+    actor.action_mean(proprio, z),
   )
 
 
@@ -169,7 +190,9 @@ def test_distill_resume_continues_from_the_last_checkpoint(distilled_run, monkey
     return original(self, obs, mix)
 
   monkeypatch.setattr(distill_module._Trainer, "iteration", spy)
-  distill(DistillConfig(run_dir=distilled_run, preset="smoke", device="cpu", resume=True))
+  distill(
+    DistillConfig(run_dir=distilled_run, preset="smoke", device="cpu", resume=True)
+  )
   assert len(seen) == 1  # only iteration 2 was left
   assert seen[0] == pytest.approx(0.5 * (1 - 2 / 200))
 

@@ -23,7 +23,17 @@ def run_eval(out, **kwargs):
 
 def test_random_policy_eval_writes_every_file(tmp_path):
   out = tmp_path / "eval"
-  argv = ["eval", "--policy", "random", "--out", str(out), "--seeds", "1", "--trials", "2"]
+  argv = [
+    "eval",
+    "--policy",
+    "random",
+    "--out",
+    str(out),
+    "--seeds",
+    "1",
+    "--trials",
+    "2",
+  ]
   assert main(argv + ["--device", "cpu"]) == 0
   records = read_records(out / "trials.jsonl")
   assert len(records) == 6
@@ -31,7 +41,9 @@ def test_random_policy_eval_writes_every_file(tmp_path):
   for r in records:
     assert r["outcome"] in {"success", "fall", "ball_lost", "timeout"}
     assert r["episode_time_s"] > 0
-    assert (r["min_ball_obstacle_clearance_m"] is None) == (r["condition"] == "no_obstacle")
+    assert (r["min_ball_obstacle_clearance_m"] is None) == (
+      r["condition"] == "no_obstacle"
+    )
     assert r["perception"]["n_steps"] == round(r["episode_time_s"] / 0.02)
   protocol = json.loads((out / "protocol.json").read_text())
   assert protocol["policy"] == "random" and protocol["out_of_view"] == "none"
@@ -66,7 +78,9 @@ def test_interrupted_evaluation_resumes_to_the_same_summary(tmp_path):
 
 
 def test_bad_input_fails_clearly_and_keeps_records(tmp_path):
-  out = run_eval(tmp_path / "eval", policy="zero", conditions=("no_obstacle",), trials=1)
+  out = run_eval(
+    tmp_path / "eval", policy="zero", conditions=("no_obstacle",), trials=1
+  )
   before = (out / "trials.jsonl").read_bytes()
   with pytest.raises(DribbleError, match="policy='zero', not 'random'"):
     run_eval(out, policy="random", conditions=("no_obstacle",), trials=1)
@@ -82,7 +96,10 @@ def test_bad_input_fails_clearly_and_keeps_records(tmp_path):
 
 def test_privileged_and_deployable_checkpoints_evaluate(distilled_run, tmp_path):
   priv = run_eval(
-    tmp_path / "priv", checkpoint=final_checkpoint(distilled_run, 3), conditions=("attacker",), trials=1
+    tmp_path / "priv",
+    checkpoint=final_checkpoint(distilled_run, 3),
+    conditions=("attacker",),
+    trials=1,
   )
   assert json.loads((priv / "protocol.json").read_text())["policy"] == "privileged"
   record = read_records(priv / "trials.jsonl")[0]
@@ -95,13 +112,18 @@ def test_privileged_and_deployable_checkpoints_evaluate(distilled_run, tmp_path)
     out_of_view="ground-truth",
   )
   protocol = json.loads((deploy / "protocol.json").read_text())
-  assert protocol["policy"] == "deployable" and protocol["out_of_view"] == "ground-truth"
+  assert (
+    protocol["policy"] == "deployable" and protocol["out_of_view"] == "ground-truth"
+  )
   p = read_records(deploy / "trials.jsonl")[0]["perception"]
   assert p["n_estimated"] == p["n_in_view"]
 
 
 def test_ablation_writes_table4(smoke_run):
-  assert main(["ablate", str(smoke_run), "--seeds", "1", "--trials", "1", "--device", "cpu"]) == 0
+  assert (
+    main(["ablate", str(smoke_run), "--seeds", "1", "--trials", "1", "--device", "cpu"])
+    == 0
+  )
   table = (smoke_run / "ablation" / "table4_curriculum.md").read_text()
   assert "Stage 1" in table and "Stage 3" in table and "paper" in table
   assert (smoke_run / "ablation" / "ablation_heatmap.png").is_file()

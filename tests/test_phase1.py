@@ -35,7 +35,9 @@ def make_models(seed: int = 0):
   obs = fake_obs(torch.Generator().manual_seed(0))
   groups = {"actor": ["actor", "privileged"], "critic": ["critic"]}
   dist = {"class_name": "GaussianDistribution", "init_std": 1.0, "std_type": "scalar"}
-  actor = PrivilegedEncoderModel(obs, groups, "actor", ACTIONS, hidden_dims=(32,), distribution_cfg=dist)
+  actor = PrivilegedEncoderModel(
+    obs, groups, "actor", ACTIONS, hidden_dims=(32,), distribution_cfg=dist
+  )
   from rsl_rl.models import MLPModel
 
   critic = MLPModel(obs, groups, "critic", 1, hidden_dims=(32,))
@@ -44,7 +46,9 @@ def make_models(seed: int = 0):
 
 def make_alg(cls, actor, critic, obs, **kwargs):
   storage = RolloutStorage("rl", NUM_ENVS, STEPS, obs, [ACTIONS], "cpu")
-  return cls(actor, critic, storage, num_learning_epochs=2, num_mini_batches=2, **kwargs)
+  return cls(
+    actor, critic, storage, num_learning_epochs=2, num_mini_batches=2, **kwargs
+  )
 
 
 def fill_and_update(alg, seed: int = 1) -> dict[str, float]:
@@ -81,7 +85,9 @@ def test_imitation_term_on_a_minibatch_and_its_gradients():
     expected = ((student(obs) - teacher(obs)) ** 2).sum(-1).mean()
   assert loss.item() == pytest.approx(expected.item(), rel=1e-6)
   loss.backward()
-  assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in student.parameters())
+  assert any(
+    p.grad is not None and p.grad.abs().sum() > 0 for p in student.parameters()
+  )
   assert all(p.grad is None for p in teacher.parameters())
   assert not any(p.requires_grad for p in teacher.parameters())
 
@@ -90,9 +96,13 @@ def test_lambda_zero_update_equals_plain_ppo_and_teacher_never_changes():
   obs, actor, critic = make_models(seed=0)
   _, teacher, _ = make_models(seed=1)
   plain = make_alg(PPO, copy.deepcopy(actor), copy.deepcopy(critic), obs)
-  dagger0 = make_alg(DaggerPPO, copy.deepcopy(actor), copy.deepcopy(critic), obs, imitation_coef=0.0)
+  dagger0 = make_alg(
+    DaggerPPO, copy.deepcopy(actor), copy.deepcopy(critic), obs, imitation_coef=0.0
+  )
   dagger0.set_teacher(copy.deepcopy(teacher))
-  dagger1 = make_alg(DaggerPPO, copy.deepcopy(actor), copy.deepcopy(critic), obs, imitation_coef=1.0)
+  dagger1 = make_alg(
+    DaggerPPO, copy.deepcopy(actor), copy.deepcopy(critic), obs, imitation_coef=1.0
+  )
   dagger1.set_teacher(copy.deepcopy(teacher))
   teacher_before = copy.deepcopy(dagger1.teacher.state_dict())
   fill_and_update(plain)
@@ -102,7 +112,8 @@ def test_lambda_zero_update_equals_plain_ppo_and_teacher_never_changes():
   for a, b in zip(plain.actor.parameters(), dagger0.actor.parameters(), strict=True):
     assert torch.equal(a, b)
   assert any(
-    not torch.equal(a, b) for a, b in zip(plain.actor.parameters(), dagger1.actor.parameters(), strict=True)
+    not torch.equal(a, b)
+    for a, b in zip(plain.actor.parameters(), dagger1.actor.parameters(), strict=True)
   )
   for key, value in dagger1.teacher.state_dict().items():
     assert torch.equal(value, teacher_before[key])
@@ -119,12 +130,16 @@ def test_smoke_curriculum_leaves_four_stage_checkpoints(smoke_run):
 
 
 @pytest.mark.slow
-def test_stage_initialisation_loads_the_previous_weights(smoke_run, tmp_path, monkeypatch):
+def test_stage_initialisation_loads_the_previous_weights(
+  smoke_run, tmp_path, monkeypatch
+):
   from dribblelab.train import runner as runner_module
 
   seen = {}
 
-  def record_instead_of_learning(self, num_learning_iterations, init_at_random_ep_len=False):
+  def record_instead_of_learning(
+    self, num_learning_iterations, init_at_random_ep_len=False
+  ):
     seen["actor"] = copy.deepcopy(self.alg.get_policy().state_dict())
     seen["teacher"] = copy.deepcopy(self.alg.teacher.state_dict())
 
@@ -148,11 +163,15 @@ def test_stage_initialisation_loads_the_previous_weights(smoke_run, tmp_path, mo
 
 
 @pytest.mark.slow
-def test_resume_continues_at_the_right_iteration_with_the_optimizer_state(tmp_path, monkeypatch):
+def test_resume_continues_at_the_right_iteration_with_the_optimizer_state(
+  tmp_path, monkeypatch
+):
   from dribblelab.train import runner as runner_module
 
   run = tmp_path / "run"
-  train_stage(TrainConfig(stage=0, run_dir=run, iterations=3, device="cpu", preset="smoke"))
+  train_stage(
+    TrainConfig(stage=0, run_dir=run, iterations=3, device="cpu", preset="smoke")
+  )
   stage0 = run / "stage0"
   # As if killed with kill -9 after the checkpoint of iteration 1.
   (stage0 / "final.pt").unlink()
@@ -168,7 +187,9 @@ def test_resume_continues_at_the_right_iteration_with_the_optimizer_state(tmp_pa
     return original_learn(self, num_learning_iterations, init_at_random_ep_len)
 
   monkeypatch.setattr(runner_module.DribbleRunner, "learn", spy)
-  final = train_stage(TrainConfig(stage=0, run_dir=run, iterations=3, device="cpu", resume=True))
+  final = train_stage(
+    TrainConfig(stage=0, run_dir=run, iterations=3, device="cpu", resume=True)
+  )
   assert seen["start"] == 2 and seen["remaining"] == 1
   for param_id, state in saved["state"].items():
     for key, value in state.items():
@@ -202,7 +223,9 @@ def test_corrupted_and_foreign_checkpoints_are_refused(tmp_path):
   (run / "stage0").mkdir(parents=True)
   (run / "stage0" / "final.pt").write_bytes(b"not a checkpoint")
   with pytest.raises(DribbleError, match="not a readable PyTorch checkpoint"):
-    train_stage(TrainConfig(stage=1, run_dir=run, init=run / "stage0" / "final.pt", device="cpu"))
+    train_stage(
+      TrainConfig(stage=1, run_dir=run, init=run / "stage0" / "final.pt", device="cpu")
+    )
   torch.save({"weights": 1}, run / "foreign.pt")
   with pytest.raises(DribbleError, match="holds no policy"):
     load_checkpoint(run / "foreign.pt")
@@ -212,7 +235,9 @@ def test_corrupted_and_foreign_checkpoints_are_refused(tmp_path):
 @pytest.mark.slow
 def test_checkpoint_of_other_sizes_is_refused(smoke_run, tmp_path):
   data = load_checkpoint(final_checkpoint(smoke_run, 0))
-  data["actor_state_dict"]["encoder.0.weight"] = torch.zeros(128, 7)  # 7 privileged inputs
+  data["actor_state_dict"]["encoder.0.weight"] = torch.zeros(
+    128, 7
+  )  # 7 privileged inputs
   bad = tmp_path / "bad.pt"
   torch.save(data, bad)
   run = tmp_path / "run"

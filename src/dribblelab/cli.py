@@ -13,7 +13,9 @@ from typing import Annotated, Any
 import tyro
 
 # rsl_rl imports torch.jit.script at import time; the deprecation is not ours to fix.
-warnings.filterwarnings("ignore", category=FutureWarning, message=".*torch.jit.script.*")
+warnings.filterwarnings(
+  "ignore", category=FutureWarning, message=".*torch.jit.script.*"
+)
 
 from dribblelab.eval.protocol import EvalConfig  # noqa: E402
 from dribblelab.train.checkpoints import DribbleError  # noqa: E402

@@ -326,7 +326,9 @@ def save_trajectory(directory: Path, acc: TrialAccumulator, outcome: str) -> Non
   )
 
 
-def build_eval_env(condition: str, num_envs: int, device: str, vision: bool):
+def build_eval_env(
+  condition: str, num_envs: int, device: str, vision: bool, video: bool = False
+):
   """The play variant of a condition (no observation noise), with manual resets."""
   import mjlab.tasks  # noqa: F401
   from mjlab.envs import ManagerBasedRlEnv
@@ -334,7 +336,9 @@ def build_eval_env(condition: str, num_envs: int, device: str, vision: bool):
   from dribblelab.tasks.dribble.env_cfg import make_dribble_env_cfg
   from dribblelab.tasks.dribble.stages import CONDITIONS
 
-  cfg = make_dribble_env_cfg(CONDITIONS[condition], vision=vision, play=True)
+  cfg = make_dribble_env_cfg(
+    CONDITIONS[condition], vision=vision, play=True, video=video
+  )
   cfg.scene.num_envs = num_envs
   cfg.auto_reset = False  # the step that ends a trial is measured before any reset
   cfg.seed = 0
@@ -447,7 +451,9 @@ def evaluate(cfg: EvalConfig) -> Path:
       )
       continue
     vision = description["policy"] == "deployable"
-    env = build_eval_env(condition, min(cfg.num_envs, len(pending)), device, vision)
+    env = build_eval_env(
+      condition, min(cfg.num_envs, len(pending)), device, vision, video=cfg.video > 0
+    )
     try:
       policy = load_policy(data, description, env, cfg.out_of_view)
       recorder = None

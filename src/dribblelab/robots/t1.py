@@ -29,6 +29,9 @@ FOOT_BODIES = ("left_foot_link", "right_foot_link")
 FOOT_SITES = ("left_foot", "right_foot")
 IMU_SITE = "imu"
 HEAD_CAMERA = "head_depth"
+CHASE_CAMERA = "chase"
+"""A third-person camera that follows the trunk (for videos), world-aligned."""
+CHASE_OFFSET = (-2.4, -2.4, 1.8)
 HEAD_JOINTS = ("AAHead_yaw", "Head_pitch")
 ALL_JOINTS: tuple[str, ...] = tuple(b.joint.name for b in fig.BODIES if b.joint)
 BODY_JOINTS: tuple[str, ...] = tuple(j for j in ALL_JOINTS if j not in HEAD_JOINTS)
@@ -83,6 +86,19 @@ def _camera_quat() -> np.ndarray:
   out = np.zeros(4)
   mujoco.mju_mulQuat(out, tilt, look_forward)
   return out
+
+
+def _look_at_quat(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+  """Orientation of a camera at ``eye`` looking at ``target`` with +z up."""
+  forward = (target - eye) / np.linalg.norm(target - eye)
+  right = np.cross(forward, np.array([0.0, 0.0, 1.0]))
+  right /= np.linalg.norm(right)
+  up = np.cross(right, forward)
+  # Camera axes in the parent frame: x right, y up, z backward.
+  mat = np.stack([right, up, -forward], axis=1)
+  quat = np.zeros(4)
+  mujoco.mju_mat2Quat(quat, mat.flatten())
+  return quat
 
 
 _GEOM_TYPES = {
@@ -143,6 +159,13 @@ def build_t1_spec() -> mujoco.MjSpec:
     pos=CAMERA_POS_IN_HEAD,
     quat=_camera_quat(),
     fovy=DEPTH_FOVY_DEG,
+  )
+  bodies[TRUNK_BODY].add_camera(
+    name=CHASE_CAMERA,
+    mode=mujoco.mjtCamLight.mjCAMLIGHT_TRACKCOM,
+    pos=CHASE_OFFSET,
+    quat=_look_at_quat(np.array(CHASE_OFFSET), np.zeros(3)),
+    fovy=50.0,
   )
   spec.add_sensor(
     name=SENSOR_GYRO,

@@ -20,6 +20,7 @@ from mjlab.sim import MujocoCfg, SimulationCfg
 from mjlab.tasks.velocity import mdp as velocity_mdp
 from mjlab.terrains import TerrainEntityCfg
 from mjlab.utils.noise import UniformNoiseCfg as Unoise
+from mjlab.utils.spec_config import MaterialCfg
 from mjlab.viewer import ViewerConfig
 
 from dribblelab.robots import t1
@@ -37,10 +38,22 @@ from dribblelab.tasks.dribble.mdp import (
 )
 
 DEPTH_SENSOR = "head_depth"
+CHASE_SENSOR = "chase_rgb"
+VIDEO_HEIGHT = 240
+VIDEO_WIDTH = 320
 DEPTH_NEAR_M = 0.1
 DEPTH_FAR_M = 6.0
 """Depth is clipped to [0.1, 6] m and divided by 6: beyond 6 m a D455-class
 camera's depth error grows past the size of the ball."""
+GRASS = MaterialCfg(
+  name="groundplane",
+  rgba=(0.35, 0.55, 0.3, 1.0),
+  texuniform=True,
+  texrepeat=(4.0, 4.0),
+  texture="groundplane",
+  geom_names_expr=("terrain$",),
+)
+"""mjlab's ground plane, tinted grass green so the white ball stands out in videos."""
 BODY_JOINTS = SceneEntityCfg("robot", joint_names=t1.BODY_JOINTS, preserve_order=True)
 FEET_SITES = SceneEntityCfg("robot", site_names=t1.FOOT_SITES, preserve_order=True)
 # Bodies that carry collision geoms, feet excluded (non-foot ball contact).
@@ -338,14 +351,19 @@ def make_dribble_env_cfg(
   vision: bool = False,
   play: bool = False,
   head_mode: str = "track_ball",
+  video: bool = False,
 ) -> ManagerBasedRlEnvCfg:
   """Build the dribbling env for one row of :mod:`stages` (a stage or a condition).
 
   ``vision`` adds the head depth camera and the ``depth`` observation group.
-  ``play`` removes observation noise (for viewing and evaluation).
+  ``play`` removes observation noise (for viewing and evaluation). ``video`` adds
+  a third-person RGB camera that follows the robot (and the head depth camera).
   """
+  # Everything physical is in geom group 0; primitives render fast. mjlab needs
+  # the same render settings on every camera of a scene.
+  render = dict(enabled_geom_groups=(0,), use_shadows=False, use_textures=False)
   sensors: tuple = _contact_sensors()
-  if vision:
+  if vision or video:
     sensors += (
       CameraSensorCfg(
         name=DEPTH_SENSOR,
@@ -353,15 +371,23 @@ def make_dribble_env_cfg(
         width=t1.DEPTH_WIDTH,
         height=t1.DEPTH_HEIGHT,
         data_types=("depth",),
-        # Everything physical is in group 0; primitives render fast.
-        enabled_geom_groups=(0,),
-        use_shadows=False,
-        use_textures=False,
+        **render,
+      ),
+    )
+  if video:
+    sensors += (
+      CameraSensorCfg(
+        name=CHASE_SENSOR,
+        camera_name=f"robot/{t1.CHASE_CAMERA}",
+        width=VIDEO_WIDTH,
+        height=VIDEO_HEIGHT,
+        data_types=("rgb",),
+        **render,
       ),
     )
   cfg = ManagerBasedRlEnvCfg(
     scene=SceneCfg(
-      terrain=TerrainEntityCfg(terrain_type="plane"),
+      terrain=TerrainEntityCfg(terrain_type="plane", materials=(GRASS,)),
       entities={
         "robot": t1.get_t1_robot_cfg(),
         "ball": get_ball_cfg(),

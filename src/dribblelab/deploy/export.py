@@ -1,0 +1,211 @@
+"""ONNX export of the deployable policy (and of a phase-1 stage policy), with the
+sidecar a robot-side runner needs."""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any
+
+import torch
+import torch.nn as nn
+import tyro
+
+from dribblelab.train.checkpoints import DribbleError, final_checkpoint, load_checkpoint
+
+OPSET = 18
+DEPLOYABLE_INPUTS = ("proprio", "depth", "hidden")
+DEPLOYABLE_OUTPUTS = (
+  "action",
+  "hidden_out",
+  "ball_pos",
+  "ball_vel",
+  "obstacle_pos",
+  "obstacle_vel",
+)
+PRIVILEGED_INPUTS = ("proprio", "privileged")
+
+
+@dataclass
+class ExportConfig:
+  """Export a run's deployable policy (RUN/phase2/final.pt) and its stage-3
+  policy as ONNX, each with a sidecar JSON."""
+
+  run_dir: Annotated[Path, tyro.conf.Positional]
+  """A run directory (or a checkpoint file to export just that one)."""
+  out: Path | None = None
+  """Output folder; default: RUN/export."""
+
+
+class _PrivilegedExport(nn.Module):
+  """[proprio, privileged] -> action, for sim-to-sim work with ground truth."""
+
+  def __init__(self, actor: nn.Module) -> None:
+    super().__init__()
+    self.actor = actor
+
+  def forward(self, proprio: torch.Tensor, privileged: torch.Tensor) -> torch.Tensor:
+    return self.actor.action_mean(proprio, self.actor.encode(privileged))
+
+
+def _onnx_export(
+  module: nn.Module, inputs: tuple, path: Path, names_in, names_out
+) -> None:
+  module.eval()
+  path.parent.mkdir(parents=True, exist_ok=True)
+  with warnings.catch_warnings():
+    warnings.simplefilter("ignore")
+    # The legacy (TorchScript) exporter, as mjlab uses: no dynamo graph breaks.
+    torch.onnx.export(
+      module,
+      inputs,
+      str(path),
+      input_names=list(names_in),
+      output_names=list(names_out),
+      opset_version=OPSET,
+      dynamo=False,
+    )
+
+
+def sidecar(env, kind: str) -> dict[str, Any]:
+  """Everything a robot-side runner needs besides the network."""
+  from dribblelab.robots import t1
+  from dribblelab.tasks.dribble import env_cfg
+  from dribblelab.tasks.dribble.mdp import geometry
+
+  robot = env.scene["robot"]
+  model = env.sim.mj_model
+  gains = {}
+  for name in t1.ALL_JOINTS:
+    act = model.actuator(f"robot/{name}")
+    gains[name] = {
+      "kp": float(act.gainprm[0]),
+      "kd": float(-act.biasprm[2]),
+      "torque_limit": float(act.forcerange[1]),
+    }
+  default = robot.data.default_joint_pos[0].tolist()
+  default_by_name = dict(zip(robot.joint_names, default, strict=True))
+  manager = env.observation_manager
+  layout, offset = [], 0
+  for term, dims in zip(
+    manager.active_terms["actor"], manager.group_obs_term_dim["actor"], strict=True
+  ):
+    size = int(math.prod(dims))
+    layout.append({"term": term, "start": offset, "size": size})
+    offset += size
+  focal = (t1.DEPTH_HEIGHT / 2) / math.tan(math.radians(t1.DEPTH_FOVY_DEG) / 2)
+  gait = env.command_manager.get_term("gait")
+  return {
+    "format": "dribblelab-policy/1",
+    "policy": kind,
+    "onnx": {
+      "inputs": list(DEPLOYABLE_INPUTS if kind == "deployable" else PRIVILEGED_INPUTS),
+      "outputs": list(DEPLOYABLE_OUTPUTS if kind == "deployable" else ("action",)),
+      "opset": OPSET,
+      "hidden_dim": 256,
+      "hidden_reset": "zeros at the start of every episode",
+    },
+    "control": {
+      "rate_hz": 1.0 / env.step_dt,
+      "physics_dt_s": env.physics_dt,
+      "decimation": env.cfg.decimation,
+      "action_joints": list(t1.BODY_JOINTS),
+      "action_scale_rad": t1.ACTION_SCALE_RAD,
+      "action_offset": "default joint position",
+      "target": "q_target = default + action_scale * action",
+      "head_joints": list(t1.HEAD_JOINTS),
+      "head_controller": "points the camera at the ball (rate limit 4 rad/s)",
+    },
+    "joints": {
+      "order": list(t1.ALL_JOINTS),
+      "default_pos_rad": {name: default_by_name[name] for name in t1.ALL_JOINTS},
+      "pd_gains": gains,
+    },
+    "observation": {
+      "proprio_dim": offset,
+      "layout": layout,
+      "joint_terms_use": list(t1.BODY_JOINTS),
+      "joint_pos": "relative to default_pos_rad",
+      "gait_period_s": gait.cfg.period_s,
+      "gait_phase": "[sin(2 pi phase), cos(2 pi phase)], phase advancing 1 per period",
+      "ball_velocity_command": "m/s, robot heading frame, toward the target",
+      "normalization": "inside the network",
+    },
+    "depth": {
+      "height": t1.DEPTH_HEIGHT,
+      "width": t1.DEPTH_WIDTH,
+      "near_m": env_cfg.DEPTH_NEAR_M,
+      "far_m": env_cfg.DEPTH_FAR_M,
+      "preprocess": "planar depth in m; invalid (0) -> far; clip [near, far]; divide by far",
+      "layout": "[1, 1, H, W] float32, row 0 at the top",
+      "intrinsics": {
+        "fx": focal,
+        "fy": focal,
+        "cx": t1.DEPTH_WIDTH / 2,
+        "cy": t1.DEPTH_HEIGHT / 2,
+        "fovy_deg": t1.DEPTH_FOVY_DEG,
+      },
+      "mount": {
+        "parent_body": t1.HEAD_BODY,
+        "pos_m": list(t1.CAMERA_POS_IN_HEAD),
+        "pitch_rad": t1.CAMERA_PITCH_IN_HEAD_RAD,
+        "camera": geometry.CAMERA_MODEL_NAME,
+      },
+    },
+  }
+
+
+def export_checkpoint(path: Path, out: Path) -> list[Path]:
+  """Export one checkpoint (phase-1 or distilled) into ``out``."""
+  from dribblelab.eval.policies import infer_kind
+  from dribblelab.eval.protocol import build_eval_env
+  from dribblelab.policy.deployable import DeployablePolicy
+  from dribblelab.train.distill import load_visual
+  from dribblelab.train.phase1 import actor_from_checkpoint
+
+  data = load_checkpoint(path, "checkpoint")
+  kind = infer_kind(data)
+  env = build_eval_env("attacker", 1, "cpu", vision=kind == "deployable")
+  try:
+    actor = actor_from_checkpoint(data, env, path).cpu()
+    proprio = torch.zeros(1, actor.proprio_dim)
+    if kind == "deployable":
+      module: nn.Module = DeployablePolicy(load_visual(data, path, "cpu"), actor)
+      inputs: tuple = (proprio, torch.zeros(1, 1, 108, 192), torch.zeros(1, 256))
+      names_in, names_out = DEPLOYABLE_INPUTS, DEPLOYABLE_OUTPUTS
+      stem = "deployable"
+    else:
+      module = _PrivilegedExport(actor)
+      inputs = (proprio, torch.zeros(1, actor.privileged_dim))
+      names_in, names_out = PRIVILEGED_INPUTS, ("action",)
+      stem = "privileged"
+    onnx_path = out / f"{stem}.onnx"
+    _onnx_export(module, inputs, onnx_path, names_in, names_out)
+    meta = sidecar(env, kind)
+    meta["source_checkpoint"] = str(path)
+    json_path = out / f"{stem}.json"
+    json_path.write_text(json.dumps(meta, indent=2) + "\n")
+    return [onnx_path, json_path]
+  finally:
+    env.close()
+
+
+def export(cfg: ExportConfig) -> list[Path]:
+  if cfg.run_dir.is_file():
+    return export_checkpoint(cfg.run_dir, cfg.out or cfg.run_dir.parent / "export")
+  out = cfg.out or cfg.run_dir / "export"
+  deployable = cfg.run_dir / "phase2" / "final.pt"
+  stage3 = final_checkpoint(cfg.run_dir, 3)
+  if not deployable.is_file() and not stage3.is_file():
+    raise DribbleError(
+      f"'{cfg.run_dir}' has neither phase2/final.pt nor stage3/final.pt: train it first "
+      "(`dribble pipeline --run-dir RUN`) or pass a checkpoint file."
+    )
+  paths = []
+  for checkpoint in (deployable, stage3):
+    if checkpoint.is_file():
+      paths += export_checkpoint(checkpoint, out)
+  return paths
