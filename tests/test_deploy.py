@@ -1,0 +1,192 @@
+"""Deployment: ONNX parity, the sidecar, videos, the viewer, the benchmark."""
+
+from __future__ import annotations
+
+import json
+import socket
+
+import imageio.v2 as imageio
+import numpy as np
+import onnxruntime as ort
+import pytest
+import torch
+
+from dribblelab.cli import main
+from dribblelab.deploy.export import DEPLOYABLE_INPUTS, ExportConfig, export
+from dribblelab.policy.deployable import DeployablePolicy
+from dribblelab.robots import t1
+from dribblelab.train.checkpoints import load_checkpoint
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def exported(distilled_run, tmp_path_factory):
+  out = tmp_path_factory.mktemp("export")
+  export(ExportConfig(run_dir=distilled_run, out=out))
+  return out
+
+
+def _torch_deployable(distilled_run):
+  from conftest import build_env
+
+  from dribblelab.train.distill import load_visual
+  from dribblelab.train.phase1 import actor_from_checkpoint
+
+  path = distilled_run / "phase2" / "final.pt"
+  data = load_checkpoint(path)
+  env = build_env("Dribble-T1-Eval-Attacker", num_envs=1)
+  try:
+    actor = actor_from_checkpoint(data, env, path)
+  finally:
+    env.close()
+  return DeployablePolicy(load_visual(data, path, "cpu"), actor)
+
+
+def test_onnx_matches_pytorch_over_a_recurrent_rollout(distilled_run, exported):
+  policy = _torch_deployable(distilled_run)
+  session = ort.InferenceSession(
+    str(exported / "deployable.onnx"), providers=["CPUExecutionProvider"]
+  )
+  generator = torch.Generator().manual_seed(0)
+  hidden_torch = torch.zeros(1, 256)
+  hidden_onnx = np.zeros((1, 256), dtype=np.float32)
+  worst = 0.0
+  for _ in range(100):
+    proprio = torch.randn(1, 73, generator=generator)
+    depth = torch.rand(1, 1, 108, 192, generator=generator)
+    with torch.no_grad():
+      expected = policy(proprio, depth, hidden_torch)
+    got = session.run(
+      None, {"proprio": proprio.numpy(), "depth": depth.numpy(), "hidden": hidden_onnx}
+    )
+    for e, g in zip(expected, got, strict=True):
+      worst = max(worst, float(np.abs(e.numpy() - g).max()))
+    hidden_torch, hidden_onnx = expected[1], got[1]
+  assert worst < 1e-4, worst
+  assert [i.name for i in session.get_inputs()] == list(DEPLOYABLE_INPUTS)
+
+
+def test_privileged_onnx_matches_the_actor(distilled_run, exported):
+  from conftest import build_env
+
+  from dribblelab.train.phase1 import actor_from_checkpoint
+
+  path = distilled_run / "stage3" / "final.pt"
+  env = build_env("Dribble-T1-Eval-Static", num_envs=1)
+  try:
+    actor = actor_from_checkpoint(load_checkpoint(path), env, path)
+  finally:
+    env.close()
+  session = ort.InferenceSession(
+    str(exported / "privileged.onnx"), providers=["CPUExecutionProvider"]
+  )
+  proprio, privileged = torch.randn(4, 73), torch.randn(4, 11)
+  for i in range(4):
+    (got,) = session.run(
+      None,
+      {
+        "proprio": proprio[i : i + 1].numpy(),
+        "privileged": privileged[i : i + 1].numpy(),
+      },
+    )
+    with torch.no_grad():
+      expected = actor.action_mean(
+        proprio[i : i + 1], actor.encode(privileged[i : i + 1])
+      )
+    np.testing.assert_allclose(got, expected.numpy(), atol=1e-5)
+
+
+def test_sidecar_round_trips_and_matches_the_env(exported):
+  from conftest import build_env
+
+  text = (exported / "deployable.json").read_text()
+  meta = json.loads(text)
+  assert json.loads(json.dumps(meta)) == meta
+  env = build_env("Dribble-T1-Eval-Attacker", num_envs=1)
+  try:
+    robot = env.scene["robot"]
+    assert meta["joints"]["order"] == list(robot.joint_names)
+    assert meta["control"]["action_joints"] == list(
+      env.action_manager.get_term("joint_pos")._target_names
+    )
+    assert meta["control"]["rate_hz"] == pytest.approx(1 / env.step_dt)
+    assert (
+      meta["observation"]["proprio_dim"]
+      == env.observation_manager.group_obs_dim["actor"][0]
+    )
+    for name, (kp, kd, limit) in t1.joint_gains().items():
+      gains = meta["joints"]["pd_gains"][name]
+      assert gains["kp"] == pytest.approx(kp) and gains["kd"] == pytest.approx(kd)
+      assert gains["torque_limit"] == pytest.approx(limit)
+    default = dict(
+      zip(robot.joint_names, robot.data.default_joint_pos[0].tolist(), strict=True)
+    )
+    assert meta["joints"]["default_pos_rad"] == pytest.approx(default)
+  finally:
+    env.close()
+  assert meta["depth"]["height"] == 108 and meta["depth"]["width"] == 192
+
+
+def test_video_is_a_valid_mp4_with_one_frame_per_step(tmp_path):
+  out = tmp_path / "videos"
+  argv = [
+    "video",
+    "--policy",
+    "zero",
+    "--condition",
+    "static",
+    "--seconds",
+    "1.0",
+    "--out",
+    str(out),
+  ]
+  assert main(argv + ["--device", "cpu"]) == 0
+  (path,) = out.glob("*.mp4")
+  assert (
+    path.name == "static_s0_t0_unfinished.mp4"
+  )  # the robot has not fallen yet at 1 s
+  reader = imageio.get_reader(path)
+  assert reader.count_frames() == 50  # 1 s at the 50 Hz control rate
+  assert reader.get_data(0).shape == (240, 320, 3)
+
+
+def test_eval_video_names_the_outcome(tmp_path):
+  out = tmp_path / "eval"
+  argv = [
+    "eval",
+    "--policy",
+    "zero",
+    "--conditions",
+    "no_obstacle",
+    "--seeds",
+    "1",
+    "--trials",
+    "1",
+  ]
+  assert main(argv + ["--video", "1", "--out", str(out), "--device", "cpu"]) == 0
+  (path,) = (out / "videos").glob("*.mp4")
+  record = json.loads((out / "trials.jsonl").read_text().splitlines()[0])
+  assert path.name == f"no_obstacle_s0_t0_{record['outcome']}.mp4"
+  assert imageio.get_reader(path).count_frames() == round(record["episode_time_s"] * 50)
+
+
+def _free_port() -> int:
+  with socket.socket() as s:
+    s.bind(("127.0.0.1", 0))
+    return s.getsockname()[1]
+
+
+def test_play_starts_the_headless_viser_viewer():
+  from dribblelab.deploy.play import play
+
+  play(None, "zero", "static", 1, "viser", "cpu", num_steps=3, port=_free_port())
+
+
+def test_bench_runs_at_its_smallest_size(tmp_path):
+  from dribblelab.deploy.bench import bench
+
+  out = tmp_path / "bench.md"
+  text = bench([2], steps=2, repeats=5, device="cpu", out=out)
+  assert out.read_text().strip() == text.strip()
+  assert "| 2 |" in text and "onnxruntime" in text and "pytorch" in text
