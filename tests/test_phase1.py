@@ -253,3 +253,33 @@ def test_finished_stage_is_not_overwritten_without_overwrite(smoke_run):
   with pytest.raises(DribbleError, match="already has checkpoints"):
     train_stage(TrainConfig(stage=0, run_dir=smoke_run, device="cpu"))
   assert final_checkpoint(smoke_run, 0).stat().st_mtime_ns == before
+
+
+@pytest.mark.slow
+def test_resuming_a_later_stage_needs_no_init(smoke_run, tmp_path):
+  import shutil
+
+  run = tmp_path / "run"
+  for stage in (0, 2):
+    shutil.copytree(smoke_run / f"stage{stage}", run / f"stage{stage}")
+  (run / "stage2" / "final.pt").unlink()
+  (run / "stage2" / "model_1.pt").unlink()
+  # stage1/final.pt (the default --init) is absent; resuming must not need it.
+  final = train_stage(TrainConfig(stage=2, run_dir=run, device="cpu", resume=True))
+  assert load_checkpoint(final)["iter"] == 1
+
+
+@pytest.mark.slow
+def test_a_distilled_checkpoint_is_refused_as_init(distilled_run, tmp_path):
+  run = tmp_path / "run"
+  with pytest.raises(DribbleError, match="no 'critic_state_dict'"):
+    train_stage(
+      TrainConfig(
+        stage=1,
+        run_dir=run,
+        init=distilled_run / "phase2" / "final.pt",
+        teacher=final_checkpoint(distilled_run, 0),
+        device="cpu",
+      )
+    )
+  assert not (run / "stage1" / "final.pt").exists()

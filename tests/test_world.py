@@ -162,8 +162,14 @@ def test_knocked_over_robot_ends_as_fall(depth_env):
   pose[1, 2] = 0.25
   pose[1, 3:] = torch.tensor([math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0, 0.0])
   robot.write_root_link_pose_to_sim(pose)
-  zero_step(depth_env)
+  obs, *_ = zero_step(depth_env)
   assert depth_env.termination_manager.get_term("fall").tolist() == [False, True]
+  # Env 1 was reset inside the step: its gait clock starts again at phase 0, like
+  # after an explicit reset; env 0's clock has advanced one step.
+  gait = obs["actor"][:, 69:71]  # after ang vel, gravity, joint pos/vel, actions
+  torch.testing.assert_close(gait[1], torch.tensor([0.0, 1.0]))
+  phase = 2 * math.pi * depth_env.step_dt / 0.7
+  torch.testing.assert_close(gait[0], torch.tensor([math.sin(phase), math.cos(phase)]))
 
 
 @pytest.mark.slow

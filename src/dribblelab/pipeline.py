@@ -6,7 +6,8 @@ from pathlib import Path
 
 from dribblelab.eval.protocol import EvalConfig, evaluate
 from dribblelab.eval.report import build_report
-from dribblelab.train.distill import DistillConfig, distill
+from dribblelab.train.checkpoints import FINAL_NAME, interval_checkpoints
+from dribblelab.train.distill import PHASE2_DIR, DistillConfig, distill
 from dribblelab.train.phase1 import (
   TrainConfig,
   curriculum,
@@ -28,9 +29,9 @@ def run_pipeline(
   device = resolve_device(device)
   preset = resolve_preset(preset, device)
   curriculum(TrainConfig(run_dir=run_dir, preset=preset, device=device))  # type: ignore[arg-type]
-  phase2 = run_dir / "phase2" / "final.pt"
+  phase2 = run_dir / PHASE2_DIR / FINAL_NAME
   if not phase2.is_file():
-    resume = any((run_dir / "phase2").glob("model_*.pt"))
+    resume = bool(interval_checkpoints(run_dir / PHASE2_DIR))
     distill(DistillConfig(run_dir=run_dir, preset=preset, device=device, resume=resume))  # type: ignore[arg-type]
   default_seeds, default_trials = SMOKE_EVAL if preset == "smoke" else (5, 10)
   out = evaluate(

@@ -96,7 +96,7 @@ def sidecar(env, kind: str) -> dict[str, Any]:
     size = int(math.prod(dims))
     layout.append({"term": term, "start": offset, "size": size})
     offset += size
-  focal = (t1.DEPTH_HEIGHT / 2) / math.tan(math.radians(t1.DEPTH_FOVY_DEG) / 2)
+  focal = t1.depth_focal_px()
   gait = env.command_manager.get_term("gait")
   return {
     "format": "dribblelab-policy/1",

@@ -165,7 +165,9 @@ def _velocity_metrics(records: list[dict[str, Any]]) -> dict[str, dict[str, Any]
 
 
 def _perception_metrics(records: list[dict[str, Any]]) -> dict[str, Any]:
-  """Table 3, pooled over the steps where the estimated object was in view."""
+  """Table 3, pooled over the steps with the ball in the camera's view (the
+  paper's gating, for the obstacle errors too), and only over steps where the
+  policy gave estimates."""
   parts = [r["perception"] for r in records]
 
   def total(key: str) -> float:

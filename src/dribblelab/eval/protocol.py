@@ -12,7 +12,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -23,6 +22,8 @@ import tyro
 from tqdm import tqdm
 
 from dribblelab.eval.policies import EvalPolicy, load_policy
+from dribblelab.eval.records import append_record, read_records
+from dribblelab.tasks.dribble.stages import CONDITIONS, EPISODE_LENGTH_S, SUCCESS_RADIUS
 from dribblelab.train.checkpoints import DribbleError
 
 OutOfView = Literal["none", "ground-truth"]
@@ -101,14 +102,14 @@ def protocol_identity(cfg: EvalConfig, description: dict[str, Any]) -> dict[str,
     "policy": description["policy"],
     "checkpoint_sha256": file_digest(cfg.checkpoint) if cfg.checkpoint else None,
     "out_of_view": cfg.out_of_view,
-    "horizon_s": 30.0,
+    "horizon_s": EPISODE_LENGTH_S,
   }
 
 
 def check_protocol(out: Path, identity: dict[str, Any]) -> None:
   """Refuse to mix records of another policy or protocol into ``out``."""
   path = out / "protocol.json"
-  if not path.is_file():
+  if not path.is_file() or not read_records(out / "trials.jsonl"):
     return
   existing = json.loads(path.read_text())
   for key, value in identity.items():
@@ -117,38 +118,6 @@ def check_protocol(out: Path, identity: dict[str, Any]) -> None:
         f"'{out}' holds records with {key}={existing.get(key)!r}, not {value!r}: "
         "evaluate into another --out folder (its records are left untouched)."
       )
-
-
-def read_records(path: Path) -> list[dict[str, Any]]:
-  """Records of trials.jsonl; a torn last line (a killed run) is cut off the file."""
-  if not path.is_file():
-    return []
-  raw = path.read_bytes()
-  lines = raw.split(b"\n")
-  records, good_bytes = [], 0
-  for i, line in enumerate(lines):
-    if not line.strip():
-      good_bytes += len(line) + 1
-      continue
-    try:
-      records.append(json.loads(line))
-    except json.JSONDecodeError:
-      if i == len(lines) - 1 or all(not rest.strip() for rest in lines[i + 1 :]):
-        with path.open("r+b") as f:
-          f.truncate(good_bytes)
-        break
-      raise DribbleError(
-        f"'{path}' line {i + 1} is not JSON: repair or remove the file."
-      ) from None
-    good_bytes += len(line) + 1
-  return records
-
-
-def append_record(path: Path, record: dict[str, Any]) -> None:
-  with path.open("a") as f:
-    f.write(json.dumps(record) + "\n")
-    f.flush()
-    os.fsync(f.fileno())
 
 
 @dataclass
@@ -225,7 +194,10 @@ class StepSignals:
   """[B, 8]: env-local robot xy, ball xy, obstacle xy, target xy."""
 
 
-def measure(env, obs: dict[str, torch.Tensor]) -> StepSignals:
+def measure(env, truth: torch.Tensor, in_view: torch.Tensor) -> StepSignals:
+  """Signals of the step just taken. ``truth`` (the privileged observation) and
+  ``in_view`` are those of the frame the policy acted on, so perception errors
+  compare an estimate with the state it estimates."""
   from dribblelab.tasks.dribble.mdp import geometry, metrics
 
   term = geometry.target_term(env)
@@ -248,12 +220,12 @@ def measure(env, obs: dict[str, torch.Tensor]) -> StepSignals:
     ball_contact=metrics.ball_obstacle_contact(env) > 0,
     clearance=metrics.ball_obstacle_clearance(env),
     blocked=metrics.blocked(env) > 0,
-    in_view=metrics.ball_in_view(env) > 0,
+    in_view=in_view,
     e_vec=(ball_vel - cmd).norm(dim=-1),
     e_spd=(speed - speed_cmd).abs(),
     e_ang=torch.rad2deg(torch.acos(cosine.clamp(-1.0, 1.0))),
     ang_defined=(speed >= MOVING_BALL_SPEED) & (speed_cmd > 0),
-    truth=obs["privileged"],
+    truth=truth,
     positions=positions,
   )
   return StepSignals(**{k: v.detach().cpu() for k, v in vars(signals).items()})
@@ -396,10 +368,11 @@ def run_condition(
     from dribblelab.tasks.dribble.mdp import metrics
 
     in_view = metrics.ball_in_view(env) > 0
+    truth = obs["privileged"].clone()
     actions = policy.act(obs, in_view)
     estimates = policy.estimates()
     obs, _, terminated, timed_out, _ = env.step(actions.to(env.device))
-    signals = measure(env, obs)
+    signals = measure(env, truth, in_view)
     if recorder is not None:
       recorder.capture(env, obs, slots)
     done = (terminated | timed_out).cpu()
@@ -435,13 +408,11 @@ def evaluate(cfg: EvalConfig) -> Path:
   data, description = describe_policy(cfg.checkpoint, cfg.policy)
   identity = protocol_identity(cfg, description)
   check_protocol(out, identity)  # before anything is written
-  out.mkdir(parents=True, exist_ok=True)
-  _write_protocol(out, cfg, identity, description)
   wanted = [(s, t) for s in range(cfg.seeds) for t in range(cfg.trials)]
   for condition in cfg.conditions:
     done = {
       (r["seed"], r["trial"])
-      for r in read_records(records_path)
+      for r in read_records(records_path, repair=True)
       if r["condition"] == condition
     }
     pending = [pair for pair in wanted if pair not in done]
@@ -456,6 +427,8 @@ def evaluate(cfg: EvalConfig) -> Path:
     )
     try:
       policy = load_policy(data, description, env, cfg.out_of_view)
+      out.mkdir(parents=True, exist_ok=True)
+      _write_protocol(out, cfg, identity, description)
       recorder = None
       if cfg.video > 0:
         from dribblelab.eval.video import TrialVideoRecorder
@@ -485,7 +458,9 @@ def _write_protocol(
     "seeds": cfg.seeds,
     "trials": cfg.trials,
     "conditions": list(cfg.conditions),
-    "success_radius_m": 0.75,
-    "ball_lost_distance_m": 2.0,
+    "success_radius_m": SUCCESS_RADIUS,
+    "ball_lost_distance_m": {
+      c: CONDITIONS[c].ball_lost_distance for c in cfg.conditions
+    },
   }
   (out / "protocol.json").write_text(json.dumps(protocol, indent=2) + "\n")

@@ -20,6 +20,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
+from dribblelab.errors import BadRecordsError, MissingInputError
 from dribblelab.eval.metrics import (
   CONDITIONS,
   HORIZON_S,
@@ -36,6 +37,7 @@ from dribblelab.eval.paper import (
   PAPER_VELOCITY,
   SEGMENT_LABELS,
 )
+from dribblelab.eval.records import read_records
 
 OUT_OF_VIEW_MODES: dict[str, str] = {
   "none": (
@@ -552,7 +554,7 @@ def plot_trajectories(traj_files: list[Path], path: Path) -> Path:
 def _require(path: Path) -> Path:
   """``path`` if it exists; otherwise a FileNotFoundError saying how to make it."""
   if not path.is_file():
-    raise FileNotFoundError(
+    raise MissingInputError(
       f"{path} not found; produce the evaluation directory with "
       f"`dribble eval CHECKPOINT --out {path.parent}`"
     )
@@ -560,25 +562,8 @@ def _require(path: Path) -> Path:
 
 
 def load_trials(path: Path) -> list[dict[str, Any]]:
-  """The records of a ``trials.jsonl``, one JSON object a line.
-
-  Blank lines are skipped, and so is a torn last line (an evaluation cut off
-  mid-write); an unreadable line elsewhere raises ValueError.
-  """
-  lines = [
-    (number, line)
-    for number, line in enumerate(Path(path).read_text().splitlines(), start=1)
-    if line.strip()
-  ]
-  records: list[dict[str, Any]] = []
-  for index, (number, line) in enumerate(lines):
-    try:
-      records.append(json.loads(line))
-    except json.JSONDecodeError as error:
-      if index == len(lines) - 1:
-        break
-      raise ValueError(f"{path}:{number}: not a JSON record ({error})") from error
-  return records
+  """The records of a ``trials.jsonl`` (see :func:`records.read_records`)."""
+  return read_records(Path(path))
 
 
 def group_by_condition(
@@ -625,9 +610,9 @@ def build_report(eval_dir: Path) -> list[Path]:
   records = load_trials(_require(eval_dir / "trials.jsonl"))
   protocol = json.loads(_require(eval_dir / "protocol.json").read_text())
   if not records:
-    raise ValueError(f"{eval_dir / 'trials.jsonl'} holds no finished trials")
+    raise BadRecordsError(f"{eval_dir / 'trials.jsonl'} holds no finished trials")
   if "out_of_view" not in protocol:
-    raise ValueError(f"{eval_dir / 'protocol.json'} lacks the 'out_of_view' mode")
+    raise BadRecordsError(f"{eval_dir / 'protocol.json'} lacks the 'out_of_view' mode")
   horizon_s = float(protocol.get("horizon_s", HORIZON_S))
   groups = group_by_condition(records)
   summaries = {c: summarize(rs, horizon_s=horizon_s) for c, rs in groups.items()}

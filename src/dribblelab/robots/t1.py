@@ -56,6 +56,12 @@ the camera never renders the inside of its own head."""
 CAMERA_PITCH_IN_HEAD_RAD = 0.0
 """Mount pitch below the head's x axis; the head pitch joint does the aiming."""
 
+
+def depth_focal_px() -> float:
+  """Focal length of the head camera in pixels (square pixels, centred axis)."""
+  return (DEPTH_HEIGHT / 2) / math.tan(math.radians(DEPTH_FOVY_DEG) / 2)
+
+
 ##
 # PD gains.
 ##

@@ -9,14 +9,12 @@ from typing import Any
 
 import torch
 
+from dribblelab.errors import DribbleError
+
 META_KEY = "dribblelab"
 """Key under a checkpoint's ``infos`` that holds our metadata."""
 FINAL_NAME = "final.pt"
 _MODEL_RE = re.compile(r"^model_(\d+)\.pt$")
-
-
-class DribbleError(Exception):
-  """A user-facing error: one line naming what is wrong and what to do."""
 
 
 def stage_dir(run_dir: Path, stage: int) -> Path:
@@ -70,3 +68,26 @@ def load_checkpoint(path: Path, what: str = "checkpoint") -> dict[str, Any]:
 def checkpoint_meta(data: dict[str, Any]) -> dict[str, Any]:
   infos = data.get("infos") or {}
   return dict(infos.get(META_KEY) or {})
+
+
+def resume_point(
+  directory: Path, resume: bool, overwrite: bool, what: str
+) -> Path | None:
+  """The checkpoint to resume from, or None to start afresh; refuses any request
+  that would lose finished work or resume from nothing."""
+  if resume and overwrite:
+    raise DribbleError("--resume and --overwrite contradict each other: pick one.")
+  checkpoints = interval_checkpoints(directory)
+  if resume:
+    if not checkpoints:
+      raise DribbleError(
+        f"--resume: '{directory}' has no model_<it>.pt checkpoint to resume from; "
+        "drop --resume."
+      )
+    return checkpoints[-1]
+  if not overwrite and ((directory / FINAL_NAME).exists() or checkpoints):
+    raise DribbleError(
+      f"{what} already has checkpoints in '{directory}': pass --resume to continue it, "
+      "--overwrite to replace it, or choose another --run-dir."
+    )
+  return None

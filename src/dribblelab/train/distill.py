@@ -21,13 +21,14 @@ from typing import Any
 
 import torch
 
+from dribblelab.errors import require_positive
 from dribblelab.train.checkpoints import (
   DribbleError,
   atomic_save,
   checkpoint_meta,
   final_checkpoint,
-  interval_checkpoints,
   load_checkpoint,
+  resume_point,
 )
 from dribblelab.train.phase1 import PresetName, resolve_device, resolve_preset
 
@@ -89,21 +90,6 @@ class DistillConfig:
   save_interval: int | None = None
 
 
-def _positive(cfg: DistillConfig) -> None:
-  for name in (
-    "num_envs",
-    "iterations",
-    "num_steps_per_env",
-    "seq_len",
-    "save_interval",
-  ):
-    value = getattr(cfg, name)
-    if value is not None and value <= 0:
-      raise DribbleError(f"--{name.replace('_', '-')} must be positive, got {value}.")
-  if cfg.learning_rate <= 0:
-    raise DribbleError(f"--learning-rate must be positive, got {cfg.learning_rate}.")
-
-
 def teacher_mix_at(cfg: DistillConfig, iteration: int) -> float:
   if cfg.teacher_mix_iterations <= 0:
     return 0.0
@@ -118,9 +104,14 @@ def distill(cfg: DistillConfig) -> Path:
   from dribblelab.tasks.dribble.stages import DEPTH_TASK_ID
   from dribblelab.train.phase1 import actor_from_checkpoint, build_vec_env
 
-  _positive(cfg)
-  if cfg.resume and cfg.overwrite:
-    raise DribbleError("--resume and --overwrite contradict each other: pick one.")
+  require_positive(
+    num_envs=cfg.num_envs,
+    iterations=cfg.iterations,
+    num_steps_per_env=cfg.num_steps_per_env,
+    seq_len=cfg.seq_len,
+    save_interval=cfg.save_interval,
+    learning_rate=cfg.learning_rate,
+  )
   if cfg.run_dir is None and cfg.checkpoint is None:
     raise DribbleError("give --run-dir RUN (phase 1's run) or --checkpoint STAGE3.pt.")
   device = resolve_device(cfg.device)
@@ -139,21 +130,14 @@ def distill(cfg: DistillConfig) -> Path:
     raise DribbleError(
       f"'{source}' is already a distilled policy; pass the stage-3 checkpoint."
     )
+  resume_from = resume_point(out_dir, cfg.resume, cfg.overwrite, "phase 2")
   resume_data = None
-  if cfg.resume:
-    found = interval_checkpoints(out_dir)
-    if not found:
-      raise DribbleError(f"--resume: '{out_dir}' has no model_<it>.pt; drop --resume.")
-    resume_data = load_checkpoint(found[-1], "phase-2 checkpoint")
+  if resume_from is not None:
+    resume_data = load_checkpoint(resume_from, "phase-2 checkpoint")
     if "visual_state_dict" not in resume_data:
-      raise DribbleError(f"'{found[-1]}' is not a phase-2 checkpoint; use --overwrite.")
-  elif not cfg.overwrite and (
-    (out_dir / "final.pt").exists() or interval_checkpoints(out_dir)
-  ):
-    raise DribbleError(
-      f"'{out_dir}' already holds phase-2 checkpoints: pass --resume to continue, "
-      "--overwrite to replace them, or another --run-dir."
-    )
+      raise DribbleError(
+        f"'{resume_from}' is not a phase-2 checkpoint; use --overwrite."
+      )
 
   torch.manual_seed(cfg.seed)
   vec = build_vec_env(DEPTH_TASK_ID, num_envs, device, cfg.seed)
@@ -166,7 +150,8 @@ def distill(cfg: DistillConfig) -> Path:
     optimizer = torch.optim.Adam(visual.parameters(), lr=cfg.learning_rate)
     start = 0
     if resume_data is not None:
-      visual.load_state_dict(resume_data["visual_state_dict"])
+      visual = load_visual(resume_data, resume_from, device)
+      optimizer = torch.optim.Adam(visual.parameters(), lr=cfg.learning_rate)
       optimizer.load_state_dict(resume_data["optimizer_state_dict"])
       start = int(resume_data["iter"]) + 1
     if cfg.overwrite and out_dir.exists():
@@ -262,9 +247,11 @@ class _Trainer:
 
   @torch.no_grad()
   def rollout(self, obs, mix: float):
-    depth, privileged, starts = [], [], []
-    h0 = self.hidden.clone()
-    for _ in range(self.steps):
+    depth, privileged, starts, window_starts = [], [], [], []
+    for t in range(self.steps):
+      if t % self.seq_len == 0:
+        # TBPTT restarts each window from the state the rollout had there.
+        window_starts.append(self.hidden.clone())
       self.hidden = self.hidden * (~self.episode_start).float().unsqueeze(-1)
       out = self.visual.step(obs["depth"], self.hidden)
       self.hidden = out.hidden
@@ -278,7 +265,13 @@ class _Trainer:
       next_obs, _, terminated, timed_out, _ = self.env.step(action)
       self.episode_start = terminated | timed_out
       obs = type(obs)(next_obs, batch_size=obs.batch_size)
-    return obs, h0, torch.stack(depth), torch.stack(privileged), torch.stack(starts)
+    return (
+      obs,
+      window_starts,
+      torch.stack(depth),
+      torch.stack(privileged),
+      torch.stack(starts),
+    )
 
   def losses(self, out, privileged: torch.Tensor) -> dict[str, torch.Tensor]:
     from dribblelab.policy.visual import split_privileged
@@ -313,21 +306,19 @@ class _Trainer:
     )
 
   def iteration(self, obs, mix: float) -> tuple[dict[str, float], Any]:
-    obs, h0, depth, privileged, starts = self.rollout(obs, mix)
-    hidden = h0
+    obs, window_starts, depth, privileged, starts = self.rollout(obs, mix)
     sums: dict[str, float] = {}
     errors = {"ball_pos_error_m": 0.0, "ball_vel_error_mps": 0.0}
     windows = self.steps // self.seq_len
     for w in range(windows):
       window = slice(w * self.seq_len, (w + 1) * self.seq_len)
-      out = self.visual.sequence(depth[window], hidden.detach(), starts[window])
+      out = self.visual.sequence(depth[window], window_starts[w], starts[window])
       terms = self.losses(out, privileged[window])
       loss = self.total(terms)
       self.optimizer.zero_grad()
       loss.backward()
       torch.nn.utils.clip_grad_norm_(self.visual.parameters(), 1.0)
       self.optimizer.step()
-      hidden = out.hidden
       for key, value in {**terms, "total": loss}.items():
         sums[key] = sums.get(key, 0.0) + value.item() / windows
       with torch.no_grad():

@@ -16,12 +16,14 @@ from typing import Any, Literal
 
 import torch
 
+from dribblelab.errors import require_positive
 from dribblelab.train.checkpoints import (
   DribbleError,
   checkpoint_meta,
   final_checkpoint,
   interval_checkpoints,
   load_checkpoint,
+  resume_point,
   stage_dir,
 )
 from dribblelab.train.dagger import IMITATION_COEF_DEFAULT
@@ -139,34 +141,18 @@ def resolve_stage(cfg: TrainConfig) -> ResolvedStage:
   device = resolve_device(cfg.device)
   preset_name = resolve_preset(cfg.preset, device)
   preset = PRESETS[preset_name]
-  for name in ("num_envs", "iterations", "save_interval", "num_steps_per_env"):
-    value = getattr(cfg, name)
-    if value is not None and value <= 0:
-      raise DribbleError(f"--{name.replace('_', '-')} must be positive, got {value}.")
-  if cfg.learning_rate <= 0:
-    raise DribbleError(f"--learning-rate must be positive, got {cfg.learning_rate}.")
+  require_positive(
+    num_envs=cfg.num_envs,
+    iterations=cfg.iterations,
+    save_interval=cfg.save_interval,
+    num_steps_per_env=cfg.num_steps_per_env,
+    learning_rate=cfg.learning_rate,
+  )
   if cfg.imitation_coef < 0:
     raise DribbleError(f"--imitation-coef must be >= 0, got {cfg.imitation_coef}.")
-  if cfg.resume and cfg.overwrite:
-    raise DribbleError("--resume and --overwrite contradict each other: pick one.")
   run_dir = cfg.run_dir if cfg.run_dir is not None else default_run_dir()
   here = stage_dir(run_dir, cfg.stage)
-
-  resume_from = None
-  if cfg.resume:
-    checkpoints = interval_checkpoints(here)
-    if not checkpoints:
-      raise DribbleError(
-        f"--resume: '{here}' has no model_<it>.pt checkpoint to resume from; drop --resume."
-      )
-    resume_from = checkpoints[-1]
-  elif not cfg.overwrite and (
-    final_checkpoint(run_dir, cfg.stage).exists() or interval_checkpoints(here)
-  ):
-    raise DribbleError(
-      f"stage {cfg.stage} already has checkpoints in '{here}': pass --resume to continue it, "
-      "--overwrite to replace it, or choose another --run-dir."
-    )
+  resume_from = resume_point(here, cfg.resume, cfg.overwrite, f"stage {cfg.stage}")
 
   init = teacher = None
   if cfg.stage > 0:
@@ -233,10 +219,16 @@ def build_vec_env(
   return RslRlVecEnvWrapper(ManagerBasedRlEnv(env_cfg, device=device))
 
 
-def check_matches(data: dict[str, Any], actor, path: Path, what: str) -> None:
+def check_matches(
+  data: dict[str, Any], model, path: Path, what: str, key_name: str = "actor_state_dict"
+) -> None:
   """Refuse a checkpoint whose observation or action sizes differ from the task."""
-  for key, tensor in actor.state_dict().items():
-    got = data["actor_state_dict"].get(key)
+  if key_name not in data:
+    raise DribbleError(
+      f"{what} '{path}' has no '{key_name}': it is not a phase-1 stage checkpoint."
+    )
+  for key, tensor in model.state_dict().items():
+    got = data[key_name].get(key)
     if got is None or tuple(got.shape) != tuple(tensor.shape):
       found = "missing" if got is None else tuple(got.shape)
       raise DribbleError(
@@ -262,7 +254,10 @@ def train_stage(cfg: TrainConfig) -> Path:
 
   stage = resolve_stage(cfg)
   # Read every input checkpoint before anything is written.
-  init_data = load_checkpoint(stage.init, "--init checkpoint") if stage.init else None
+  # A resumed stage continues from its own checkpoint; --init only seeds a new one.
+  init_data = None
+  if stage.init and not stage.resume_from:
+    init_data = load_checkpoint(stage.init, "--init checkpoint")
   teacher_data = (
     load_checkpoint(stage.teacher, "--teacher checkpoint") if stage.teacher else None
   )
@@ -295,6 +290,14 @@ def train_stage(cfg: TrainConfig) -> Path:
     ):
       if data is not None:
         check_matches(data, runner.alg.get_policy(), path, what)
+    if init_data is not None:
+      check_matches(
+        init_data,
+        runner.alg.critic,
+        stage.init,
+        "--init checkpoint",
+        "critic_state_dict",
+      )
     if stage.overwrite and here.exists():
       shutil.rmtree(here)
     here.mkdir(parents=True, exist_ok=True)

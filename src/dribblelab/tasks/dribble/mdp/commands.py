@@ -190,9 +190,11 @@ class GaitCommand(CommandTerm):
 
   def _update_command(self, env_ids: torch.Tensor | None) -> None:
     if env_ids is None:
-      self.phase = torch.remainder(
-        self.phase + self._env.step_dt / self.cfg.period_s, 1.0
-      )
+      # Envs reset during this step (episode length 0) keep phase 0 for their
+      # first observation, as after an explicit reset().
+      running = (self._env.episode_length_buf > 0).float()
+      advance = running * self._env.step_dt / self.cfg.period_s
+      self.phase = torch.remainder(self.phase + advance, 1.0)
     angle = 2.0 * math.pi * self.phase
     self._clock = torch.stack([torch.sin(angle), torch.cos(angle)], dim=-1)
 

@@ -6,7 +6,6 @@ these few functions, so a frame convention lives in one place.
 
 from __future__ import annotations
 
-import math
 from typing import TYPE_CHECKING
 
 import torch
@@ -96,7 +95,7 @@ def project_to_head_camera(
   cam_mat = env.sim.data.cam_xmat[:, cam].reshape(-1, 3, 3)  # columns: cam axes
   v = torch.einsum("bji,bj->bi", cam_mat, points_w - cam_pos)  # R^T (p - c)
   depth = -v[:, 2]  # MuJoCo cameras look along their -z.
-  focal = (t1.DEPTH_HEIGHT / 2) / math.tan(math.radians(t1.DEPTH_FOVY_DEG) / 2)
+  focal = t1.depth_focal_px()
   safe = depth.clamp(min=1e-6)
   column = t1.DEPTH_WIDTH / 2 + focal * v[:, 0] / safe
   row = t1.DEPTH_HEIGHT / 2 - focal * v[:, 1] / safe

@@ -1,7 +1,7 @@
 """Draws episode scenes: robot pose, ball, target, obstacle placement and speed.
 
-Pure torch, no environment: training draws from the env's generator, evaluation
-from a generator seeded by (condition, seed, trial) alone, so every policy meets
+Pure torch, no environment: training draws from torch's global generator (seeded
+with the env), evaluation from a generator seeded by (condition, seed, trial) alone, so every policy meets
 exactly the same scenes. All positions are env-local (relative to the env origin).
 """
 
