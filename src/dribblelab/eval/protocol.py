@@ -21,13 +21,13 @@ import torch
 import tyro
 from tqdm import tqdm
 
+from dribblelab.eval.metrics import CONDITIONS as ALL_CONDITIONS
 from dribblelab.eval.policies import EvalPolicy, load_policy
 from dribblelab.eval.records import append_record, read_records
 from dribblelab.tasks.dribble.stages import CONDITIONS, EPISODE_LENGTH_S, SUCCESS_RADIUS
 from dribblelab.train.checkpoints import DribbleError
 
 OutOfView = Literal["none", "ground-truth"]
-ALL_CONDITIONS = ("no_obstacle", "static", "attacker")
 MOVING_BALL_SPEED = 0.05
 """Below this ball speed (m/s) the angular error e_ang is undefined and skipped."""
 SEGMENTS = ("all", "unblocked", "blocked")

@@ -68,11 +68,6 @@ CONDITIONS: dict[str, SceneParams] = {
   "static": SceneParams(obstacle_mode="static", **_NEAR_BALL, **_TARGET),
   "attacker": SceneParams(obstacle_mode="attacker", **_NEAR_BALL, **_TARGET),
 }
-CONDITION_LABELS: dict[str, str] = {
-  "no_obstacle": "No obstacles",
-  "static": "Static obstacle",
-  "attacker": "Ball attacker",
-}
 CONDITION_TASK_IDS: dict[str, str] = {
   "no_obstacle": "Dribble-T1-Eval-NoObstacle",
   "static": "Dribble-T1-Eval-Static",
