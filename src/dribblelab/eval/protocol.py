@@ -24,6 +24,8 @@ from tqdm import tqdm
 from dribblelab.eval.metrics import CONDITIONS as ALL_CONDITIONS
 from dribblelab.eval.policies import EvalPolicy, load_policy
 from dribblelab.eval.records import append_record, read_records
+from dribblelab.tasks.dribble.mdp import geometry, metrics
+from dribblelab.tasks.dribble.mdp.scene_sampler import SceneBatch, trial_scene
 from dribblelab.tasks.dribble.stages import CONDITIONS, EPISODE_LENGTH_S, SUCCESS_RADIUS
 from dribblelab.train.checkpoints import DribbleError
 
@@ -60,7 +62,6 @@ class EvalConfig:
   """Trials per condition whose top-down trajectories are saved for plots."""
   video: int = 0
   """Write an MP4 of the first N trials per condition."""
-  extra: dict[str, Any] = field(default_factory=dict)
 
 
 def resolve_out(cfg: EvalConfig) -> Path:
@@ -198,8 +199,6 @@ def measure(env, truth: torch.Tensor, in_view: torch.Tensor) -> StepSignals:
   """Signals of the step just taken. ``truth`` (the privileged observation) and
   ``in_view`` are those of the frame the policy acted on, so perception errors
   compare an estimate with the state it estimates."""
-  from dribblelab.tasks.dribble.mdp import geometry, metrics
-
   term = geometry.target_term(env)
   ball_vel = geometry.ball(env).data.root_link_lin_vel_w[:, :2]
   cmd = term.ball_cmd_w
@@ -306,7 +305,6 @@ def build_eval_env(
   from mjlab.envs import ManagerBasedRlEnv
 
   from dribblelab.tasks.dribble.env_cfg import make_dribble_env_cfg
-  from dribblelab.tasks.dribble.stages import CONDITIONS
 
   cfg = make_dribble_env_cfg(
     CONDITIONS[condition], vision=vision, play=True, video=video
@@ -328,9 +326,6 @@ def run_condition(
   recorder=None,
 ) -> None:
   """Run the pending (seed, trial) pairs of one condition, one env per trial."""
-  from dribblelab.tasks.dribble.mdp.scene_sampler import trial_scene
-  from dribblelab.tasks.dribble.stages import CONDITIONS
-
   params = CONDITIONS[condition]
   term = env.command_manager.get_term("target")
   slots: list[TrialAccumulator | None] = [None] * env.num_envs
@@ -338,8 +333,6 @@ def run_condition(
   progress = tqdm(total=len(pending), desc=condition, unit="trial")
 
   def assign(env_ids: list[int]) -> dict[str, torch.Tensor]:
-    from dribblelab.tasks.dribble.mdp.scene_sampler import SceneBatch
-
     scenes, fill = [], []
     for env_id in env_ids:
       if queue:
@@ -365,8 +358,6 @@ def run_condition(
   env.reset()
   obs = assign(list(range(env.num_envs)))
   while any(slot is not None for slot in slots):
-    from dribblelab.tasks.dribble.mdp import metrics
-
     in_view = metrics.ball_in_view(env) > 0
     truth = obs["privileged"].clone()
     actions = policy.act(obs, in_view)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import json
 import shutil
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from datetime import datetime
 from pathlib import Path
 from typing import Any, Literal
@@ -111,7 +111,6 @@ class ResolvedStage:
   teacher: Path | None
   resume_from: Path | None
   overwrite: bool
-  extra: dict[str, Any] = field(default_factory=dict)
 
 
 def resolve_device(device: str) -> str:
