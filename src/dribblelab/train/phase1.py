@@ -17,6 +17,7 @@ from typing import Any, Literal
 import torch
 
 from dribblelab.errors import require_positive
+from dribblelab.tasks.dribble.rl_cfg import ACTION_INIT_STD
 from dribblelab.train.checkpoints import (
   DribbleError,
   checkpoint_meta,
@@ -73,6 +74,9 @@ class TrainConfig:
   """PPO iterations for this stage (default: the preset's budget for the stage)."""
   learning_rate: float = 1.0e-3
   """Initial Adam learning rate (PPO's adaptive KL schedule adjusts it)."""
+  init_std: float = ACTION_INIT_STD
+  """Initial std of the Gaussian over actions (a fresh stage 0 only; later stages
+  inherit the std they are initialised from)."""
   imitation_coef: float = IMITATION_COEF_DEFAULT
   """lambda_imit of the DAgger term in stages 1-3 (ignored in stage 0)."""
   init: Path | None = None
@@ -104,6 +108,7 @@ class ResolvedStage:
   num_steps_per_env: int
   save_interval: int
   learning_rate: float
+  init_std: float
   imitation_coef: float
   device: str
   seed: int
@@ -146,6 +151,7 @@ def resolve_stage(cfg: TrainConfig) -> ResolvedStage:
     save_interval=cfg.save_interval,
     num_steps_per_env=cfg.num_steps_per_env,
     learning_rate=cfg.learning_rate,
+    init_std=cfg.init_std,
   )
   if cfg.imitation_coef < 0:
     raise DribbleError(f"--imitation-coef must be >= 0, got {cfg.imitation_coef}.")
@@ -178,6 +184,7 @@ def resolve_stage(cfg: TrainConfig) -> ResolvedStage:
     num_steps_per_env=cfg.num_steps_per_env or preset.num_steps_per_env,
     save_interval=cfg.save_interval or preset.save_interval,
     learning_rate=cfg.learning_rate,
+    init_std=cfg.init_std,
     imitation_coef=cfg.imitation_coef,
     device=device,
     seed=cfg.seed,
@@ -198,6 +205,8 @@ def runner_cfg_dict(stage: ResolvedStage) -> dict[str, Any]:
   cfg.max_iterations = stage.iterations
   cfg.save_interval = stage.save_interval
   cfg.algorithm.learning_rate = stage.learning_rate
+  assert cfg.actor.distribution_cfg is not None
+  cfg.actor.distribution_cfg["init_std"] = stage.init_std
   cfg.algorithm.imitation_coef = stage.imitation_coef
   cfg.upload_model = False
   return asdict(cfg)

@@ -8,6 +8,15 @@ from mjlab.rl import RslRlModelCfg, RslRlOnPolicyRunnerCfg, RslRlPpoAlgorithmCfg
 from dribblelab.policy.actor import LATENT_DIM
 from dribblelab.train.dagger import IMITATION_COEF_DEFAULT
 
+ACTION_INIT_STD = 0.5
+"""Initial std of the action distribution, in units of the 0.25 rad action scale.
+
+Measured on the CPU (docs/benchmarks.md): with mjlab's usual 1.0, the exploration
+noise alone costs more action-rate penalty than the positive terms pay early on,
+the return per step is negative, and stage 0 learned to fall sooner (mean episode
+length 53 -> 39 steps over 150 iterations). With 0.5 the return is positive and
+episodes grew (62 -> 93 steps over the first 30 iterations)."""
+
 
 @dataclass
 class PrivilegedActorCfg(RslRlModelCfg):
@@ -33,7 +42,7 @@ def dribble_runner_cfg() -> RslRlOnPolicyRunnerCfg:
       obs_normalization=True,
       distribution_cfg={
         "class_name": "GaussianDistribution",
-        "init_std": 1.0,
+        "init_std": ACTION_INIT_STD,
         "std_type": "scalar",
       },
     ),
