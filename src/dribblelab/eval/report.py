@@ -343,7 +343,7 @@ def write_tables(
     ),
     _Table(
       stem="table3_perception",
-      title="Table 3: Perception metrics (ball/obstacle in view only)",
+      title="Table 3: Perception metrics (steps with the ball in view)",
       tex_label="tab:perception_eval_repro",
       csv_label_keys=source,
       label_headers=shown,
