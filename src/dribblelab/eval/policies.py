@@ -28,7 +28,6 @@ class Estimates:
 
 class EvalPolicy(Protocol):
   kind: str
-  needs_depth: bool
 
   def reset(self, env_ids: torch.Tensor) -> None: ...
 
@@ -41,8 +40,6 @@ class EvalPolicy(Protocol):
 
 class BaselinePolicy:
   """Uniform random actions in [-1, 1], or all zeros (the home pose)."""
-
-  needs_depth = False
 
   def __init__(self, kind: str, num_actions: int, seed: int = 0) -> None:
     self.kind = kind
@@ -67,7 +64,6 @@ class PrivilegedPolicy:
   """A phase-1 stage checkpoint: the actor on [proprio, z_priv]."""
 
   kind = "privileged"
-  needs_depth = False
 
   def __init__(self, actor: torch.nn.Module) -> None:
     self.actor = actor.eval()

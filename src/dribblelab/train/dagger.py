@@ -12,7 +12,6 @@ used unchanged.
 from __future__ import annotations
 
 import torch
-import torch.nn as nn
 from rsl_rl.algorithms import PPO
 from rsl_rl.models import MLPModel
 from tensordict import TensorDict
@@ -80,6 +79,3 @@ class DaggerPPO(PPO):
     if "symmetry" in losses:
       losses["imitation"] = losses.pop("symmetry")
     return losses
-
-  def teacher_parameters(self) -> list[nn.Parameter]:
-    return list(self.teacher.parameters()) if self.teacher is not None else []

@@ -338,7 +338,6 @@ class DeployableEvalPolicy:
   view, as in the paper; the visual module still runs every step."""
 
   kind = "deployable"
-  needs_depth = True
 
   def __init__(self, visual, actor, out_of_view: str) -> None:
     self.visual, self.actor, self.out_of_view = visual.eval(), actor.eval(), out_of_view

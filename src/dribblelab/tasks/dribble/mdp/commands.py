@@ -52,8 +52,6 @@ class TargetCommand(CommandTerm):
     self.ball_speed_command = torch.zeros(n, device=dev)
     self.ball_cmd_w = torch.zeros(n, 2, device=dev)
     self.ball_cmd_b = torch.zeros(n, 2, device=dev)
-    self.initial_scene: SceneBatch = sample_scenes(cfg.scene, n).to(dev)
-    """The env-local scene each env started its current episode with."""
     self._pending: dict[int, SceneBatch] = {}
     self.metrics["ball_target_distance"] = torch.zeros(n, device=dev)
 
@@ -92,8 +90,6 @@ class TargetCommand(CommandTerm):
     self.obstacle_mode[env_ids] = scenes.obstacle_mode
     self.attacker_speed[env_ids] = scenes.attacker_speed
     self.ball_speed_command[env_ids] = scenes.ball_speed_command
-    for name in vars(scenes):
-      getattr(self.initial_scene, name)[env_ids] = getattr(scenes, name)
     self._place_entities(env_ids, scenes, origin)
 
   def _place_entities(

@@ -12,9 +12,6 @@ from dribblelab.tasks.dribble.mdp import geometry
 if TYPE_CHECKING:
   from mjlab.envs.manager_based_rl_env import ManagerBasedRlEnv
 
-PRIVILEGED_DIM = 11
-"""ball pos (3) + ball vel (3) + obstacle pos (2) + obstacle vel (2) + present (1)."""
-
 
 def ball_pos_b(env: ManagerBasedRlEnv) -> torch.Tensor:
   """Ball position in the trunk frame [B, 3]."""

@@ -48,14 +48,6 @@ class SceneBatch:
       }
     )
 
-  def row(self, i: int) -> dict[str, list[float] | float | int]:
-    """Row i as plain Python values (for records and logs)."""
-    out: dict[str, list[float] | float | int] = {}
-    for f in fields(self):
-      value = getattr(self, f.name)[i]
-      out[f.name] = value.tolist() if value.ndim else value.item()
-    return out
-
 
 def _uniform(
   bounds: tuple[float, float], n: int, generator: torch.Generator | None
