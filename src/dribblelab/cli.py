@@ -18,6 +18,7 @@ warnings.filterwarnings(
 )
 
 from dribblelab.eval.protocol import EvalConfig  # noqa: E402
+from dribblelab.sim import SimBackend  # noqa: E402
 from dribblelab.train.checkpoints import DribbleError  # noqa: E402
 from dribblelab.train.phase1 import PresetName, TrainConfig  # noqa: E402
 
@@ -29,12 +30,17 @@ class CurriculumConfig:
   run_dir: Path | None = None
   """Run directory; default: a fresh timestamped folder under runs/."""
   preset: PresetName = "auto"
-  """smoke (CPU, minutes) or paper (GPU scale); auto picks smoke without CUDA."""
+  """smoke (CPU, minutes), cpu (real training on a CPU, with the walking stage
+  first) or paper (GPU scale); auto picks paper on CUDA and smoke otherwise."""
+  sim: SimBackend = "auto"
+  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
   num_envs: int | None = None
   """Parallel environments (default: the preset's)."""
   learning_rate: float = 1.0e-3
   imitation_coef: float = TrainConfig.imitation_coef
   """lambda_imit of the DAgger term in stages 1-3."""
+  from_scratch: bool = False
+  """No walking stage: stage 0 from random weights (the paper's path)."""
   overwrite: bool = False
   """Retrain every stage, replacing what the run directory holds."""
   device: str = "auto"

@@ -17,11 +17,12 @@ FINAL_NAME = "final.pt"
 _MODEL_RE = re.compile(r"^model_(\d+)\.pt$")
 
 
-def stage_dir(run_dir: Path, stage: int) -> Path:
-  return run_dir / f"stage{stage}"
+def stage_dir(run_dir: Path, stage: int | str) -> Path:
+  """``RUN/stage0`` ... ``RUN/stage3``; the walking stage lives in ``RUN/walk``."""
+  return run_dir / (stage if isinstance(stage, str) else f"stage{stage}")
 
 
-def final_checkpoint(run_dir: Path, stage: int) -> Path:
+def final_checkpoint(run_dir: Path, stage: int | str) -> Path:
   return stage_dir(run_dir, stage) / FINAL_NAME
 
 

@@ -17,6 +17,7 @@ from typing import Any, Literal
 import torch
 
 from dribblelab.errors import require_positive
+from dribblelab.sim import SimBackend, resolve_backend
 from dribblelab.tasks.dribble.rl_cfg import ACTION_INIT_STD
 from dribblelab.train.checkpoints import (
   DribbleError,
@@ -30,7 +31,10 @@ from dribblelab.train.checkpoints import (
 from dribblelab.train.dagger import IMITATION_COEF_DEFAULT
 
 STAGE_IDS = (0, 1, 2, 3)
-PresetName = Literal["auto", "smoke", "paper"]
+WALK = "walk"
+"""The optional locomotion stage before stage 0 (task Dribble-T1-Walk)."""
+StageId = Literal["walk", 0, 1, 2, 3]
+PresetName = Literal["auto", "smoke", "cpu", "paper"]
 
 
 @dataclass(frozen=True)
@@ -40,12 +44,31 @@ class Preset:
   """Iteration budget of stages 0, 1, 2, 3."""
   num_steps_per_env: int
   save_interval: int
+  walk_iterations: int
+  """Iteration budget of the walking stage."""
+
+  def budget(self, stage: int | str) -> int:
+    return self.walk_iterations if stage == WALK else self.iterations[int(stage)]
 
 
 PRESETS: dict[str, Preset] = {
   # CPU: a few envs, two iterations per stage; the whole curriculum in minutes.
   "smoke": Preset(
-    num_envs=4, iterations=(2, 2, 2, 2), num_steps_per_env=16, save_interval=1
+    num_envs=4,
+    iterations=(2, 2, 2, 2),
+    num_steps_per_env=16,
+    save_interval=1,
+    walk_iterations=2,
+  ),
+  # Two CPU cores on MuJoCo C: 256 envs x 24 steps = 6,144 samples per iteration,
+  # about 4 s each; a checkpoint every 50 iterations (a few minutes). See
+  # docs/training.md for the measurements behind it.
+  "cpu": Preset(
+    num_envs=256,
+    iterations=(3000, 1000, 1000, 1500),
+    num_steps_per_env=24,
+    save_interval=50,
+    walk_iterations=3000,
   ),
   # One GPU: 4096 envs x 24 steps = 98k samples per iteration (see docs/training.md
   # for why these budgets).
@@ -54,6 +77,7 @@ PRESETS: dict[str, Preset] = {
     iterations=(4000, 1500, 2000, 3000),
     num_steps_per_env=24,
     save_interval=100,
+    walk_iterations=1500,
   ),
 }
 
@@ -62,12 +86,16 @@ PRESETS: dict[str, Preset] = {
 class TrainConfig:
   """Train one phase-1 stage (or, through `dribble curriculum`, all four)."""
 
-  stage: int = 0
-  """Curriculum stage: 0 (ball far), 1 (ball near), 2 (static blocker), 3 (attacker)."""
+  stage: StageId = 0
+  """Curriculum stage: walk (locomotion, no ball), 0 (ball far), 1 (ball near),
+  2 (static blocker), 3 (attacker)."""
   run_dir: Path | None = None
   """Run directory; default: a fresh timestamped folder under runs/."""
   preset: PresetName = "auto"
-  """smoke (CPU, minutes) or paper (GPU scale); auto picks smoke without CUDA."""
+  """smoke (CPU, minutes), cpu (real training on a CPU) or paper (GPU scale);
+  auto picks paper on CUDA and smoke otherwise."""
+  sim: SimBackend = "auto"
+  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
   num_envs: int | None = None
   """Parallel environments (default: the preset's)."""
   iterations: int | None = None
@@ -80,7 +108,11 @@ class TrainConfig:
   imitation_coef: float = IMITATION_COEF_DEFAULT
   """lambda_imit of the DAgger term in stages 1-3 (ignored in stage 0)."""
   init: Path | None = None
-  """Checkpoint to start stage N>0 from; default: the run's stage N-1 final.pt."""
+  """Checkpoint to start from; default for stage N>0: the run's stage N-1 final.pt,
+  for stage 0: the run's walk/final.pt when it exists (see --from-scratch)."""
+  from_scratch: bool = False
+  """Stage 0 from random weights even if the run has a trained walker (the
+  paper's path)."""
   teacher: Path | None = None
   """Frozen teacher for stages 1-3; default: the run's stage-0 final.pt."""
   resume: bool = False
@@ -100,9 +132,10 @@ class TrainConfig:
 class ResolvedStage:
   """A :class:`TrainConfig` with every default filled in and validated."""
 
-  stage: int
+  stage: int | str
   run_dir: Path
   preset: str
+  sim: str
   num_envs: int
   iterations: int
   num_steps_per_env: int
@@ -140,9 +173,10 @@ def default_run_dir() -> Path:
 
 def resolve_stage(cfg: TrainConfig) -> ResolvedStage:
   """Validate a stage request before anything is written."""
-  if cfg.stage not in STAGE_IDS:
-    raise DribbleError(f"unknown stage {cfg.stage}: choose one of 0, 1, 2, 3.")
+  if cfg.stage not in (WALK, *STAGE_IDS):
+    raise DribbleError(f"unknown stage {cfg.stage}: choose one of walk, 0, 1, 2, 3.")
   device = resolve_device(cfg.device)
+  sim = resolve_backend(cfg.sim, device)
   preset_name = resolve_preset(cfg.preset, device)
   preset = PRESETS[preset_name]
   require_positive(
@@ -160,7 +194,16 @@ def resolve_stage(cfg: TrainConfig) -> ResolvedStage:
   resume_from = resume_point(here, cfg.resume, cfg.overwrite, f"stage {cfg.stage}")
 
   init = teacher = None
-  if cfg.stage > 0:
+  if cfg.stage == 0 and not cfg.from_scratch:
+    walker = final_checkpoint(run_dir, WALK)
+    init = cfg.init if cfg.init is not None else (walker if walker.is_file() else None)
+    if init is not None and resume_from is None and not init.is_file():
+      raise DribbleError(
+        f"--init '{init}' does not exist: check the path or drop --init."
+      )
+  elif cfg.stage == 0 and cfg.init is not None:
+    raise DribbleError("--init and --from-scratch contradict each other: pick one.")
+  if cfg.stage != WALK and cfg.stage > 0:
     init = (
       cfg.init if cfg.init is not None else final_checkpoint(run_dir, cfg.stage - 1)
     )
@@ -179,8 +222,9 @@ def resolve_stage(cfg: TrainConfig) -> ResolvedStage:
     stage=cfg.stage,
     run_dir=run_dir,
     preset=preset_name,
+    sim=sim,
     num_envs=cfg.num_envs or preset.num_envs,
-    iterations=cfg.iterations or preset.iterations[cfg.stage],
+    iterations=cfg.iterations or preset.budget(cfg.stage),
     num_steps_per_env=cfg.num_steps_per_env or preset.num_steps_per_env,
     save_interval=cfg.save_interval or preset.save_interval,
     learning_rate=cfg.learning_rate,
@@ -213,18 +257,24 @@ def runner_cfg_dict(stage: ResolvedStage) -> dict[str, Any]:
 
 
 def build_vec_env(
-  task_id: str, num_envs: int, device: str, seed: int, play: bool = False
+  task_id: str,
+  num_envs: int,
+  device: str,
+  seed: int,
+  play: bool = False,
+  sim: str = "auto",
 ):
-  """An mjlab env of ``task_id`` wrapped for rsl_rl."""
+  """An mjlab env of ``task_id`` on backend ``sim``, wrapped for rsl_rl."""
   import mjlab.tasks  # noqa: F401  (registers the tasks of every installed package)
-  from mjlab.envs import ManagerBasedRlEnv
   from mjlab.rl import RslRlVecEnvWrapper
   from mjlab.tasks.registry import load_env_cfg
+
+  from dribblelab.sim.env import make_env
 
   env_cfg = load_env_cfg(task_id, play=play)
   env_cfg.scene.num_envs = num_envs
   env_cfg.seed = seed
-  return RslRlVecEnvWrapper(ManagerBasedRlEnv(env_cfg, device=device))
+  return RslRlVecEnvWrapper(make_env(env_cfg, device, sim))
 
 
 def check_matches(
@@ -257,10 +307,10 @@ def make_teacher(runner, data: dict[str, Any]):
 
 def train_stage(cfg: TrainConfig) -> Path:
   """Train one stage to its budget; returns its final checkpoint."""
-  from dribblelab.tasks.dribble.stages import stage_task_id
   from dribblelab.train.runner import DribbleRunner
 
   stage = resolve_stage(cfg)
+  task_id = task_of(stage.stage)
   # Read every input checkpoint before anything is written.
   # A resumed stage continues from its own checkpoint; --init only seeds a new one.
   init_data = None
@@ -277,11 +327,12 @@ def train_stage(cfg: TrainConfig) -> Path:
 
   here = stage_dir(stage.run_dir, stage.stage)
   env = build_vec_env(
-    stage_task_id(stage.stage), stage.num_envs, stage.device, stage.seed
+    task_id, stage.num_envs, stage.device, stage.seed, sim=stage.sim
   )
   meta = {
     "stage": stage.stage,
-    "task_id": stage_task_id(stage.stage),
+    "task_id": task_id,
+    "sim": stage.sim,
     "max_iterations": stage.iterations,
     "config": {
       k: str(v) if isinstance(v, Path) else v for k, v in asdict(stage).items()
@@ -331,7 +382,13 @@ def train_stage(cfg: TrainConfig) -> Path:
     env.close()
 
 
-def is_finished(run_dir: Path, stage: int) -> bool:
+def task_of(stage: int | str) -> str:
+  from dribblelab.tasks.dribble.stages import WALK_TASK_ID, stage_task_id
+
+  return WALK_TASK_ID if stage == WALK else stage_task_id(int(stage))
+
+
+def is_finished(run_dir: Path, stage: int | str) -> bool:
   path = final_checkpoint(run_dir, stage)
   if not path.is_file():
     return False
@@ -347,7 +404,14 @@ def curriculum(cfg: TrainConfig) -> list[Path]:
     )
   run_dir = cfg.run_dir if cfg.run_dir is not None else default_run_dir()
   finals = []
-  for stage in STAGE_IDS:
+  # The walking stage comes first on the CPU preset (a humanoid that cannot step
+  # earns nothing from a ball), or wherever a run already holds one.
+  device = resolve_device(cfg.device)
+  with_walk = not cfg.from_scratch and (
+    resolve_preset(cfg.preset, device) == "cpu"
+    or bool(interval_checkpoints(stage_dir(run_dir, WALK)))
+  )
+  for stage in ((WALK,) if with_walk else ()) + STAGE_IDS:
     if is_finished(run_dir, stage) and not cfg.overwrite:
       print(f"[dribble] stage {stage} already finished in {run_dir}; skipping.")
       finals.append(final_checkpoint(run_dir, stage))

@@ -2,12 +2,33 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import torch
 from mjlab.rl.runner import MjlabOnPolicyRunner
 
+from dribblelab.sim.env import backend_of
+from dribblelab.sim.mujoco_c import physics_threads
 from dribblelab.train.checkpoints import META_KEY, atomic_save
+
+
+def _with_all_threads(update: Callable[[], dict]) -> Callable[[], dict]:
+  """Run PPO's update on every core, then give them back to the physics.
+
+  On MuJoCo C, collection keeps torch at one thread so that mjbatch's pool owns
+  the cores; the update has the machine to itself, and with every core it runs
+  about twice as fast on two."""
+
+  def update_on_all_cores() -> dict:
+    torch.set_num_threads(physics_threads())
+    try:
+      return update()
+    finally:
+      torch.set_num_threads(1)
+
+  return update_on_all_cores
 
 
 class DribbleRunner(MjlabOnPolicyRunner):
@@ -28,6 +49,8 @@ class DribbleRunner(MjlabOnPolicyRunner):
   ) -> None:
     super().__init__(env, train_cfg, log_dir, device)
     self.meta = dict(meta or {})
+    if backend_of(env) == "mujoco":
+      self.alg.update = _with_all_threads(self.alg.update)
 
   def save(self, path: str, infos: dict | None = None, finished: bool = False) -> None:
     saved = self.alg.save()

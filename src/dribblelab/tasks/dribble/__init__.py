@@ -4,7 +4,7 @@ evaluation conditions (see :mod:`dribblelab.tasks.dribble.stages`)."""
 from mjlab.tasks.registry import register_mjlab_task
 
 from dribblelab.tasks.dribble import stages
-from dribblelab.tasks.dribble.env_cfg import make_dribble_env_cfg
+from dribblelab.tasks.dribble.env_cfg import make_dribble_env_cfg, make_walk_env_cfg
 from dribblelab.tasks.dribble.rl_cfg import dribble_runner_cfg
 
 
@@ -22,3 +22,9 @@ for _stage, _scene in stages.STAGES.items():
 _register(stages.DEPTH_TASK_ID, stages.STAGES[3], vision=True)
 for _condition, _scene in stages.CONDITIONS.items():
   _register(stages.CONDITION_TASK_IDS[_condition], _scene)
+register_mjlab_task(
+  task_id=stages.WALK_TASK_ID,
+  env_cfg=make_walk_env_cfg(),
+  play_env_cfg=make_walk_env_cfg(play=True),
+  rl_cfg=dribble_runner_cfg(),
+)

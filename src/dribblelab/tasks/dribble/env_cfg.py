@@ -445,3 +445,85 @@ def make_dribble_env_cfg(
   if play:
     cfg.observations["actor"].enable_corruption = False
   return cfg
+
+
+WALK_SPEED_MAX = 0.6
+"""Largest commanded walking speed per axis (m/s): above the 0.5-0.8 m/s ball speeds
+of the dribbling commands, so stage 0 starts from a gait that can keep up."""
+BALL_TERMS = (
+  "ball_velocity_tracking",
+  "ball_speed_tracking",
+  "ball_heading_tracking",
+  "robot_ball_distance",
+  "robot_ball_yaw",
+  "ball_target_progress",
+  "ball_target_reached",
+  "nonfoot_ball_contact",
+  "robot_obstacle_collision",
+  "ball_obstacle_collision",
+)
+"""Reward terms that need a ball or an obstacle: the walking task drops them."""
+
+
+def make_walk_env_cfg(play: bool = False) -> ManagerBasedRlEnvCfg:
+  """The walking stage before stage 0: stage 0's robot, actor layout and gait,
+  posture and regularisation terms, with a base-velocity command in place of the
+  ball command and no ball to play.
+
+  The command is a planar velocity fixed in the world for a few seconds (mjlab's
+  world-frame velocity command) and observed in the heading frame, in the slot where
+  stage 0 observes the commanded ball velocity. mjlab's velocity-tracking term pays
+  for following it and ``face_command_direction`` for turning toward it, so the
+  walker learns to turn and walk forward, which is what approaching a ball needs.
+  The privileged inputs read zero (no ball, no obstacle), so the weights of this
+  task initialise stage 0 directly.
+  """
+  cfg = make_dribble_env_cfg(stages.WALK_SCENE, play=play, head_mode="fixed")
+  cfg.commands["walk"] = velocity_mdp.UniformVelocityCommandCfg(
+    entity_name="robot",
+    resampling_time_range=(4.0, 8.0),
+    rel_standing_envs=0.1,
+    rel_world_envs=1.0,
+    heading_command=False,
+    ranges=velocity_mdp.UniformVelocityCommandCfg.Ranges(
+      lin_vel_x=(-WALK_SPEED_MAX, WALK_SPEED_MAX),
+      lin_vel_y=(-WALK_SPEED_MAX, WALK_SPEED_MAX),
+      ang_vel_z=(0.0, 0.0),
+    ),
+  )
+  walk_command = ObservationTermCfg(
+    func=observations.command_xy, params={"command_name": "walk"}
+  )
+  actor_walk_command = ObservationTermCfg(
+    func=observations.command_xy, params={"command_name": "walk"}
+  )
+  cfg.observations["actor"].terms["ball_velocity_command"] = actor_walk_command
+  cfg.observations["critic"].terms["ball_velocity_command"] = walk_command
+  for group in ("privileged", "critic"):
+    terms = cfg.observations[group].terms
+    for name, dim in (
+      ("ball_pos", 3),
+      ("ball_vel", 3),
+      ("obstacle_pos", 2),
+      ("obstacle_vel", 2),
+      ("obstacle_present", 1),
+    ):
+      terms[name] = ObservationTermCfg(func=observations.absent, params={"dim": dim})
+  cfg.observations["critic"].terms["target_pos"] = ObservationTermCfg(
+    func=observations.absent, params={"dim": 2}
+  )
+  for name in BALL_TERMS:
+    del cfg.rewards[name]
+  cfg.rewards["track_linear_velocity"] = RewardTermCfg(
+    func=velocity_mdp.track_linear_velocity,
+    weight=3.0,
+    params={"std": 0.5, "command_name": "walk"},
+  )
+  cfg.rewards["face_command_direction"] = RewardTermCfg(
+    func=rewards.face_command_direction,
+    weight=2.0,
+    params={"std": 0.6, "command_name": "walk"},
+  )
+  del cfg.terminations["success"]
+  del cfg.terminations["ball_lost"]
+  return cfg

@@ -63,6 +63,16 @@ STAGES: dict[int, SceneParams] = {
   3: SceneParams(obstacle_mode="attacker", **_NEAR_BALL, **_TARGET),
 }
 
+WALK_SCENE = SceneParams(
+  # The walking stage has no ball to play: it is parked far beyond where a walk of
+  # one episode can reach, and no term of that task reads it.
+  ball_distance=(40.0, 45.0),
+  ball_bearing=(-math.pi, math.pi),
+  obstacle_mode="absent",
+  ball_lost_distance=math.inf,
+  **_TARGET,
+)
+
 CONDITIONS: dict[str, SceneParams] = {
   "no_obstacle": SceneParams(obstacle_mode="absent", **_NEAR_BALL, **_TARGET),
   "static": SceneParams(obstacle_mode="static", **_NEAR_BALL, **_TARGET),
@@ -89,3 +99,5 @@ def stage_task_id(stage: int) -> str:
 
 
 DEPTH_TASK_ID = "Dribble-T1-Depth"
+WALK_TASK_ID = "Dribble-T1-Walk"
+"""Locomotion before stage 0: velocity commands, the same actor layout, no ball."""

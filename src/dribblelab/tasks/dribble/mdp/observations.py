@@ -38,6 +38,16 @@ def obstacle_present(env: ManagerBasedRlEnv) -> torch.Tensor:
   return geometry.target_term(env).obstacle_present.float()[:, None]
 
 
+def command_xy(env: ManagerBasedRlEnv, command_name: str) -> torch.Tensor:
+  """The planar part [B, 2] of a command term's command (the walk's base velocity)."""
+  return env.command_manager.get_command(command_name)[:, :2]
+
+
+def absent(env: ManagerBasedRlEnv, dim: int) -> torch.Tensor:
+  """Zeros [B, dim]: an input of the shared layout that a task does not have."""
+  return torch.zeros(env.num_envs, dim, device=env.device)
+
+
 def target_pos_b(env: ManagerBasedRlEnv) -> torch.Tensor:
   """Target relative to the trunk in the heading frame [B, 2] (critic only)."""
   rel = (

@@ -98,6 +98,20 @@ class ball_target_progress:
     self._fresh[env_ids if env_ids is not None else slice(None)] = True
 
 
+def face_command_direction(
+  env: ManagerBasedRlEnv, command_name: str, std: float
+) -> torch.Tensor:
+  """exp(-angle^2 / std^2) of the commanded velocity's bearing in the heading frame:
+  the robot turns to walk forward, as it must turn to face a ball. A standing
+  command (speed under MOVING_BALL_SPEED) pays 1 for any heading."""
+  command = env.command_manager.get_command(command_name)[:, :2]
+  bearing = torch.atan2(command[:, 1], command[:, 0])
+  moving = torch.norm(command, dim=-1) > MOVING_BALL_SPEED
+  return torch.where(
+    moving, torch.exp(-(bearing**2) / std**2), torch.ones_like(bearing)
+  )
+
+
 def _gait(env: ManagerBasedRlEnv, command_name: str) -> GaitCommand:
   return env.command_manager.get_term(command_name)  # type: ignore[return-value]
 

@@ -1,0 +1,191 @@
+"""mjlab's ``Simulation`` stepped by MuJoCo's C engine through mjbatch, for CPUs.
+
+MuJoCo Warp on a CPU costs about 126 ms for one ``forward()`` of 256 worlds; MuJoCo C
+on mjbatch's thread pool does the same in about 12 ms (docs/benchmarks.md). This
+class keeps mjlab's Warp ``Simulation`` as the *storage* every manager, entity and
+sensor already reads and writes (torch views of its Warp arrays), and replaces the
+three physics calls, ``step``, ``forward`` and ``reset``, by mjbatch calls:
+
+1. before a call, the input fields mjlab writes (ctrl, qpos, qvel, applied forces,
+   mocap poses, randomised model fields) are copied into mjbatch's bound arrays;
+2. mjbatch runs the call on every simulation, the GIL released;
+3. after it, every field mjlab reads is copied back into the Warp arrays.
+
+mjbatch copies an input into a simulation only where it changed since it last wrote
+it, so a field mjlab did not touch keeps the simulation's float64 value, and each
+simulation keeps its own MuJoCo state between calls, constraint warm start
+included. Derived fields after ``step`` lag ``qpos`` by one substep, as with
+``mj_step`` and with Warp; ``forward`` and ``reset`` leave them current.
+
+Warp's kernels are never launched here, so no Warp kernel is compiled either.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import torch
+from mjlab.sim.sim import Simulation
+
+INPUT_FIELDS = (
+  "qpos",
+  "qvel",
+  "act",
+  "ctrl",
+  "qfrc_applied",
+  "xfrc_applied",
+  "mocap_pos",
+  "mocap_quat",
+)
+"""The mjtState fields mjlab writes between physics calls."""
+
+OUTPUT_FIELDS = (
+  "qacc",
+  "xpos",
+  "xquat",
+  "xmat",
+  "xipos",
+  "ximat",
+  "cvel",
+  "subtree_com",
+  "site_xpos",
+  "site_xmat",
+  "geom_xpos",
+  "geom_xmat",
+  "cam_xpos",
+  "cam_xmat",
+  "actuator_force",
+  "qfrc_actuator",
+  "sensordata",
+  "ten_length",
+  "ten_velocity",
+)
+"""Derived fields that mjlab's entities, sensors and our terms read."""
+
+
+def physics_threads() -> int:
+  """Threads for mjbatch's pool: every core this process may use."""
+  return max(1, len(os.sched_getaffinity(0)))
+
+
+class _FieldPair:
+  """One field seen twice: the Warp array mjlab uses and mjbatch's bound array."""
+
+  def __init__(self, name: str, warp_view: torch.Tensor, bound: np.ndarray) -> None:
+    self.name = name
+    self.warp = warp_view
+    # mjbatch binds matrices as [N, n, 9]; mjlab's Warp arrays are [N, n, 3, 3].
+    self.bound = torch.from_numpy(bound).view(warp_view.shape)
+
+  def push(self) -> None:
+    self.bound.copy_(self.warp)
+
+  def pull(self) -> None:
+    self.warp.copy_(self.bound)
+
+
+class MujocoCSimulation(Simulation):
+  """mjlab's simulation with physics by MuJoCo C (mjbatch) instead of Warp."""
+
+  backend = "mujoco"
+
+  def __init__(self, num_envs: int, cfg, model=None, device: str = "cpu", **kwargs):
+    if not str(device).startswith("cpu"):
+      raise ValueError(
+        f"the MuJoCo C backend runs on the CPU, but the env asked for {device}: use "
+        "--sim warp on a GPU."
+      )
+    super().__init__(num_envs, cfg, model, device, **kwargs)
+    from mjbatch import Batch
+
+    template = self._mj_model
+    # No bounding-volume visualisation is needed and building it costs time.
+    template.vis.global_.bvactive = 0
+    self._batch = Batch(template, num_sims=num_envs, num_threads=physics_threads())
+    self._inputs = self._pairs(INPUT_FIELDS)
+    self._outputs = self._pairs(OUTPUT_FIELDS)
+    self._model_inputs: list[_FieldPair] = []
+    self.reset()
+
+  def _pairs(self, names: tuple[str, ...]) -> list[_FieldPair]:
+    pairs = []
+    for name in names:
+      warp_view = getattr(self.data, name)
+      if warp_view.numel() == 0:
+        continue
+      bound = self._batch.bind(name, np.float32)
+      pairs.append(_FieldPair(name, warp_view._tensor, bound))
+    return pairs
+
+  # Model fields randomised per env by events live in Warp's model arrays; mjbatch
+  # applies its own per-simulation copies before every call.
+  def expand_model_fields(self, fields: tuple[str, ...]) -> None:
+    super().expand_model_fields(fields)
+    for name in fields:
+      warp_view = getattr(self.model, name)._tensor
+      expanded = self._batch.expand(name)
+      pair = _FieldPair(name, warp_view, expanded)
+      pair.bound = torch.from_numpy(expanded).view(warp_view.shape)
+      self._model_inputs.append(pair)
+
+  def recompute_constants(self, level) -> None:
+    self._push()
+    self._batch.set_const()
+    for pair in self._model_inputs:
+      pair.pull()
+
+  def create_graph(self) -> None:
+    # CUDA graphs do not exist on this path.
+    self.step_graph = self.forward_graph = self.reset_graph = None
+    self.sense_graph = None
+
+  def _push(self) -> None:
+    for pair in self._model_inputs:
+      pair.push()
+    for pair in self._inputs:
+      pair.push()
+
+  def _pull(self) -> None:
+    for pair in self._inputs:
+      pair.pull()
+    for pair in self._outputs:
+      pair.pull()
+
+  def step(self) -> None:
+    self._push()
+    self._batch.step()
+    self._pull()
+
+  def forward(self) -> None:
+    self._push()
+    self._batch.forward()
+    self._pull()
+
+  def reset(self, env_ids: torch.Tensor | None = None) -> None:
+    # Pending writes of the envs that stay are applied later, at the next call;
+    # mjbatch applies a reset env's pending writes on top of its reset state, so
+    # push nothing now and let the reset state win.
+    ids = None
+    if env_ids is not None:
+      ids = np.sort(np.unique(torch.as_tensor(env_ids).cpu().numpy())).astype(
+        np.int64
+      )
+      if ids.size == 0:
+        return
+    self._batch.reset(ids)
+    self._pull_rows(ids)
+
+  def _pull_rows(self, ids: np.ndarray | None) -> None:
+    if ids is None:
+      self._pull()
+      return
+    rows = torch.from_numpy(ids)
+    for pair in (*self._inputs, *self._outputs):
+      pair.warp[rows] = pair.bound[rows]
+
+
+def cap_torch_threads() -> None:
+  """One torch thread while MuJoCo C owns the cores: torch's idle OpenMP workers
+  spin and would take cycles from mjbatch's pool, which does the heavy work."""
+  torch.set_num_threads(1)
