@@ -9,14 +9,15 @@ import pytest
 os.environ.setdefault("MJLAB_WARP_QUIET", "1")
 
 
-def build_env(task_id: str, num_envs: int = 2, play: bool = True):
+def build_env(task_id: str, num_envs: int = 2, play: bool = True, sim: str = "warp"):
   import mjlab.tasks  # noqa: F401  (registers the entry-point tasks)
-  from mjlab.envs import ManagerBasedRlEnv
   from mjlab.tasks.registry import load_env_cfg
+
+  from dribblelab.sim.env import make_env
 
   cfg = load_env_cfg(task_id, play=play)
   cfg.scene.num_envs = num_envs
-  env = ManagerBasedRlEnv(cfg, device="cpu")
+  env = make_env(cfg, "cpu", sim)
   env.reset()
   return env
 

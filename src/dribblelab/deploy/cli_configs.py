@@ -9,6 +9,7 @@ from typing import Annotated, Any
 import tyro
 
 from dribblelab.deploy.export import ExportConfig
+from dribblelab.deploy.play import DEFAULT_HOST, DEFAULT_PORT
 
 
 @dataclass
@@ -23,8 +24,13 @@ class PlayConfig:
   num_envs: int = 1
   viewer: str = "auto"
   """auto (native with a display, else viser), native or viser."""
-  port: int = 8080
-  """Port of the viser web viewer."""
+  host: str = DEFAULT_HOST
+  """Address the viser web viewer listens on. The default, loopback, keeps it on
+  this machine: it has no authentication. To watch from another machine, tunnel
+  it (`ssh -L 8080:127.0.0.1:8080 user@machine`, then open http://127.0.0.1:8080
+  there) rather than pass 0.0.0.0, which opens it to the whole network."""
+  port: int = DEFAULT_PORT
+  """Port of the viser web viewer (the next free one if it is taken; 0: any)."""
   device: str = "auto"
   num_steps: int | None = None
   """Stop after this many steps (default: run until closed)."""
@@ -78,7 +84,8 @@ def _play(cfg: PlayConfig) -> None:
     cfg.viewer,
     cfg.device,
     cfg.num_steps,
-    cfg.port,
+    port=cfg.port,
+    host=cfg.host,
   )
 
 

@@ -204,8 +204,11 @@ def export(cfg: ExportConfig) -> list[Path]:
       f"'{cfg.run_dir}' has neither phase2/final.pt nor stage3/final.pt: train it first "
       "(`dribble pipeline --run-dir RUN`) or pass a checkpoint file."
     )
+  present = [c for c in (deployable, stage3) if c.is_file()]
+  # Refuse a bad stage-3 file before the deployable policy's files are written.
+  for checkpoint in present:
+    load_checkpoint(checkpoint, "checkpoint")
   paths = []
-  for checkpoint in (deployable, stage3):
-    if checkpoint.is_file():
-      paths += export_checkpoint(checkpoint, out)
+  for checkpoint in present:
+    paths += export_checkpoint(checkpoint, out)
   return paths

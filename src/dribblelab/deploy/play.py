@@ -3,10 +3,19 @@ the native MuJoCo viewer where a display exists)."""
 
 from __future__ import annotations
 
+import ipaddress
 import os
+import socket
 from pathlib import Path
 
 import torch
+
+from dribblelab.errors import DribbleError
+
+DEFAULT_HOST = "127.0.0.1"
+"""Loopback: the viewer has no authentication, and whoever reaches it can
+watch and drive the simulation."""
+DEFAULT_PORT = 8080
 
 
 class ViewerPolicy:
@@ -33,6 +42,65 @@ def resolve_viewer(viewer: str) -> str:
   return "native" if has_display else "viser"
 
 
+def is_loopback(host: str) -> bool:
+  if host == "localhost":
+    return True
+  try:
+    return ipaddress.ip_address(host).is_loopback
+  except ValueError:
+    return False
+
+
+def check_listen_address(host: str, port: int) -> None:
+  """Refuse a host this machine cannot listen on before anything is built: viser
+  would retry a thousand ports and then wait forever."""
+  if not 0 <= port <= 65535:
+    raise DribbleError(f"--port {port} is not a TCP port: choose one in 0-65535.")
+  try:
+    family, kind, proto, _, address = socket.getaddrinfo(
+      host, 0, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE
+    )[0]
+    with socket.socket(family, kind, proto) as probe:
+      probe.bind(address)
+  except OSError as exc:
+    raise DribbleError(
+      f"--host {host} is not an address this machine can listen on "
+      f"({exc.strerror or type(exc).__name__}): keep the default {DEFAULT_HOST} "
+      "and reach it through an SSH tunnel."
+    ) from exc
+
+
+def viewer_url(host: str, port: int) -> str:
+  if host in ("0.0.0.0", "::"):
+    host = "localhost"  # a wildcard is not an address a browser can open
+  elif ":" in host:
+    host = f"[{host}]"
+  return f"http://{host}:{port}"
+
+
+def start_viser_server(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT):
+  """Start viser's web server on ``host``:``port`` and print the URL to open."""
+  import viser
+
+  check_listen_address(host, port)
+  server = viser.ViserServer(host=host, port=port, label="dribblelab")
+  # viser moves on to the next free port when this one is taken.
+  bound = server.get_port()
+  print(f"[dribble] viewer: open {viewer_url(host, bound)}")
+  if is_loopback(host):
+    print(
+      "[dribble] it listens on this machine only; from another one, tunnel it: "
+      f"ssh -L {bound}:127.0.0.1:{bound} user@this-machine, then open "
+      f"http://127.0.0.1:{bound} there."
+    )
+  else:
+    print(
+      f"[dribble] warning: it listens on {host}, so anyone who can reach port "
+      f"{bound} can watch and drive it (no authentication)."
+    )
+  return server
+
+
 def play(
   checkpoint: Path | None,
   policy_kind: str,
@@ -41,7 +109,8 @@ def play(
   viewer: str,
   device: str,
   num_steps: int | None = None,
-  port: int = 8080,
+  port: int = DEFAULT_PORT,
+  host: str = DEFAULT_HOST,
 ) -> None:
   """Open the viewer on ``condition``; it runs until closed (or ``num_steps``)."""
   import mjlab.tasks  # noqa: F401
@@ -55,6 +124,9 @@ def play(
   from dribblelab.train.phase1 import resolve_device
 
   validate(EvalConfig(conditions=(condition,), num_envs=num_envs))
+  kind = resolve_viewer(viewer)
+  if kind == "viser":
+    check_listen_address(host, port)
   data, description = describe_policy(checkpoint, policy_kind)
   from mjlab.envs import ManagerBasedRlEnv
 
@@ -66,13 +138,13 @@ def play(
   vec = RslRlVecEnvWrapper(env)
   policy = ViewerPolicy(load_policy(data, description, env, "none"), env)
   try:
-    if resolve_viewer(viewer) == "native":
+    if kind == "native":
       NativeMujocoViewer(vec, policy).run(num_steps=num_steps)
     else:
-      import viser
-
-      server = viser.ViserServer(port=port, label="dribblelab")
-      ViserPlayViewer(vec, policy, viser_server=server).run(num_steps=num_steps)
-      server.stop()
+      server = start_viser_server(host, port)
+      try:
+        ViserPlayViewer(vec, policy, viser_server=server).run(num_steps=num_steps)
+      finally:
+        server.stop()
   finally:
     env.close()

@@ -8,7 +8,7 @@ from pathlib import Path
 from dribblelab.eval.metrics import summarize
 from dribblelab.eval.protocol import ALL_CONDITIONS, EvalConfig, evaluate, read_records
 from dribblelab.eval.report import plot_ablation_heatmap, write_ablation_table
-from dribblelab.train.checkpoints import DribbleError, final_checkpoint
+from dribblelab.train.checkpoints import DribbleError, final_checkpoint, load_checkpoint
 
 ABLATION_STAGES = (1, 2, 3)
 """Stage 0 is left out, as in the paper: it only teaches the shared prerequisite."""
@@ -24,6 +24,9 @@ def ablate(
       f"the ablation needs stages 1-3 of '{run_dir}', missing: {', '.join(missing)}; "
       "finish them with `dribble curriculum --run-dir RUN`."
     )
+  # Refuse a bad stage-3 file before stage 1's results are written.
+  for stage, checkpoint in checkpoints.items():
+    load_checkpoint(checkpoint, f"stage-{stage} checkpoint")
   out = run_dir / "ablation"
   success: dict[int, dict[str, float | None]] = {}
   for stage, checkpoint in checkpoints.items():

@@ -9,7 +9,6 @@ a rerun skips the trials already there.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 from dataclasses import dataclass, field
@@ -27,7 +26,7 @@ from dribblelab.eval.records import append_record, read_records
 from dribblelab.tasks.dribble.mdp import geometry, metrics
 from dribblelab.tasks.dribble.mdp.scene_sampler import SceneBatch, trial_scene
 from dribblelab.tasks.dribble.stages import CONDITIONS, EPISODE_LENGTH_S, SUCCESS_RADIUS
-from dribblelab.train.checkpoints import DribbleError
+from dribblelab.train.checkpoints import DribbleError, file_sha256
 
 OutOfView = Literal["none", "ground-truth"]
 MOVING_BALL_SPEED = 0.05
@@ -89,19 +88,11 @@ def validate(cfg: EvalConfig) -> None:
     raise DribbleError(f"--out-of-view {cfg.out_of_view}: choose none or ground-truth.")
 
 
-def file_digest(path: Path) -> str:
-  digest = hashlib.sha256()
-  with path.open("rb") as f:
-    for block in iter(lambda: f.read(1 << 20), b""):
-      digest.update(block)
-  return digest.hexdigest()
-
-
 def protocol_identity(cfg: EvalConfig, description: dict[str, Any]) -> dict[str, Any]:
   """What must match for records to be pooled in one folder."""
   return {
     "policy": description["policy"],
-    "checkpoint_sha256": file_digest(cfg.checkpoint) if cfg.checkpoint else None,
+    "checkpoint_sha256": file_sha256(cfg.checkpoint) if cfg.checkpoint else None,
     "out_of_view": cfg.out_of_view,
     "horizon_s": EPISODE_LENGTH_S,
   }

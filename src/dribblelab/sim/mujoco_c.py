@@ -28,6 +28,8 @@ import numpy as np
 import torch
 from mjlab.sim.sim import Simulation
 
+from dribblelab.sim.raycast_depth import DepthCamera, RaycastDepthRenderer
+
 INPUT_FIELDS = (
   "qpos",
   "qvel",
@@ -89,6 +91,8 @@ class MujocoCSimulation(Simulation):
   """mjlab's simulation with physics by MuJoCo C (mjbatch) instead of Warp."""
 
   backend = "mujoco"
+  _warp_cameras = False
+  _depth: RaycastDepthRenderer | None = None
 
   def __init__(self, num_envs: int, cfg, model=None, device: str = "cpu", **kwargs):
     if not str(device).startswith("cpu"):
@@ -168,13 +172,57 @@ class MujocoCSimulation(Simulation):
     # push nothing now and let the reset state win.
     ids = None
     if env_ids is not None:
-      ids = np.sort(np.unique(torch.as_tensor(env_ids).cpu().numpy())).astype(
-        np.int64
-      )
+      ids = np.sort(np.unique(torch.as_tensor(env_ids).cpu().numpy())).astype(np.int64)
       if ids.size == 0:
         return
     self._batch.reset(ids)
     self._pull_rows(ids)
+
+  # Sensing. Depth comes from MuJoCo's ray casting on the CPU; RGB and segmentation
+  # (the chase camera of videos) still come from Warp's renderer, which reads the
+  # kinematics this class keeps current in Warp's arrays.
+  def set_sensor_context(self, ctx) -> None:
+    super().set_sensor_context(ctx)
+    depth_sensors = [s for s in ctx.camera_sensors if "depth" in s.cfg.data_types]
+    self._warp_cameras = any(
+      set(s.cfg.data_types) - {"depth"} for s in ctx.camera_sensors
+    ) or bool(ctx.raycast_sensors)
+    self._depth = None
+    if depth_sensors:
+      cameras = [
+        DepthCamera(
+          cam_id=s.camera_idx,
+          height=s.cfg.height,
+          width=s.cfg.width,
+          geom_groups=tuple(s.cfg.enabled_geom_groups),
+        )
+        for s in depth_sensors
+      ]
+      self._depth = RaycastDepthRenderer(
+        self._mj_model, cameras, self.num_envs, physics_threads()
+      )
+      served = _RaycastDepthContext(ctx, self._depth)
+      for sensor in depth_sensors:
+        sensor.set_context(served)
+
+  def sense(self) -> None:
+    ctx = self._sensor_context
+    if ctx is None:
+      return
+    if self._warp_cameras:
+      super().sense()
+    if self._depth is not None:
+      self._depth.render(
+        self._bound("qpos"), self._bound("mocap_pos"), self._bound("mocap_quat")
+      )
+      for sensor in ctx.camera_sensors:
+        sensor._invalidate_cache()
+
+  def _bound(self, name: str) -> np.ndarray:
+    for pair in self._inputs:
+      if pair.name == name:
+        return pair.bound.numpy()
+    return np.zeros((self.num_envs, 0), dtype=np.float32)
 
   def _pull_rows(self, ids: np.ndarray | None) -> None:
     if ids is None:
@@ -183,6 +231,20 @@ class MujocoCSimulation(Simulation):
     rows = torch.from_numpy(ids)
     for pair in (*self._inputs, *self._outputs):
       pair.warp[rows] = pair.bound[rows]
+
+
+class _RaycastDepthContext:
+  """mjlab's sensor context, except that depth frames come from ray casting."""
+
+  def __init__(self, warp_context, renderer: RaycastDepthRenderer) -> None:
+    self._warp_context = warp_context
+    self._renderer = renderer
+
+  def get_depth(self, cam_idx: int) -> torch.Tensor:
+    return self._renderer.depth[cam_idx]
+
+  def __getattr__(self, name: str):
+    return getattr(self._warp_context, name)
 
 
 def cap_torch_threads() -> None:

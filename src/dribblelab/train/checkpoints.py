@@ -2,19 +2,25 @@
 
 from __future__ import annotations
 
+import hashlib
 import os
+import pickle
 import re
+import warnings
 from pathlib import Path
 from typing import Any
 
 import torch
 
-from dribblelab.errors import DribbleError
+from dribblelab.errors import DribbleError, MissingInputError
 
 META_KEY = "dribblelab"
 """Key under a checkpoint's ``infos`` that holds our metadata."""
 FINAL_NAME = "final.pt"
 _MODEL_RE = re.compile(r"^model_(\d+)\.pt$")
+_REFUSED_GLOBAL_RE = re.compile(r"GLOBAL (\S+)")
+_SHA256_RE = re.compile(r"[0-9a-f]{64}")
+_STATE_DICT_KEYS = ("actor_state_dict", "critic_state_dict", "visual_state_dict")
 
 
 def stage_dir(run_dir: Path, stage: int | str) -> Path:
@@ -46,24 +52,108 @@ def atomic_save(obj: dict[str, Any], path: Path) -> None:
 
 
 def load_checkpoint(path: Path, what: str = "checkpoint") -> dict[str, Any]:
-  """Load a dribblelab checkpoint or raise :class:`DribbleError` saying why not."""
+  """Load a dribblelab checkpoint or raise :class:`DribbleError` saying why not.
+
+  ``weights_only=True`` restricts unpickling to tensors, numbers, strings and
+  plain containers, so a crafted file is refused instead of running its code;
+  every checkpoint this project (and rsl_rl) writes is made of those alone."""
   if not path.is_file():
     raise DribbleError(
       f"{what} '{path}' does not exist: check the path or train it first."
     )
   try:
-    data = torch.load(path, map_location="cpu", weights_only=False)
-  except Exception as exc:  # torch raises many types for a bad file
+    with warnings.catch_warnings():
+      # A plain pickle.dump file trips a protocol warning; the verdict below says
+      # all there is to say about such a file.
+      warnings.filterwarnings("ignore", "Detected pickle protocol", UserWarning)
+      data = torch.load(path, map_location="cpu", weights_only=True)
+  except pickle.UnpicklingError as exc:
+    # The safe unpickler names the global it refused (e.g. posix.system); any
+    # other refusal is an opcode it does not read, so the file is just foreign.
+    refused = _REFUSED_GLOBAL_RE.search(str(exc))
+    if refused is None:
+      raise _unreadable(path, what, exc) from exc
     raise DribbleError(
-      f"{what} '{path}' is not a readable PyTorch checkpoint ({type(exc).__name__}): "
-      "it is corrupted or not a checkpoint; point to another file."
+      f"{what} '{path}' holds Python objects beyond tensors, numbers, strings, "
+      f"lists and dicts ({refused.group(1)}), which loading could run as code; it "
+      "was not loaded: use a checkpoint written by dribblelab or rsl_rl."
     ) from exc
-  if not isinstance(data, dict) or "actor_state_dict" not in data:
-    raise DribbleError(
-      f"{what} '{path}' holds no policy (no 'actor_state_dict'): it is not a "
-      "dribblelab or rsl_rl checkpoint."
-    )
+  except Exception as exc:  # torch raises many types for a bad file
+    raise _unreadable(path, what, exc) from exc
+  _check_layout(data, path, what)
   return data
+
+
+def _unreadable(path: Path, what: str, exc: Exception) -> DribbleError:
+  return DribbleError(
+    f"{what} '{path}' is not a readable PyTorch checkpoint ({type(exc).__name__}): "
+    "it is corrupted or not a checkpoint; point to another file."
+  )
+
+
+def _is_state_dict(value: Any) -> bool:
+  return isinstance(value, dict) and all(
+    isinstance(k, str) and isinstance(v, torch.Tensor) for k, v in value.items()
+  )
+
+
+def _check_layout(data: Any, path: Path, what: str) -> None:
+  """Refuse a well-formed file that is not ours before any code indexes into it."""
+  foreign = "it is not a dribblelab or rsl_rl checkpoint; point to another file."
+  if not isinstance(data, dict):
+    raise DribbleError(
+      f"{what} '{path}' holds no policy (a {type(data).__name__}, not a dict of "
+      f"state dicts): {foreign}"
+    )
+  if "actor_state_dict" not in data:
+    raise DribbleError(
+      f"{what} '{path}' holds no policy (no 'actor_state_dict'): {foreign}"
+    )
+  for key in _STATE_DICT_KEYS:
+    if key in data and not _is_state_dict(data[key]):
+      raise DribbleError(
+        f"{what} '{path}' has a malformed '{key}' (not a name -> tensor mapping): "
+        f"{foreign}"
+      )
+  infos = data.get("infos")
+  if not isinstance(infos, dict | None) or not isinstance(
+    (infos or {}).get(META_KEY), dict | None
+  ):
+    raise DribbleError(f"{what} '{path}' has malformed 'infos': {foreign}")
+  if "iter" in data and not isinstance(data["iter"], int):
+    raise DribbleError(f"{what} '{path}' has a non-integer 'iter': {foreign}")
+
+
+def file_sha256(path: Path) -> str:
+  """Hex SHA-256 of a file, read in 1 MiB blocks."""
+  digest = hashlib.sha256()
+  with path.open("rb") as f:
+    for block in iter(lambda: f.read(1 << 20), b""):
+      digest.update(block)
+  return digest.hexdigest()
+
+
+def verify_sha256(path: Path, expected: str) -> None:
+  """Raise :class:`DribbleError` unless ``path`` hashes to ``expected`` (hex).
+
+  For shipped models listed in a manifest: a mismatch means the download was
+  truncated, corrupted or replaced, so the file must not be used."""
+  want = expected.strip().lower()
+  if not _SHA256_RE.fullmatch(want):
+    raise DribbleError(
+      f"expected sha256 {expected!r} for '{path}' is not 64 hex digits: fix the "
+      "manifest entry."
+    )
+  if not path.is_file():
+    raise MissingInputError(
+      f"'{path}' does not exist: download it again or check the path."
+    )
+  got = file_sha256(path)
+  if got != want:
+    raise DribbleError(
+      f"'{path}' has sha256 {got}, but {want} was expected: the file is corrupted, "
+      "truncated or not the one listed; delete it and download it again."
+    )
 
 
 def checkpoint_meta(data: dict[str, Any]) -> dict[str, Any]:

@@ -326,9 +326,7 @@ def train_stage(cfg: TrainConfig) -> Path:
   )
 
   here = stage_dir(stage.run_dir, stage.stage)
-  env = build_vec_env(
-    task_id, stage.num_envs, stage.device, stage.seed, sim=stage.sim
-  )
+  env = build_vec_env(task_id, stage.num_envs, stage.device, stage.seed, sim=stage.sim)
   meta = {
     "stage": stage.stage,
     "task_id": task_id,
