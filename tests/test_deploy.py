@@ -187,6 +187,24 @@ def test_bench_runs_at_its_smallest_size(tmp_path):
   from dribblelab.deploy.bench import bench
 
   out = tmp_path / "bench.md"
-  text = bench([2], steps=2, repeats=5, device="cpu", out=out)
+  text = bench(
+    [2],
+    steps=2,
+    repeats=5,
+    device="cpu",
+    out=out,
+    sims=["warp", "mujoco"],
+    tasks=["Dribble-T1-Stage0"],
+    train_envs=2,
+    train_iterations=1,
+  )
   assert out.read_text().strip() == text.strip()
-  assert "| 2 |" in text and "onnxruntime" in text and "pytorch" in text
+  row = next(line for line in text.splitlines() if "| Dribble-T1-Stage0 | 2 |" in line)
+  cells = [c.strip() for c in row.strip("|").split("|")]
+  warp, c = float(cells[2]), float(cells[3])
+  assert warp > 0 and c > 0
+  # The rates are printed rounded to whole steps/s, the ratio from the exact ones.
+  assert float(cells[4].rstrip("x")) == pytest.approx(c / warp, rel=0.1)
+  assert "physics" in cells[5] and "managers" in cells[5]
+  assert "| mujoco | 2 |" in text and "| warp | 2 |" in text
+  assert "onnxruntime" in text and "pytorch" in text

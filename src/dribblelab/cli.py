@@ -68,6 +68,8 @@ class AblateConfig:
   trials: int = 10
   num_envs: int = 50
   device: str = "auto"
+  sim: SimBackend = "auto"
+  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
 
 
 @dataclass
@@ -77,6 +79,8 @@ class PipelineConfig:
   run_dir: Path | None = None
   preset: PresetName = "auto"
   device: str = "auto"
+  sim: SimBackend = "auto"
+  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
   seeds: int | None = None
   """Evaluation seeds (default: 5 at paper scale, 1 at smoke scale)."""
   trials: int | None = None
@@ -102,14 +106,16 @@ def _report(cfg: ReportConfig) -> None:
 def _ablate(cfg: AblateConfig) -> None:
   from dribblelab.eval.ablation import ablate
 
-  for path in ablate(cfg.run_dir, cfg.seeds, cfg.trials, cfg.num_envs, cfg.device):
+  for path in ablate(
+    cfg.run_dir, cfg.seeds, cfg.trials, cfg.num_envs, cfg.device, cfg.sim
+  ):
     print(f"[dribble] wrote {path}")
 
 
 def _pipeline(cfg: PipelineConfig) -> None:
   from dribblelab.pipeline import run_pipeline
 
-  run_pipeline(cfg.run_dir, cfg.preset, cfg.device, cfg.seeds, cfg.trials)
+  run_pipeline(cfg.run_dir, cfg.preset, cfg.device, cfg.seeds, cfg.trials, cfg.sim)
 
 
 def _train(cfg: TrainConfig) -> None:

@@ -22,17 +22,30 @@ piece; the paper's 5 x 10 is the default at paper scale."""
 
 
 def run_pipeline(
-  run_dir: Path | None, preset: str, device: str, seeds: int | None, trials: int | None
+  run_dir: Path | None,
+  preset: str,
+  device: str,
+  seeds: int | None,
+  trials: int | None,
+  sim: str = "auto",
 ) -> Path:
   """Returns the evaluation folder of the deployable policy."""
   run_dir = run_dir or default_run_dir()
   device = resolve_device(device)
   preset = resolve_preset(preset, device)
-  curriculum(TrainConfig(run_dir=run_dir, preset=preset, device=device))  # type: ignore[arg-type]
+  curriculum(TrainConfig(run_dir=run_dir, preset=preset, device=device, sim=sim))  # type: ignore[arg-type]
   phase2 = run_dir / PHASE2_DIR / FINAL_NAME
   if not phase2.is_file():
     resume = bool(interval_checkpoints(run_dir / PHASE2_DIR))
-    distill(DistillConfig(run_dir=run_dir, preset=preset, device=device, resume=resume))  # type: ignore[arg-type]
+    distill(
+      DistillConfig(
+        run_dir=run_dir,
+        preset=preset,
+        device=device,
+        sim=sim,
+        resume=resume,  # type: ignore[arg-type]
+      )
+    )
   default_seeds, default_trials = SMOKE_EVAL if preset == "smoke" else (5, 10)
   out = evaluate(
     EvalConfig(
@@ -41,6 +54,7 @@ def run_pipeline(
       seeds=seeds or default_seeds,
       trials=trials or default_trials,
       device=device,
+      sim=sim,  # type: ignore[arg-type]
     )
   )
   for path in build_report(out):

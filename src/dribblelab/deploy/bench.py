@@ -19,50 +19,160 @@ REFERENCE_TASK = "Mjlab-Velocity-Flat-Unitree-G1"
 CONTROL_PERIOD_MS = 20.0
 
 
+PHASES = ("physics", "forward", "reset", "sync", "render")
+"""Where an env step's time goes besides mjlab's managers (``managers``: the rest)."""
+
+
 @dataclass
 class BenchResult:
   task: str
   num_envs: int
+  sim: str
   steps_per_s: float
+  shares: dict[str, float]
+  """Fraction of the timed wall clock spent in each of PHASES and in ``managers``."""
 
 
-def _env_rate(task: str, num_envs: int, steps: int, device: str) -> float:
-  """Env-steps per second over ``steps`` zero-action steps, after a warm-up."""
+def _wrap_timed(obj, name: str, timings: dict[str, float], phase: str) -> None:
+  """Time ``obj.name()`` into ``timings[phase]`` (Warp has no timers of its own)."""
+  call = getattr(obj, name)
+
+  def timed(*args, **kwargs):
+    start = time.perf_counter()
+    try:
+      return call(*args, **kwargs)
+    finally:
+      timings[phase] += time.perf_counter() - start
+
+  setattr(obj, name, timed)
+
+
+def _env_rate(
+  task: str, num_envs: int, steps: int, device: str, sim: str
+) -> BenchResult:
+  """Env-steps per second over ``steps`` zero-action steps, after a warm-up, and
+  the share of each phase of the step."""
   import mjlab.tasks  # noqa: F401
-  from mjlab.envs import ManagerBasedRlEnv
   from mjlab.tasks.registry import load_env_cfg
+
+  from dribblelab.sim.env import backend_of, make_env
 
   cfg = load_env_cfg(task)
   cfg.scene.num_envs = num_envs
-  env = ManagerBasedRlEnv(cfg, device=device)
+  env = make_env(cfg, device, sim)
   try:
+    backend = backend_of(env)
+    if backend == "mujoco":
+      timings = env.sim.timings
+    else:
+      timings = dict.fromkeys(PHASES, 0.0)
+      for name, phase in (
+        ("step", "physics"),
+        ("forward", "forward"),
+        ("reset", "reset"),
+        ("sense", "render"),
+      ):
+        _wrap_timed(env.sim, name, timings, phase)
     env.reset()
     actions = torch.zeros(num_envs, env.action_manager.total_action_dim, device=device)
     for _ in range(3):
       env.step(actions)
     if device.startswith("cuda"):
       torch.cuda.synchronize()
+    for phase in timings:
+      timings[phase] = 0.0
     start = time.perf_counter()
     for _ in range(steps):
       env.step(actions)
     if device.startswith("cuda"):
       torch.cuda.synchronize()
-    return steps * num_envs / (time.perf_counter() - start)
+    wall = time.perf_counter() - start
+    shares = {phase: timings.get(phase, 0.0) / wall for phase in PHASES}
+    shares["managers"] = max(0.0, 1.0 - sum(shares.values()))
+    return BenchResult(task, num_envs, backend, steps * num_envs / wall, shares)
   finally:
     env.close()
 
 
-def env_throughput(env_counts: list[int], steps: int, device: str) -> list[BenchResult]:
-  from dribblelab.tasks.dribble.stages import DEPTH_TASK_ID, stage_task_id
-
+def env_throughput(
+  env_counts: list[int], steps: int, device: str, sims: list[str], tasks: list[str]
+) -> list[BenchResult]:
   results = []
   for n in env_counts:
-    for task in (REFERENCE_TASK, stage_task_id(3), DEPTH_TASK_ID):
-      results.append(BenchResult(task, n, _env_rate(task, n, steps, device)))
-      print(
-        f"[bench] {task:34s} {n:6d} envs  {results[-1].steps_per_s:10.1f} env-steps/s"
-      )
+    for task in tasks:
+      for sim in sims:
+        result = _env_rate(task, n, steps, device, sim)
+        results.append(result)
+        print(
+          f"[bench] {task:30s} {n:5d} envs  {result.sim:6s} "
+          f"{result.steps_per_s:9.1f} env-steps/s",
+          flush=True,
+        )
   return results
+
+
+@dataclass
+class TrainingRate:
+  sim: str
+  num_envs: int
+  samples_per_s: float
+  collection_s: float
+  """Seconds per iteration collecting (env steps and policy inference)."""
+  update_s: float
+  """Seconds per iteration in PPO's update."""
+
+
+def training_rate(
+  num_envs: int, iterations: int, device: str, sim: str
+) -> TrainingRate:
+  """Stage-0 PPO at ``num_envs``: collection and update together, after one
+  warm-up iteration, in the configuration `dribble train` uses."""
+  import tempfile
+
+  from dribblelab.train.phase1 import (
+    TrainConfig,
+    build_vec_env,
+    resolve_stage,
+    runner_cfg_dict,
+  )
+  from dribblelab.train.runner import DribbleRunner
+
+  with tempfile.TemporaryDirectory() as tmp:
+    stage = resolve_stage(
+      TrainConfig(
+        stage=0,
+        run_dir=Path(tmp),
+        preset="cpu",
+        num_envs=num_envs,
+        iterations=iterations + 1,
+        device=device,
+        sim=sim,  # type: ignore[arg-type]
+        save_interval=10_000,
+        from_scratch=True,
+      )
+    )
+    env = build_vec_env("Dribble-T1-Stage0", num_envs, device, 0, sim=stage.sim)
+    try:
+      runner = DribbleRunner(env, runner_cfg_dict(stage), tmp, device)
+      runner.logger_type = None  # type: ignore[attr-defined]
+      update_s = {"update": 0.0}
+      _wrap_timed(runner.alg, "update", update_s, "update")
+      runner.learn(num_learning_iterations=1)
+      update_s["update"] = 0.0
+      start = time.perf_counter()
+      runner.learn(num_learning_iterations=iterations)
+      wall = time.perf_counter() - start
+    finally:
+      env.close()
+  samples = iterations * num_envs * stage.num_steps_per_env
+  per_it_update = update_s["update"] / iterations
+  return TrainingRate(
+    stage.sim,
+    num_envs,
+    samples / wall,
+    wall / iterations - per_it_update,
+    per_it_update,
+  )
 
 
 def policy_latency(repeats: int) -> dict[str, tuple[float, float]]:
@@ -124,37 +234,57 @@ def machine() -> str:
   return f"{platform.system()} {cpu}, {os.cpu_count()} cores, {gpu}, torch {torch.__version__}"
 
 
+def _share_text(shares: dict[str, float]) -> str:
+  parts = [f"{k} {100 * v:.0f}%" for k, v in shares.items() if v >= 0.005]
+  return ", ".join(parts)
+
+
 def render_markdown(
   results: list[BenchResult],
+  training: list[TrainingRate],
   latency: dict[str, tuple[float, float]],
   command: str,
   device: str,
 ) -> str:
-  from dribblelab.tasks.dribble.stages import DEPTH_TASK_ID, stage_task_id
-
-  by = {(r.task, r.num_envs): r.steps_per_s for r in results}
-  counts = sorted({r.num_envs for r in results})
+  by = {(r.task, r.num_envs, r.sim): r for r in results}
+  rows = sorted({(r.task, r.num_envs) for r in results}, key=lambda k: (k[1], k[0]))
   lines = [
     f"### `{command}`",
     "",
     f"Machine: {machine()}; env device: {device}. Measured {time.strftime('%Y-%m-%d')}.",
     "",
-    "| envs | G1 velocity (ref) [steps/s] | Stage3 [steps/s] | Stage3 / ref | Depth [steps/s] "
-    "| Depth / ref | render share of a depth step |",
-    "|--:|--:|--:|--:|--:|--:|--:|",
+    "| task | envs | Warp [env-steps/s] | MuJoCo C [env-steps/s] | C / Warp "
+    "| where the C step's time goes | where the Warp step's time goes |",
+    "|:--|--:|--:|--:|--:|:--|:--|",
   ]
-  for n in counts:
-    ref, priv, depth = (
-      by[(REFERENCE_TASK, n)],
-      by[(stage_task_id(3), n)],
-      by[(DEPTH_TASK_ID, n)],
-    )
-    # The depth task is Stage3 plus the camera, so the extra time per step is the render.
-    render_share = max(0.0, 1.0 - depth / priv)
+  for task, n in rows:
+    warp, c = by.get((task, n, "warp")), by.get((task, n, "mujoco"))
+    ratio = f"{c.steps_per_s / warp.steps_per_s:.1f}x" if warp and c else "-"
     lines.append(
-      f"| {n} | {ref:.1f} | {priv:.1f} | {priv / ref:.2f} | {depth:.1f} | {depth / ref:.2f} "
-      f"| {100 * render_share:.0f}% |"
+      f"| {task} | {n} | {warp.steps_per_s:.0f} | "
+      if warp
+      else f"| {task} | {n} | - | "
     )
+    lines[-1] += (
+      f"{c.steps_per_s:.0f} | {ratio} | {_share_text(c.shares)} | "
+      if c
+      else f"- | {ratio} | - | "
+    )
+    lines[-1] += f"{_share_text(warp.shares)} |" if warp else "- |"
+  if training:
+    lines += [
+      "",
+      "Training throughput, stage-0 PPO (rsl_rl, 24 steps/env, 5 epochs x 4 "
+      "minibatches), collection and update together:",
+      "",
+      "| backend | envs | samples/s | collection [s/it] | update [s/it] |",
+      "|:--|--:|--:|--:|--:|",
+    ]
+    for t in training:
+      lines.append(
+        f"| {t.sim} | {t.num_envs} | {t.samples_per_s:.0f} | {t.collection_s:.2f} "
+        f"| {t.update_s:.2f} |"
+      )
   lines += [
     "",
     "Deployable policy (visual module + actor), batch 1, one thread, CPU:",
@@ -170,20 +300,39 @@ def render_markdown(
 
 
 def bench(
-  env_counts: list[int], steps: int, repeats: int, device: str, out: Path | None
+  env_counts: list[int],
+  steps: int,
+  repeats: int,
+  device: str,
+  out: Path | None,
+  sims: list[str],
+  tasks: list[str],
+  train_envs: int | None,
+  train_iterations: int,
 ) -> str:
+  from dribblelab.sim import resolve_backend
   from dribblelab.train.checkpoints import DribbleError
   from dribblelab.train.phase1 import resolve_device
 
   if not env_counts or min(env_counts) <= 0 or steps <= 0 or repeats <= 0:
     raise DribbleError("--env-counts, --steps and --repeats must all be positive.")
+  if train_envs is not None and (train_envs <= 0 or train_iterations <= 0):
+    raise DribbleError("--train-envs and --train-iterations must be positive.")
   device = resolve_device(device)
+  sims = [resolve_backend(sim, device) for sim in sims]
   command = (
-    f"dribble bench --env-counts {' '.join(map(str, env_counts))} --steps {steps}"
+    f"dribble bench --env-counts {' '.join(map(str, env_counts))} --steps {steps} "
+    f"--sims {' '.join(sims)} --tasks {' '.join(tasks)}"
   )
-  results = env_throughput(env_counts, steps, device)
+  if train_envs is not None:
+    command += f" --train-envs {train_envs} --train-iterations {train_iterations}"
+  results = env_throughput(env_counts, steps, device, sims, tasks)
+  training = [
+    training_rate(train_envs, train_iterations, device, sim)
+    for sim in (sims if train_envs is not None else [])
+  ]
   latency = policy_latency(repeats)
-  text = render_markdown(results, latency, command, device)
+  text = render_markdown(results, training, latency, command, device)
   print(text)
   if out is not None:
     out.parent.mkdir(parents=True, exist_ok=True)

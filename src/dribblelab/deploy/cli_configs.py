@@ -10,6 +10,7 @@ import tyro
 
 from dribblelab.deploy.export import ExportConfig
 from dribblelab.deploy.play import DEFAULT_HOST, DEFAULT_PORT
+from dribblelab.sim import SimBackend
 
 
 @dataclass
@@ -32,6 +33,8 @@ class PlayConfig:
   port: int = DEFAULT_PORT
   """Port of the viser web viewer (the next free one if it is taken; 0: any)."""
   device: str = "auto"
+  sim: SimBackend = "auto"
+  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
   num_steps: int | None = None
   """Stop after this many steps (default: run until closed)."""
 
@@ -49,21 +52,39 @@ class VideoConfig:
   """Longest video; it stops earlier when the trial ends."""
   out: Path = Path("videos")
   device: str = "auto"
+  sim: SimBackend = "auto"
+  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
 
 
 @dataclass
 class BenchConfig:
-  """Measure env-steps/s against mjlab's G1 velocity task, the render share of a
-  depth step, and the deployable policy's latency; append them to a Markdown file."""
+  """Measure env-steps/s of our tasks on each physics backend side by side, where a
+  step's time goes, PPO training throughput and the deployable policy's latency."""
 
-  env_counts: list[int] = field(default_factory=lambda: [4, 16])
-  steps: int = 40
-  """Timed steps per env count (after 3 warm-up steps)."""
+  env_counts: list[int] = field(default_factory=lambda: [64, 256])
+  """Parallel env counts to time each task at."""
+  steps: int = 20
+  """Timed steps per task and env count (after 3 warm-up steps)."""
+  sims: list[str] = field(default_factory=lambda: ["warp", "mujoco"])
+  """Backends to compare in the same run (warp, mujoco)."""
+  tasks: list[str] = field(
+    default_factory=lambda: [
+      "Dribble-T1-Stage0",
+      "Dribble-T1-Stage3",
+      "Dribble-T1-Depth",
+    ]
+  )
+  """Registered task ids to time (mjlab's Mjlab-Velocity-Flat-Unitree-G1 works too)."""
+  train_envs: int | None = None
+  """Also time stage-0 PPO training at this many envs on each backend."""
+  train_iterations: int = 3
+  """Timed PPO iterations (after one warm-up iteration)."""
   repeats: int = 200
   """Timed policy calls for the latency percentiles."""
   device: str = "auto"
-  out: Path | None = Path("docs/benchmarks.md")
-  """Markdown file the table is appended to (None: print only)."""
+  """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
+  out: Path | None = None
+  """Markdown file to append the table to (default: print only)."""
 
 
 def _export(cfg: ExportConfig) -> None:
@@ -86,6 +107,7 @@ def _play(cfg: PlayConfig) -> None:
     cfg.num_steps,
     port=cfg.port,
     host=cfg.host,
+    sim=cfg.sim,
   )
 
 
@@ -102,6 +124,7 @@ def _video(cfg: VideoConfig) -> None:
     cfg.seconds,
     cfg.out,
     resolve_device(cfg.device),
+    sim=cfg.sim,
   )
   print(f"[dribble] wrote {path}")
 
@@ -109,7 +132,17 @@ def _video(cfg: VideoConfig) -> None:
 def _bench(cfg: BenchConfig) -> None:
   from dribblelab.deploy.bench import bench
 
-  bench(cfg.env_counts, cfg.steps, cfg.repeats, cfg.device, cfg.out)
+  bench(
+    cfg.env_counts,
+    cfg.steps,
+    cfg.repeats,
+    cfg.device,
+    cfg.out,
+    cfg.sims,
+    cfg.tasks,
+    cfg.train_envs,
+    cfg.train_iterations,
+  )
 
 
 def deploy_commands() -> dict[str, tuple[type, Any]]:

@@ -111,6 +111,7 @@ def play(
   num_steps: int | None = None,
   port: int = DEFAULT_PORT,
   host: str = DEFAULT_HOST,
+  sim: str = "auto",
 ) -> None:
   """Open the viewer on ``condition``; it runs until closed (or ``num_steps``)."""
   import mjlab.tasks  # noqa: F401
@@ -128,13 +129,13 @@ def play(
   if kind == "viser":
     check_listen_address(host, port)
   data, description = describe_policy(checkpoint, policy_kind)
-  from mjlab.envs import ManagerBasedRlEnv
+  from dribblelab.sim.env import make_env
 
   cfg = make_dribble_env_cfg(
     CONDITIONS[condition], vision=description["policy"] == "deployable", play=True
   )
   cfg.scene.num_envs = num_envs
-  env = ManagerBasedRlEnv(cfg, device=resolve_device(device))
+  env = make_env(cfg, resolve_device(device), sim)
   vec = RslRlVecEnvWrapper(env)
   policy = ViewerPolicy(load_policy(data, description, env, "none"), env)
   try:

@@ -15,7 +15,12 @@ ABLATION_STAGES = (1, 2, 3)
 
 
 def ablate(
-  run_dir: Path, seeds: int, trials: int, num_envs: int, device: str
+  run_dir: Path,
+  seeds: int,
+  trials: int,
+  num_envs: int,
+  device: str,
+  sim: str = "auto",
 ) -> list[Path]:
   checkpoints = {stage: final_checkpoint(run_dir, stage) for stage in ABLATION_STAGES}
   missing = [str(p) for p in checkpoints.values() if not p.is_file()]
@@ -38,6 +43,7 @@ def ablate(
         trials=trials,
         num_envs=num_envs,
         device=device,
+        sim=sim,  # type: ignore[arg-type]
         policy="privileged",
         trajectories=0,
       )

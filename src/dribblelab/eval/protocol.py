@@ -23,6 +23,7 @@ from tqdm import tqdm
 from dribblelab.eval.metrics import CONDITIONS as ALL_CONDITIONS
 from dribblelab.eval.policies import EvalPolicy, load_policy
 from dribblelab.eval.records import append_record, read_records
+from dribblelab.sim import SimBackend, resolve_backend
 from dribblelab.tasks.dribble.mdp import geometry, metrics
 from dribblelab.tasks.dribble.mdp.scene_sampler import SceneBatch, trial_scene
 from dribblelab.tasks.dribble.stages import CONDITIONS, EPISODE_LENGTH_S, SUCCESS_RADIUS
@@ -57,6 +58,8 @@ class EvalConfig:
   num_envs: int = 50
   """Most trials run in parallel (one env per trial)."""
   device: str = "auto"
+  sim: SimBackend = "auto"
+  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
   trajectories: int = 3
   """Trials per condition whose top-down trajectories are saved for plots."""
   video: int = 0
@@ -88,10 +91,14 @@ def validate(cfg: EvalConfig) -> None:
     raise DribbleError(f"--out-of-view {cfg.out_of_view}: choose none or ground-truth.")
 
 
-def protocol_identity(cfg: EvalConfig, description: dict[str, Any]) -> dict[str, Any]:
-  """What must match for records to be pooled in one folder."""
+def protocol_identity(
+  cfg: EvalConfig, description: dict[str, Any], sim: str
+) -> dict[str, Any]:
+  """What must match for records to be pooled in one folder: the same policy, the
+  same protocol, the same physics backend (``sim``, resolved)."""
   return {
     "policy": description["policy"],
+    "sim": sim,
     "checkpoint_sha256": file_sha256(cfg.checkpoint) if cfg.checkpoint else None,
     "out_of_view": cfg.out_of_view,
     "horizon_s": EPISODE_LENGTH_S,
@@ -289,12 +296,18 @@ def save_trajectory(directory: Path, acc: TrialAccumulator, outcome: str) -> Non
 
 
 def build_eval_env(
-  condition: str, num_envs: int, device: str, vision: bool, video: bool = False
+  condition: str,
+  num_envs: int,
+  device: str,
+  vision: bool,
+  video: bool = False,
+  sim: str = "auto",
 ):
-  """The play variant of a condition (no observation noise), with manual resets."""
+  """The play variant of a condition (no observation noise), with manual resets,
+  on physics backend ``sim``."""
   import mjlab.tasks  # noqa: F401
-  from mjlab.envs import ManagerBasedRlEnv
 
+  from dribblelab.sim.env import make_env
   from dribblelab.tasks.dribble.env_cfg import make_dribble_env_cfg
 
   cfg = make_dribble_env_cfg(
@@ -303,7 +316,7 @@ def build_eval_env(
   cfg.scene.num_envs = num_envs
   cfg.auto_reset = False  # the step that ends a trial is measured before any reset
   cfg.seed = 0
-  return ManagerBasedRlEnv(cfg, device=device)
+  return make_env(cfg, device, sim)
 
 
 def run_condition(
@@ -385,10 +398,11 @@ def evaluate(cfg: EvalConfig) -> Path:
 
   validate(cfg)
   device = resolve_device(cfg.device)
+  sim = resolve_backend(cfg.sim, device)
   out = resolve_out(cfg)
   records_path = out / "trials.jsonl"
   data, description = describe_policy(cfg.checkpoint, cfg.policy)
-  identity = protocol_identity(cfg, description)
+  identity = protocol_identity(cfg, description, sim)
   check_protocol(out, identity)  # before anything is written
   wanted = [(s, t) for s in range(cfg.seeds) for t in range(cfg.trials)]
   for condition in cfg.conditions:
@@ -405,7 +419,12 @@ def evaluate(cfg: EvalConfig) -> Path:
       continue
     vision = description["policy"] == "deployable"
     env = build_eval_env(
-      condition, min(cfg.num_envs, len(pending)), device, vision, video=cfg.video > 0
+      condition,
+      min(cfg.num_envs, len(pending)),
+      device,
+      vision,
+      video=cfg.video > 0,
+      sim=sim,
     )
     try:
       policy = load_policy(data, description, env, cfg.out_of_view)

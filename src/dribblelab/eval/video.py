@@ -97,6 +97,7 @@ def render_trial(
   seconds: float,
   out: Path,
   device: str = "cpu",
+  sim: str = "auto",
 ) -> Path:
   """One evaluation trial, rendered for at most ``seconds`` (or until it ends)."""
   from dribblelab.eval.policies import describe_policy, load_policy
@@ -110,7 +111,7 @@ def render_trial(
   if seconds <= 0:
     raise DribbleError(f"--seconds must be positive, got {seconds}.")
   data, description = describe_policy(checkpoint, policy_kind)
-  env = build_eval_env(condition, 1, device, vision=True, video=True)
+  env = build_eval_env(condition, 1, device, vision=True, video=True, sim=sim)
   try:
     policy = load_policy(data, description, env, "none")
     term = env.command_manager.get_term("target")

@@ -23,6 +23,7 @@ Warp's kernels are never launched here, so no Warp kernel is compiled either.
 from __future__ import annotations
 
 import os
+import time
 
 import numpy as np
 import torch
@@ -110,6 +111,8 @@ class MujocoCSimulation(Simulation):
     self._inputs = self._pairs(INPUT_FIELDS)
     self._outputs = self._pairs(OUTPUT_FIELDS)
     self._model_inputs: list[_FieldPair] = []
+    self.timings = dict.fromkeys(("physics", "forward", "reset", "sync", "render"), 0.0)
+    """Seconds spent per phase since construction, for `dribble bench`."""
     self.reset()
 
   def _pairs(self, names: tuple[str, ...]) -> list[_FieldPair]:
@@ -145,25 +148,34 @@ class MujocoCSimulation(Simulation):
     self.sense_graph = None
 
   def _push(self) -> None:
+    start = time.perf_counter()
     for pair in self._model_inputs:
       pair.push()
     for pair in self._inputs:
       pair.push()
+    self.timings["sync"] += time.perf_counter() - start
 
   def _pull(self) -> None:
+    start = time.perf_counter()
     for pair in self._inputs:
       pair.pull()
     for pair in self._outputs:
       pair.pull()
+    self.timings["sync"] += time.perf_counter() - start
+
+  def _timed(self, phase: str, call, *args) -> None:
+    start = time.perf_counter()
+    call(*args)
+    self.timings[phase] += time.perf_counter() - start
 
   def step(self) -> None:
     self._push()
-    self._batch.step()
+    self._timed("physics", self._batch.step)
     self._pull()
 
   def forward(self) -> None:
     self._push()
-    self._batch.forward()
+    self._timed("forward", self._batch.forward)
     self._pull()
 
   def reset(self, env_ids: torch.Tensor | None = None) -> None:
@@ -175,7 +187,7 @@ class MujocoCSimulation(Simulation):
       ids = np.sort(np.unique(torch.as_tensor(env_ids).cpu().numpy())).astype(np.int64)
       if ids.size == 0:
         return
-    self._batch.reset(ids)
+    self._timed("reset", self._batch.reset, ids)
     self._pull_rows(ids)
 
   # Sensing. Depth comes from MuJoCo's ray casting on the CPU; RGB and segmentation
@@ -212,8 +224,12 @@ class MujocoCSimulation(Simulation):
     if self._warp_cameras:
       super().sense()
     if self._depth is not None:
-      self._depth.render(
-        self._bound("qpos"), self._bound("mocap_pos"), self._bound("mocap_quat")
+      self._timed(
+        "render",
+        self._depth.render,
+        self._bound("qpos"),
+        self._bound("mocap_pos"),
+        self._bound("mocap_quat"),
       )
       for sensor in ctx.camera_sensors:
         sensor._invalidate_cache()

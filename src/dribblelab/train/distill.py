@@ -22,6 +22,7 @@ from typing import Any
 import torch
 
 from dribblelab.errors import require_positive
+from dribblelab.sim import SimBackend, resolve_backend
 from dribblelab.train.checkpoints import (
   DribbleError,
   atomic_save,
@@ -86,6 +87,8 @@ class DistillConfig:
   resume: bool = False
   overwrite: bool = False
   device: str = "auto"
+  sim: SimBackend = "auto"
+  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
   seed: int = 42
   save_interval: int | None = None
 
@@ -115,6 +118,7 @@ def distill(cfg: DistillConfig) -> Path:
   if cfg.run_dir is None and cfg.checkpoint is None:
     raise DribbleError("give --run-dir RUN (phase 1's run) or --checkpoint STAGE3.pt.")
   device = resolve_device(cfg.device)
+  sim = resolve_backend(cfg.sim, device)
   preset = DISTILL_PRESETS[resolve_preset(cfg.preset, device)]
   num_envs = cfg.num_envs or preset.num_envs
   iterations = cfg.iterations or preset.iterations
@@ -140,7 +144,7 @@ def distill(cfg: DistillConfig) -> Path:
       )
 
   torch.manual_seed(cfg.seed)
-  vec = build_vec_env(DEPTH_TASK_ID, num_envs, device, cfg.seed)
+  vec = build_vec_env(DEPTH_TASK_ID, num_envs, device, cfg.seed, sim=sim)
   env = vec.unwrapped
   try:
     actor = actor_from_checkpoint(teacher_data, env, source)
@@ -165,6 +169,7 @@ def distill(cfg: DistillConfig) -> Path:
       seq_len=seq_len,
       source=str(source),
       device=device,
+      sim=sim,
     )
     (out_dir / "distill_config.json").write_text(json.dumps(config, indent=2) + "\n")
 
@@ -189,6 +194,7 @@ def distill(cfg: DistillConfig) -> Path:
       )
       meta = {
         "phase": 2,
+        "sim": sim,
         "iteration": it,
         "max_iterations": iterations,
         "config": config,
@@ -205,7 +211,7 @@ def distill(cfg: DistillConfig) -> Path:
       optimizer,
       teacher_data,
       iterations - 1,
-      {"phase": 2, "config": config},
+      {"phase": 2, "sim": sim, "config": config},
       True,
     )
     return final
