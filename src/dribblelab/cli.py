@@ -59,6 +59,16 @@ class ReportConfig:
 
 
 @dataclass
+class CurvesConfig:
+  """Write learning curves (CSV + PNG per stage) from a run's training logs."""
+
+  run_dir: Path
+  """Run directory (walk/, stage0-3/, phase2/ with tensorboard event files)."""
+  out: Path | None = None
+  """Output folder; default: RUN/curves."""
+
+
+@dataclass
 class AblateConfig:
   """Evaluate the stage-1, -2 and -3 checkpoints of a run on every condition and
   write Table 4 (success rate per stage and condition)."""
@@ -100,6 +110,13 @@ def _report(cfg: ReportConfig) -> None:
   from dribblelab.eval.report import build_report
 
   for path in build_report(cfg.eval_dir):
+    print(f"[dribble] wrote {path}")
+
+
+def _curves(cfg: CurvesConfig) -> None:
+  from dribblelab.eval.curves import write_curves
+
+  for path in write_curves(cfg.run_dir, cfg.out or cfg.run_dir / "curves"):
     print(f"[dribble] wrote {path}")
 
 
@@ -145,6 +162,7 @@ def _commands() -> dict[str, tuple[type, Any]]:
     "eval": (EvalConfig, _eval),
     "ablate": (AblateConfig, _ablate),
     "report": (ReportConfig, _report),
+    "curves": (CurvesConfig, _curves),
     "pipeline": (PipelineConfig, _pipeline),
     **deploy_commands(),
   }

@@ -213,8 +213,12 @@ def _rewards() -> dict[str, RewardTermCfg]:
     "ball_heading_tracking": RewardTermCfg(
       func=rewards.ball_heading_tracking, weight=2.0, params={"std": 0.5}
     ),
+    # A potential: 2.5 per metre approached beyond 0.5 m, the middle of the
+    # 0.35-0.6 m at which stages 1-3 start with the ball at the feet (see the term).
     "robot_ball_distance": RewardTermCfg(
-      func=rewards.robot_ball_distance, weight=0.05, params={"std": 1.0}
+      func=rewards.robot_ball_distance,
+      weight=0.05,
+      params={"scale": 50.0, "reach": 0.5},
     ),
     "robot_ball_yaw": RewardTermCfg(
       func=rewards.robot_ball_yaw, weight=2.0, params={"std": 0.6}
@@ -323,7 +327,11 @@ def _rewards() -> dict[str, RewardTermCfg]:
 def _terminations(scene: stages.SceneParams) -> dict[str, TerminationTermCfg]:
   return {
     "time_out": TerminationTermCfg(func=envs_mdp.time_out, time_out=True),
-    "success": TerminationTermCfg(func=terminations.ball_at_target),
+    # Success ends the episode, but PPO bootstraps it like a time-out: as a true
+    # terminal it would forfeit every later reward, and finishing (a one-off 50 x dt
+    # = 1.0) would be worth less than the ~15 a robot earns by stalling beside the
+    # ball. Evaluation reads the term itself, so it still counts as a success.
+    "success": TerminationTermCfg(func=terminations.ball_at_target, time_out=True),
     "fall": TerminationTermCfg(
       func=terminations.robot_fell,
       params={"min_height": stages.FALL_HEIGHT, "max_tilt": stages.FALL_TILT_RAD},
@@ -526,4 +534,9 @@ def make_walk_env_cfg(play: bool = False) -> ManagerBasedRlEnvCfg:
   )
   del cfg.terminations["success"]
   del cfg.terminations["ball_lost"]
+  for name, func in (
+    ("velocity_error", metrics.velocity_tracking_error),
+    ("commanded_speed", metrics.commanded_speed),
+  ):
+    cfg.metrics[name] = MetricsTermCfg(func=func, params={"command_name": "walk"})
   return cfg

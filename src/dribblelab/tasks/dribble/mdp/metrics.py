@@ -56,3 +56,15 @@ def ball_in_view(env: ManagerBasedRlEnv) -> torch.Tensor:
 def finite_clearance(env: ManagerBasedRlEnv) -> torch.Tensor:
   """Clearance for logging: absent obstacles count as 10 m, not infinity."""
   return ball_obstacle_clearance(env).clamp(max=10.0)
+
+
+def velocity_tracking_error(env: ManagerBasedRlEnv, command_name: str) -> torch.Tensor:
+  """Planar error |v_cmd - v_base| in m/s, heading frame (the walking stage)."""
+  command = env.command_manager.get_command(command_name)[:, :2]
+  velocity = geometry.robot(env).data.root_link_lin_vel_b[:, :2]
+  return torch.norm(command - velocity, dim=-1)
+
+
+def commanded_speed(env: ManagerBasedRlEnv, command_name: str) -> torch.Tensor:
+  """|v_cmd| in m/s (to read tracking errors against the speeds asked for)."""
+  return torch.norm(env.command_manager.get_command(command_name)[:, :2], dim=-1)

@@ -1,0 +1,204 @@
+"""Learning curves of a run: one CSV and one PNG per stage, read from the
+tensorboard logs that rsl_rl (phase 1) and the distillation (phase 2) write.
+
+A stage resumed across sessions leaves several event files in its folder; they
+are merged by iteration, the latest value winning. Training hours are the sum of
+the logged collection and update times of the iterations, so pauses between
+sessions do not count.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from dribblelab.errors import DribbleError
+
+STAGE_FOLDERS = ("walk", "stage0", "stage1", "stage2", "stage3", "phase2")
+TERMINATIONS = ("success", "fall", "ball_lost", "time_out")
+PHASE1_COLUMNS = {
+  "return": "Train/mean_reward",
+  "episode_length_steps": "Train/mean_episode_length",
+  "imitation": "Loss/imitation",
+  "walk_velocity_error_mps": "Episode_Metrics/velocity_error",
+  "walk_commanded_speed_mps": "Episode_Metrics/commanded_speed",
+  "ball_target_distance_m": "Metrics/target/ball_target_distance",
+  "action_std": "Policy/mean_std",
+}
+"""CSV column -> tensorboard tag, for phase-1 stages (absent tags are left empty)."""
+PHASE2_COLUMNS = {
+  "latent_loss": "Distill/latent",
+  "ball_pos_error_m": "Distill/ball_pos_error_m",
+  "ball_vel_error_mps": "Distill/ball_vel_error_mps",
+  "obstacle_pos_error_m": "Distill/obs_pos_error_m",
+  "teacher_mix": "Distill/teacher_mix",
+}
+STEP_DT_S = 0.02
+
+
+@dataclass
+class Curve:
+  stage: str
+  columns: list[str]
+  rows: list[dict[str, float | None]]
+
+
+def _scalars(folder: Path) -> dict[str, dict[int, float]]:
+  """tag -> {iteration: value}, merged over every event file in ``folder``."""
+  from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+  merged: dict[str, dict[int, tuple[float, float]]] = {}
+  for path in sorted(folder.glob("events.out.tfevents.*")):
+    events = EventAccumulator(str(path), size_guidance={"scalars": 0})
+    events.Reload()
+    for tag in events.Tags()["scalars"]:
+      series = merged.setdefault(tag, {})
+      for event in events.Scalars(tag):
+        seen = series.get(event.step)
+        if seen is None or event.wall_time >= seen[0]:
+          series[event.step] = (event.wall_time, event.value)
+  return {tag: {s: v for s, (_, v) in series.items()} for tag, series in merged.items()}
+
+
+def _samples_per_iteration(folder: Path) -> int | None:
+  for name in ("train_config.json", "distill_config.json"):
+    path = folder / name
+    if path.is_file():
+      config = json.loads(path.read_text())
+      return int(config["num_envs"]) * int(config["num_steps_per_env"])
+  return None
+
+
+def stage_curve(folder: Path) -> Curve:
+  """The curve of one stage folder (phase 1 or phase 2)."""
+  scalars = _scalars(folder)
+  phase2 = folder.name == "phase2"
+  columns = PHASE2_COLUMNS if phase2 else PHASE1_COLUMNS
+  anchor = "Distill/latent" if phase2 else "Train/mean_reward"
+  iterations = sorted(scalars.get(anchor, {}))
+  per_iteration = _samples_per_iteration(folder) or 0
+  seconds = 0.0
+  rows = []
+  for it in iterations:
+    row: dict[str, float | None] = {"iteration": it}
+    row["samples"] = (it + 1) * per_iteration
+    step_s = sum(
+      scalars.get(tag, {}).get(it, 0.0)
+      for tag in ("Perf/collection_time", "Perf/learning_time", "Distill/iteration_s")
+    )
+    seconds += step_s
+    row["hours"] = seconds / 3600.0
+    for column, tag in columns.items():
+      row[column] = scalars.get(tag, {}).get(it)
+    if not phase2:
+      length = row["episode_length_steps"]
+      row["episode_length_s"] = None if length is None else length * STEP_DT_S
+      counts = {
+        name: scalars.get(f"Episode_Termination/{name}", {}).get(it)
+        for name in TERMINATIONS
+      }
+      total = sum(v for v in counts.values() if v is not None)
+      for name, count in counts.items():
+        row[f"{name}_share"] = None if count is None or total <= 0 else count / total
+    rows.append(row)
+  names = ["iteration", "samples", "hours", *columns]
+  if not phase2:
+    names += ["episode_length_s", *(f"{t}_share" for t in TERMINATIONS)]
+  return Curve(folder.name, names, rows)
+
+
+def write_csv(curve: Curve, path: Path) -> None:
+  with path.open("w", newline="") as f:
+    writer = csv.DictWriter(f, fieldnames=curve.columns, extrasaction="ignore")
+    writer.writeheader()
+    for row in curve.rows:
+      writer.writerow({k: "" if v is None else v for k, v in row.items()})
+
+
+def _series(curve: Curve, column: str) -> tuple[list[float], list[float]]:
+  pairs = [
+    (float(r["samples"] or 0), float(v))
+    for r in curve.rows
+    if (v := r.get(column)) is not None
+  ]
+  return [p[0] for p in pairs], [p[1] for p in pairs]
+
+
+def plot(curve: Curve, path: Path) -> None:
+  """Panels against samples, the top axis in training hours."""
+  import matplotlib
+
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+
+  if curve.stage == "phase2":
+    panels = [
+      ("latent loss", ["latent_loss"]),
+      ("ball position error [m]", ["ball_pos_error_m"]),
+      ("ball velocity error [m/s]", ["ball_vel_error_mps"]),
+      ("teacher mix", ["teacher_mix"]),
+    ]
+  else:
+    task = (
+      (
+        "walk: commanded speed and tracking error [m/s]",
+        ["walk_commanded_speed_mps", "walk_velocity_error_mps"],
+      )
+      if curve.stage == "walk"
+      else ("imitation loss", ["imitation"])
+      if curve.stage in ("stage1", "stage2", "stage3")
+      else ("ball-target distance [m]", ["ball_target_distance_m"])
+    )
+    panels = [
+      ("mean episode return", ["return"]),
+      ("episode length [s]", ["episode_length_s"]),
+      ("share of episode ends", [f"{t}_share" for t in TERMINATIONS]),
+      task,
+    ]
+  fig, axes = plt.subplots(2, 2, figsize=(10, 6.5), constrained_layout=True)
+  for ax, (title, columns) in zip(axes.flat, panels, strict=True):
+    for column in columns:
+      x, y = _series(curve, column)
+      if y:
+        ax.plot(x, y, label=column.removesuffix("_share"))
+    ax.set_title(title)
+    ax.set_xlabel("samples")
+    ax.grid(alpha=0.3)
+    if len(columns) > 1:
+      ax.legend(fontsize=8)
+  hours = [float(r["hours"] or 0) for r in curve.rows]
+  samples = [float(r["samples"] or 0) for r in curve.rows]
+  if curve.rows and samples[-1] > 0:
+    fig.suptitle(
+      f"{curve.stage}: {len(curve.rows)} iterations, {samples[-1] / 1e6:.1f} M samples, "
+      f"{hours[-1]:.2f} h of training"
+    )
+  fig.savefig(path, dpi=110)
+  plt.close(fig)
+
+
+def write_curves(run_dir: Path, out: Path) -> list[Path]:
+  """CSV and PNG for every stage folder of ``run_dir`` that has logs."""
+  if not run_dir.is_dir():
+    raise DribbleError(f"run directory '{run_dir}' does not exist: check --run-dir.")
+  written = []
+  for name in STAGE_FOLDERS:
+    folder = run_dir / name
+    if not folder.is_dir() or not any(folder.glob("events.out.tfevents.*")):
+      continue
+    curve = stage_curve(folder)
+    if not curve.rows:
+      continue
+    out.mkdir(parents=True, exist_ok=True)
+    csv_path, png_path = out / f"curves_{name}.csv", out / f"curves_{name}.png"
+    write_csv(curve, csv_path)
+    plot(curve, png_path)
+    written += [csv_path, png_path]
+  if not written:
+    raise DribbleError(
+      f"'{run_dir}' holds no training logs (walk/, stage0-3/, phase2/ with "
+      "tensorboard event files): train something first."
+    )
+  return written

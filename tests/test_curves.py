@@ -1,0 +1,57 @@
+"""Learning curves from tensorboard logs, across a resumed run."""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import pytest
+
+from dribblelab.errors import DribbleError
+from dribblelab.eval.curves import write_curves
+
+
+def _log(folder, iterations, reward_of, wall_offset: float) -> None:
+  from torch.utils.tensorboard import SummaryWriter
+
+  writer = SummaryWriter(log_dir=str(folder))
+  for it in iterations:
+    walltime = wall_offset + it
+    writer.add_scalar("Train/mean_reward", reward_of(it), it, walltime=walltime)
+    writer.add_scalar("Train/mean_episode_length", 100.0 + it, it, walltime=walltime)
+    writer.add_scalar("Perf/collection_time", 3.0, it, walltime=walltime)
+    writer.add_scalar("Perf/learning_time", 1.0, it, walltime=walltime)
+    writer.add_scalar("Episode_Termination/fall", 0.3, it, walltime=walltime)
+    writer.add_scalar("Episode_Termination/time_out", 0.1, it, walltime=walltime)
+  writer.close()
+
+
+def test_a_resumed_stage_merges_into_one_curve(tmp_path):
+  stage = tmp_path / "run" / "stage0"
+  stage.mkdir(parents=True)
+  (stage / "train_config.json").write_text(
+    json.dumps({"num_envs": 256, "num_steps_per_env": 24})
+  )
+  # First session: iterations 0-9; killed, resumed from iteration 5 (a checkpoint),
+  # the second session rewrites 5-9 with new values and goes on to 14.
+  _log(stage, range(10), lambda it: 1.0, wall_offset=0.0)
+  _log(stage, range(5, 15), lambda it: 2.0, wall_offset=1e6)
+  written = write_curves(tmp_path / "run", tmp_path / "curves")
+  assert [p.name for p in written] == ["curves_stage0.csv", "curves_stage0.png"]
+  rows = list(csv.DictReader(written[0].open()))
+  assert [int(r["iteration"]) for r in rows] == list(range(15))
+  assert [float(r["return"]) for r in rows] == [1.0] * 5 + [2.0] * 10
+  assert float(rows[0]["samples"]) == 256 * 24
+  # Hours count 4 s of training per iteration, not the pause between sessions.
+  assert float(rows[-1]["hours"]) == pytest.approx(15 * 4.0 / 3600)
+  assert float(rows[3]["episode_length_s"]) == pytest.approx(103 * 0.02)
+  assert float(rows[0]["fall_share"]) == pytest.approx(0.75)
+  assert float(rows[0]["time_out_share"]) == pytest.approx(0.25)
+  assert written[1].stat().st_size > 10_000  # a real plot
+
+
+def test_a_run_without_logs_is_refused(tmp_path):
+  with pytest.raises(DribbleError, match="holds no training logs"):
+    write_curves(tmp_path, tmp_path / "curves")
+  with pytest.raises(DribbleError, match="does not exist"):
+    write_curves(tmp_path / "missing", tmp_path / "curves")
