@@ -13,7 +13,12 @@ from tensordict import TensorDict
 
 from dribblelab.policy.actor import PrivilegedEncoderModel
 from dribblelab.train.checkpoints import DribbleError, final_checkpoint, load_checkpoint
-from dribblelab.train.dagger import DaggerPPO, ImitationTerm, imitation_loss
+from dribblelab.train.dagger import (
+  DaggerPPO,
+  ImitationTerm,
+  imitation_loss,
+  without_obstacle,
+)
 from dribblelab.train.phase1 import TrainConfig, train_stage
 
 NUM_ENVS, STEPS, PROPRIO, PRIV, ACTIONS = 8, 6, 10, 11, 4
@@ -82,7 +87,8 @@ def test_imitation_term_on_a_minibatch_and_its_gradients():
 
   loss = term.compute_loss(student, Batch(), NUM_ENVS)
   with torch.no_grad():
-    expected = ((student(obs) - teacher(obs)) ** 2).sum(-1).mean()
+    # The teacher reads the minibatch with the obstacle masked as absent.
+    expected = ((student(obs) - teacher(without_obstacle(obs))) ** 2).sum(-1).mean()
   assert loss.item() == pytest.approx(expected.item(), rel=1e-6)
   loss.backward()
   assert any(

@@ -17,6 +17,29 @@ from tensordict import TensorDict
 PROPRIO_GROUP = "actor"
 PRIVILEGED_GROUP = "privileged"
 LATENT_DIM = 64
+PRIVILEGED_LAYOUT: dict[str, int] = {
+  "ball_pos": 3,
+  "ball_vel": 3,
+  "obstacle_pos": 2,
+  "obstacle_vel": 2,
+  "obstacle_present": 1,
+}
+"""Terms of the privileged group, in order, with their sizes (the task's
+``_privileged_terms``; a test holds the two together)."""
+OBSTACLE_TERMS = ("obstacle_pos", "obstacle_vel", "obstacle_present")
+"""The privileged terms that describe the obstacle; all read 0 when it is absent."""
+
+
+def privileged_slice(name: str) -> slice:
+  """Where term ``name`` lies in the privileged observation's last axis."""
+  start = 0
+  for term, dim in PRIVILEGED_LAYOUT.items():
+    if term == name:
+      return slice(start, start + dim)
+    start += dim
+  raise KeyError(
+    f"'{name}' is not a privileged term; the terms are {list(PRIVILEGED_LAYOUT)}."
+  )
 
 
 class PrivilegedEncoderModel(MLPModel):

@@ -3,10 +3,13 @@
 L = L_PPO + lambda_imit * E_s[ || mu_theta(s) - mu_0(s) ||^2 ]
 
 with pi_0 the frozen stage-0 policy (its own encoder included) evaluated on the
-same minibatch states. rsl_rl's PPO has exactly one hook for an extra loss term on
-each minibatch, after the actor's forward pass: the symmetry extension's
-``compute_loss``. The imitation term plugs into that hook, so PPO's ``update`` is
-used unchanged.
+same minibatch states with the obstacle masked as absent: stage 0 never saw one, so
+its encoder's weights on the obstacle inputs are untrained and its answer near an
+obstacle would be arbitrary; what it knows is how to dribble with none.
+
+rsl_rl's PPO has exactly one hook for an extra loss term on each minibatch, after
+the actor's forward pass: the symmetry extension's ``compute_loss``. The imitation
+term plugs into that hook, so PPO's ``update`` is used unchanged.
 """
 
 from __future__ import annotations
@@ -15,6 +18,8 @@ import torch
 from rsl_rl.algorithms import PPO
 from rsl_rl.models import MLPModel
 from tensordict import TensorDict
+
+from dribblelab.policy.actor import OBSTACLE_TERMS, PRIVILEGED_GROUP, privileged_slice
 
 IMITATION_COEF_DEFAULT = 1.0
 """lambda_imit. The squared error is summed over the 21 action dimensions, so at
@@ -28,6 +33,17 @@ def imitation_loss(
 ) -> torch.Tensor:
   """E over the batch of the squared L2 distance between action means."""
   return torch.sum((student_mean - teacher_mean.detach()) ** 2, dim=-1).mean()
+
+
+def without_obstacle(observations: TensorDict) -> TensorDict:
+  """``observations`` with every obstacle input of the privileged group at its
+  'absent' value, 0 (the other groups are shared, not copied)."""
+  privileged = observations[PRIVILEGED_GROUP].clone()  # [B, 11]
+  for name in OBSTACLE_TERMS:
+    privileged[..., privileged_slice(name)] = 0.0
+  masked = observations.clone(recurse=False)
+  masked[PRIVILEGED_GROUP] = privileged
+  return masked
 
 
 class ImitationTerm:
@@ -55,7 +71,7 @@ class ImitationTerm:
   ) -> torch.Tensor:
     observations: TensorDict = batch.observations[:original_batch_size]
     with torch.no_grad():
-      teacher_mean = self.teacher(observations)
+      teacher_mean = self.teacher(without_obstacle(observations))
     return imitation_loss(actor.output_mean[:original_batch_size], teacher_mean)
 
 

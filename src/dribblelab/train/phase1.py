@@ -30,6 +30,8 @@ from dribblelab.train.checkpoints import (
 )
 from dribblelab.train.dagger import IMITATION_COEF_DEFAULT
 
+UNSEEN_VAR = 1.0e-6
+"""Running variance under which a normalised input counts as never seen varying."""
 STAGE_IDS = (0, 1, 2, 3)
 WALK = "walk"
 """The optional locomotion stage before stage 0 (task Dribble-T1-Walk)."""
@@ -61,13 +63,13 @@ PRESETS: dict[str, Preset] = {
     walk_iterations=2,
   ),
   # Two CPU cores on MuJoCo C: 256 envs x 24 steps = 6,144 samples per iteration,
-  # about 4 s each; a checkpoint every 50 iterations (a few minutes). See
-  # docs/training.md for the measurements behind it.
+  # 6-12 s each; a checkpoint every 25 iterations, so an abrupt stop loses at
+  # most a few minutes. See docs/training.md for the measurements behind it.
   "cpu": Preset(
     num_envs=256,
     iterations=(3000, 1000, 1000, 1500),
     num_steps_per_env=24,
-    save_interval=50,
+    save_interval=25,
     walk_iterations=3000,
   ),
   # One GPU: 4096 envs x 24 steps = 98k samples per iteration (see docs/training.md
@@ -305,6 +307,33 @@ def make_teacher(runner, data: dict[str, Any]):
   return teacher
 
 
+def widen_unseen_inputs(model: torch.nn.Module) -> int:
+  """Give unit variance to the inputs ``model``'s normaliser never saw vary; returns
+  how many it widened.
+
+  A stage inherits the previous one's normaliser statistics with their count (about
+  5e8 samples at paper scale). An input that was constant there (the obstacle terms
+  in stages 0-1, ``obstacle_vel`` in stage 2, the ball for a walker) has variance 0,
+  rsl_rl divides by std + 0.01, and with that count the new data moves the
+  statistics by about 1e-5 per step: a 2 m obstacle would enter the critic as over
+  100 at first, about 50 after one iteration and still 7 after 100. Unit variance
+  is the scale of these inputs (metres, m/s, a 0/1 flag); the mean is kept, so the
+  value seen so far still normalises to 0 and the network's output on the previous
+  stage's states is unchanged. The count is kept too: the other inputs' statistics
+  stay as trained.
+  """
+  from rsl_rl.modules import EmpiricalNormalization
+
+  normalizer = getattr(model, "obs_normalizer", None)
+  if not isinstance(normalizer, EmpiricalNormalization):
+    return 0
+  # rsl_rl keeps the statistics in buffers and offers no setter.
+  unseen = normalizer._var < UNSEEN_VAR  # [1, D]
+  normalizer._var[unseen] = 1.0
+  normalizer._std[unseen] = 1.0
+  return int(unseen.sum())
+
+
 def train_stage(cfg: TrainConfig) -> Path:
   """Train one stage to its budget; returns its final checkpoint."""
   from dribblelab.train.runner import DribbleRunner
@@ -369,6 +398,15 @@ def train_stage(cfg: TrainConfig) -> Path:
       if init_data is not None:
         runner.alg.get_policy().load_state_dict(init_data["actor_state_dict"])
         runner.alg.critic.load_state_dict(init_data["critic_state_dict"])
+        for name, model in (
+          ("actor", runner.alg.get_policy()),
+          ("critic", runner.alg.critic),
+        ):
+          if widened := widen_unseen_inputs(model):
+            print(
+              f"[dribble] {name}: {widened} inputs the previous stage never saw "
+              "vary are normalised with unit variance."
+            )
       start = 0
     remaining = stage.iterations - start
     if remaining > 0:

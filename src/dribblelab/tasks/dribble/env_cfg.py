@@ -38,6 +38,10 @@ from dribblelab.tasks.dribble.mdp import (
 )
 
 DEPTH_SENSOR = "head_depth"
+HEAD_GROUP = "head"
+"""The head joint angles the visual module reads (the head's encoders)."""
+VISIBILITY_GROUP = "ball_visible"
+"""Whether the ball is in the camera's view: phase 2's target, never an input."""
 CHASE_SENSOR = "chase_rgb"
 VIDEO_HEIGHT = 240
 VIDEO_WIDTH = 320
@@ -55,6 +59,7 @@ GRASS = MaterialCfg(
 )
 """mjlab's ground plane, tinted grass green so the white ball stands out in videos."""
 BODY_JOINTS = SceneEntityCfg("robot", joint_names=t1.BODY_JOINTS, preserve_order=True)
+HEAD_JOINTS = SceneEntityCfg("robot", joint_names=t1.HEAD_JOINTS, preserve_order=True)
 FEET_SITES = SceneEntityCfg("robot", site_names=t1.FOOT_SITES, preserve_order=True)
 # Bodies that carry collision geoms, feet excluded (non-foot ball contact).
 NON_FOOT_BODIES = (
@@ -192,6 +197,26 @@ def _observations(vision: bool) -> dict[str, ObservationGroupCfg]:
             "near": DEPTH_NEAR_M,
             "far": DEPTH_FAR_M,
           },
+        )
+      },
+      enable_corruption=False,
+    )
+    # The home pose of both head joints is 0, so these are the encoder angles.
+    groups[HEAD_GROUP] = ObservationGroupCfg(
+      terms={
+        "head_joint_pos": ObservationTermCfg(
+          func=envs_mdp.joint_pos_rel,
+          params={"asset_cfg": HEAD_JOINTS},
+          noise=Unoise(n_min=-0.01, n_max=0.01),
+        )
+      },
+      enable_corruption=True,
+    )
+    groups[VISIBILITY_GROUP] = ObservationGroupCfg(
+      terms={
+        "ball_in_view": ObservationTermCfg(
+          func=observations.ball_in_view,
+          params={"max_depth": metrics.IN_VIEW_MAX_DEPTH},
         )
       },
       enable_corruption=False,
@@ -358,15 +383,20 @@ def make_dribble_env_cfg(
   scene: stages.SceneParams,
   vision: bool = False,
   play: bool = False,
-  head_mode: str = "track_ball",
+  head_mode: actions.HeadMode | None = None,
   video: bool = False,
 ) -> ManagerBasedRlEnvCfg:
   """Build the dribbling env for one row of :mod:`stages` (a stage or a condition).
 
-  ``vision`` adds the head depth camera and the ``depth`` observation group.
-  ``play`` removes observation noise (for viewing and evaluation). ``video`` adds
-  a third-person RGB camera that follows the robot (and the head depth camera).
+  ``vision`` adds the head depth camera and the ``depth``, ``head`` and
+  ``ball_visible`` observation groups. ``head_mode`` defaults to ``estimate`` with
+  vision (the deployable policy aims the head from its own ball estimate) and to
+  ``track_ball`` without (phase 1 uses no image). ``play`` removes observation noise
+  (for viewing and evaluation). ``video`` adds a third-person RGB camera that
+  follows the robot (and the head depth camera).
   """
+  if head_mode is None:
+    head_mode = "estimate" if vision else "track_ball"
   # Everything physical is in geom group 0; primitives render fast. mjlab needs
   # the same render settings on every camera of a scene.
   render = dict(enabled_geom_groups=(0,), use_shadows=False, use_textures=False)
@@ -413,7 +443,7 @@ def make_dribble_env_cfg(
         scale=t1.ACTION_SCALE_RAD,
         use_default_offset=True,
       ),
-      "head": actions.HeadControllerCfg(mode=head_mode),  # type: ignore[arg-type]
+      "head": actions.HeadControllerCfg(mode=head_mode),
     },
     commands={
       "target": commands.TargetCommandCfg(scene=scene, debug_vis=True),
@@ -451,7 +481,9 @@ def make_dribble_env_cfg(
     episode_length_s=stages.EPISODE_LENGTH_S,
   )
   if play:
-    cfg.observations["actor"].enable_corruption = False
+    for group in ("actor", HEAD_GROUP):
+      if group in cfg.observations:
+        cfg.observations[group].enable_corruption = False
   return cfg
 
 
@@ -473,7 +505,7 @@ BALL_TERMS = (
 """Reward terms that need a ball or an obstacle: the walking task drops them."""
 
 
-def make_walk_env_cfg(play: bool = False) -> ManagerBasedRlEnvCfg:
+def make_walk_env_cfg(play: bool = False, video: bool = False) -> ManagerBasedRlEnvCfg:
   """The walking stage before stage 0: stage 0's robot, actor layout and gait,
   posture and regularisation terms, with a base-velocity command in place of the
   ball command and no ball to play.
@@ -484,9 +516,11 @@ def make_walk_env_cfg(play: bool = False) -> ManagerBasedRlEnvCfg:
   for following it and ``face_command_direction`` for turning toward it, so the
   walker learns to turn and walk forward, which is what approaching a ball needs.
   The privileged inputs read zero (no ball, no obstacle), so the weights of this
-  task initialise stage 0 directly.
+  task initialise stage 0 directly. ``video`` adds the chase camera.
   """
-  cfg = make_dribble_env_cfg(stages.WALK_SCENE, play=play, head_mode="fixed")
+  cfg = make_dribble_env_cfg(
+    stages.WALK_SCENE, play=play, head_mode="fixed", video=video
+  )
   cfg.commands["walk"] = velocity_mdp.UniformVelocityCommandCfg(
     entity_name="robot",
     resampling_time_range=(4.0, 8.0),

@@ -61,11 +61,6 @@ def ball_heading_tracking(env: ManagerBasedRlEnv, std: float) -> torch.Tensor:
   return torch.exp(-(angle**2) / std**2) * moving.float()
 
 
-def robot_ball_distance(env: ManagerBasedRlEnv, std: float) -> torch.Tensor:
-  """exp(-d / std) of the planar robot-ball distance: a broad pull toward the ball."""
-  return torch.exp(-geometry.robot_ball_distance_xy(env) / std)
-
-
 def robot_ball_yaw(env: ManagerBasedRlEnv, std: float) -> torch.Tensor:
   """exp(-yaw_error^2 / std^2): the robot faces the ball."""
   to_ball = geometry.to_yaw_frame(
@@ -77,17 +72,18 @@ def robot_ball_yaw(env: ManagerBasedRlEnv, std: float) -> torch.Tensor:
   return torch.exp(-(yaw_error**2) / std**2)
 
 
-class ball_target_progress:
-  """Ball-target distance closed since the last step, in m/s (negative when the
-  ball moves away). The first step of an episode earns nothing."""
+class _DistanceProgress:
+  """How fast a distance shrinks, (previous - current) / dt in m/s (negative while
+  it grows). The first step of an episode earns nothing: the distance then jumps
+  from the last episode's scene to the new one."""
 
   def __init__(self, cfg: RewardTermCfg, env: ManagerBasedRlEnv):
     del cfg
     self._previous = torch.zeros(env.num_envs, device=env.device)
     self._fresh = torch.ones(env.num_envs, dtype=torch.bool, device=env.device)
 
-  def __call__(self, env: ManagerBasedRlEnv) -> torch.Tensor:
-    distance = geometry.ball_target_distance(env)
+  def _progress(self, env: ManagerBasedRlEnv, distance: torch.Tensor) -> torch.Tensor:
+    """Closing speed [B] of ``distance`` [B] since the last step."""
     previous = torch.where(self._fresh, distance, self._previous)
     progress = (previous - distance) / env.step_dt
     self._previous = distance
@@ -96,6 +92,38 @@ class ball_target_progress:
 
   def reset(self, env_ids: torch.Tensor | slice | None = None) -> None:
     self._fresh[env_ids if env_ids is not None else slice(None)] = True
+
+
+class ball_target_progress(_DistanceProgress):
+  """Ball-target distance closed since the last step, in m/s."""
+
+  def __call__(self, env: ManagerBasedRlEnv) -> torch.Tensor:
+    return self._progress(env, geometry.ball_target_distance(env))
+
+
+class robot_ball_distance(_DistanceProgress):
+  """Potential-based pull toward the ball: (phi(s') - phi(s)) / dt with
+  phi = -scale * max(d - reach, 0) of the planar robot-ball distance d.
+
+  Why this form: mjlab multiplies every term by dt (0.02 s) and the paper's weight
+  is 0.05, so the per-step reward is 0.05 * (phi(s') - phi(s)), 0.05 * scale per
+  metre approached. The former exp(-d) gave a standing robot 1 to 3 m away at most
+  0.05 * 0.02 * exp(-1) = 4e-4 per step more per metre closer, far below the
+  0.02 per step that exploration noise costs in action rate (std 0.5 on 21 joints:
+  0.1 * 0.02 * 21 * 2 * 0.25). With scale 50, walking at 0.4 m/s toward the ball
+  pays 0.05 * 50 * 0.4 * 0.02 = 0.02 per step at any distance beyond ``reach``,
+  and each metre approached is worth 2.5, the order of ball_target_progress's 2.0
+  per metre of ball toward the target. Standing still earns nothing, and the sum
+  over an episode telescopes to phi(end) - phi(start), so the term guides the
+  approach without paying for any place. Within ``reach`` (dribbling distance)
+  phi is flat: a ball at the feet is not pulled on further.
+  """
+
+  def __call__(
+    self, env: ManagerBasedRlEnv, scale: float, reach: float
+  ) -> torch.Tensor:
+    beyond = (geometry.robot_ball_distance_xy(env) - reach).clamp(min=0.0)  # [B]
+    return scale * self._progress(env, beyond)
 
 
 def face_command_direction(
