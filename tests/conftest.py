@@ -24,7 +24,8 @@ def build_env(task_id: str, num_envs: int = 2, play: bool = True, sim: str = "wa
 
 @pytest.fixture(scope="session")
 def depth_env():
-  """Stage 3 with the head camera: attacker scenes, every observation group."""
+  """The depth task: the head camera, every observation group, scenes that mix the
+  three obstacle modes, and the head aimed from a supplied ball estimate."""
   env = build_env("Dribble-T1-Depth")
   yield env
   env.close()

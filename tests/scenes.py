@@ -33,9 +33,11 @@ def scene(
   )
 
 
-def reset_with(env, scenes: list[SceneBatch]) -> None:
-  """Reset every env of ``env`` into the given scenes (one per env)."""
+def reset_with(env, scenes: list[SceneBatch]) -> dict[str, torch.Tensor]:
+  """Reset every env of ``env`` into the given scenes (one per env); returns the
+  observations after the reset."""
   term = env.command_manager.get_term("target")
   ids = torch.arange(len(scenes))
   term.set_next_scenes(ids, SceneBatch.cat(scenes))
-  env.reset(env_ids=ids)
+  obs, _ = env.reset(env_ids=ids)
+  return obs

@@ -54,11 +54,13 @@ def test_onnx_matches_pytorch_over_a_recurrent_rollout(distilled_run, exported):
   worst = 0.0
   for _ in range(100):
     proprio = torch.randn(1, 73, generator=generator)
+    head = torch.rand(1, 2, generator=generator) - 0.5
     depth = torch.rand(1, 1, 108, 192, generator=generator)
     with torch.no_grad():
-      expected = policy(proprio, depth, hidden_torch)
+      expected = policy(proprio, head, depth, hidden_torch)
+    feed = {"proprio": proprio, "head_joint_pos": head, "depth": depth}
     got = session.run(
-      None, {"proprio": proprio.numpy(), "depth": depth.numpy(), "hidden": hidden_onnx}
+      None, {**{k: v.numpy() for k, v in feed.items()}, "hidden": hidden_onnx}
     )
     for e, g in zip(expected, got, strict=True):
       worst = max(worst, float(np.abs(e.numpy() - g).max()))
@@ -126,6 +128,10 @@ def test_sidecar_round_trips_and_matches_the_env(exported):
   finally:
     env.close()
   assert meta["depth"]["height"] == 108 and meta["depth"]["width"] == 192
+  assert meta["onnx"]["inputs"] == list(DEPLOYABLE_INPUTS)
+  head = meta["control"]["head_controller"]
+  assert "ball_visible" in head["aim"] and head["search"]["period_s"] > 0
+  assert len(head["pivot_in_trunk_m"]) == 3
 
 
 def test_video_is_a_valid_mp4_with_one_frame_per_step(tmp_path):

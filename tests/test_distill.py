@@ -28,7 +28,7 @@ def test_shapes_are_the_papers():
   visual = VisualAdaptationModule()
   depth = torch.rand(3, 1, H, W)
   assert visual.cnn(depth).shape == (3, 64)
-  out = visual.step(depth, visual.initial_hidden(3))
+  out = visual.step(depth, torch.zeros(3, 2), visual.initial_hidden(3))
   assert out.hidden.shape == (3, HIDDEN_DIM) == (3, 256)
   assert out.z.shape == (3, LATENT_DIM) == (3, 64)
   assert {k: tuple(v.shape) for k, v in out.aux.items()} == {
@@ -37,6 +37,17 @@ def test_shapes_are_the_papers():
     "obstacle_pos": (3, 2),
     "obstacle_vel": (3, 2),
   }
+  assert out.obstacle_present.shape == out.ball_visible.shape == (3, 1)
+
+
+def test_head_angles_change_the_estimate():
+  torch.manual_seed(0)
+  visual = VisualAdaptationModule()
+  depth, hidden = torch.rand(1, 1, H, W), torch.zeros(1, HIDDEN_DIM)
+  with torch.no_grad():
+    ahead = visual.step(depth, torch.zeros(1, 2), hidden)
+    turned = visual.step(depth, torch.tensor([[0.8, 0.3]]), hidden)
+  assert not torch.allclose(ahead.aux["ball_pos"], turned.aux["ball_pos"])
 
 
 def test_cnn_docstring_states_its_measured_cost():
@@ -54,16 +65,20 @@ def test_gru_state_resets_where_episodes_start():
   torch.manual_seed(0)
   visual = VisualAdaptationModule()
   depth = torch.rand(4, 2, 1, H, W)
+  head = torch.randn(4, 2, 2)
   hidden = torch.randn(2, HIDDEN_DIM)
   starts = torch.zeros(4, 2, dtype=torch.bool)
   starts[2, 0] = True  # env 0 begins a new episode at frame 2
   with torch.no_grad():
-    out = visual.sequence(depth, hidden, starts)
+    out = visual.sequence(depth, head, hidden, starts)
     fresh = visual.sequence(
-      depth[2:, :1], torch.zeros(1, HIDDEN_DIM), torch.zeros(2, 1, dtype=torch.bool)
+      depth[2:, :1],
+      head[2:, :1],
+      torch.zeros(1, HIDDEN_DIM),
+      torch.zeros(2, 1, dtype=torch.bool),
     )
     carried = visual.sequence(
-      depth[:, 1:], hidden[1:], torch.zeros(4, 1, dtype=torch.bool)
+      depth[:, 1:], head[:, 1:], hidden[1:], torch.zeros(4, 1, dtype=torch.bool)
     )
   torch.testing.assert_close(out.z[2:, 0], fresh.z[:, 0])
   torch.testing.assert_close(out.z[:, 1], carried.z[:, 0])
@@ -74,12 +89,13 @@ def test_latent_loss_falls_when_overfitting_a_fixed_batch():
   torch.manual_seed(0)
   visual = VisualAdaptationModule()
   depth = torch.rand(4, 4, 1, H, W)
+  head = torch.zeros(4, 4, 2)
   target = torch.randn(4, 4, LATENT_DIM)
   starts = torch.zeros(4, 4, dtype=torch.bool)
   optimizer = torch.optim.Adam(visual.parameters(), lr=1e-3)
   losses = []
   for _ in range(150):
-    out = visual.sequence(depth, visual.initial_hidden(4), starts)
+    out = visual.sequence(depth, head, visual.initial_hidden(4), starts)
     loss = ((out.z - target) ** 2).sum(-1).mean()
     optimizer.zero_grad()
     loss.backward()
@@ -88,8 +104,28 @@ def test_latent_loss_falls_when_overfitting_a_fixed_batch():
   assert losses[-1] < 0.1 * losses[0], (losses[0], losses[-1])
 
 
+class FakeHead:
+  """The head term's side the trainer talks to: it records each estimate."""
+
+  def __init__(self):
+    self.estimates = []
+
+  def set_ball_estimate(self, ball_pos_b, visible):
+    self.estimates.append((ball_pos_b.clone(), visible.clone()))
+
+
+class FakeActions:
+  def __init__(self):
+    self.head = FakeHead()
+
+  def get_term(self, name):
+    assert name == "head"
+    return self.head
+
+
 class FakeDepthEnv:
-  """Just what the phase-2 trainer reads from an env, with random frames."""
+  """Just what the phase-2 trainer reads from an env, with random frames. Env 0's
+  episode never ends; env 1's ends every step."""
 
   num_envs = 2
   device = "cpu"
@@ -97,19 +133,32 @@ class FakeDepthEnv:
   def __init__(self, obs):
     self.obs = obs
     self.generator = torch.Generator().manual_seed(0)
+    self.action_manager = FakeActions()
 
   def _obs(self):
+    g = self.generator
+    privileged = torch.randn(2, 11, generator=g)
+    privileged[:, 10] = (privileged[:, 10] > 0).float()
     return {
-      "actor": torch.randn(2, self.obs["actor"].shape[-1], generator=self.generator),
-      "privileged": torch.randn(2, 11, generator=self.generator),
-      "critic": torch.randn(2, 5, generator=self.generator),
-      "depth": torch.rand(2, 1, H, W, generator=self.generator),
+      "actor": torch.randn(2, self.obs["actor"].shape[-1], generator=g),
+      "privileged": privileged,
+      "critic": torch.randn(2, 5, generator=g),
+      "depth": torch.rand(2, 1, H, W, generator=g),
+      "head": torch.randn(2, 2, generator=g),
+      "ball_visible": (torch.rand(2, 1, generator=g) > 0.5).float(),
     }
 
   def step(self, action):
     assert action.shape == (2, 4)
     done = torch.tensor([False, True])
     return self._obs(), torch.zeros(2), done, torch.zeros(2, dtype=torch.bool), {}
+
+
+def _trainer(env, actor, visual, steps=4, seq_len=2):
+  for p in actor.parameters():
+    p.requires_grad_(False)
+  optimizer = torch.optim.Adam(visual.parameters(), 1e-3)
+  return _Trainer(DistillConfig(), env, actor.eval(), visual, optimizer, steps, seq_len)
 
 
 def test_phase2_update_leaves_the_policy_bit_identical():
@@ -135,6 +184,7 @@ def test_phase2_update_leaves_the_policy_bit_identical():
   first = TensorDict(env._obs(), batch_size=[2])
   logs, _ = trainer.iteration(first, mix=0.5)
   assert logs["latent"] > 0 and "ball_pos" in logs and "obs_vel" in logs
+  assert logs["ball_visible"] > 0 and logs["obs_present"] > 0
   for key, value in actor.state_dict().items():
     assert torch.equal(value, before_actor[key]), key
   assert any(
@@ -142,27 +192,141 @@ def test_phase2_update_leaves_the_policy_bit_identical():
   )
 
 
-def test_deployable_forward_needs_only_proprio_depth_and_state():
+def test_teacher_latent_is_drawn_once_per_episode(monkeypatch):
+  from tensordict import TensorDict
+
+  obs, actor, _ = make_models()
+  env = FakeDepthEnv(obs)
+  visual = VisualAdaptationModule()
+  trainer = _trainer(env, actor, visual, steps=16, seq_len=16)
+  z_priv, teacher, student_ball = [], [], []
+  encode, action_mean, step = actor.encode, actor.action_mean, visual.step
+
+  def spy_encode(privileged):
+    z_priv.append(encode(privileged))
+    return z_priv[-1]
+
+  def spy_action_mean(proprio, z):
+    teacher.append(torch.isclose(z, z_priv[-1]).all(dim=-1))  # [B]
+    return action_mean(proprio, z)
+
+  def spy_step(*args):
+    out = step(*args)
+    student_ball.append(out.aux["ball_pos"])
+    return out
+
+  monkeypatch.setattr(actor, "encode", spy_encode)
+  monkeypatch.setattr(actor, "action_mean", spy_action_mean)
+  monkeypatch.setattr(visual, "step", spy_step)
+  torch.manual_seed(0)
+  trainer.rollout(TensorDict(env._obs(), batch_size=[2]), mix=0.5)
+  sources = torch.stack(teacher)  # [T, B]
+  # Env 0 plays one episode: one source throughout. Env 1 starts an episode at
+  # every step, so it draws anew each time and meets both sources.
+  assert sources[:, 0].all() or not sources[:, 0].any(), sources[:, 0]
+  assert sources[:, 1].any() and not sources[:, 1].all(), sources[:, 1]
+  # The head is aimed from the student's estimate at every step, teacher or not.
+  aimed = env.action_manager.head.estimates
+  assert len(aimed) == 16
+  for (ball_pos, _), student in zip(aimed, student_ball, strict=True):
+    torch.testing.assert_close(ball_pos, student)
+
+
+def test_ground_truth_mode_substitutes_the_ball_position_only():
+  from dribblelab.policy.visual import privileged_estimate
+  from dribblelab.train.distill import DeployableEvalPolicy
+
+  obs, actor, _ = make_models()
+  torch.manual_seed(0)
+  visual = VisualAdaptationModule().eval()
+  head = FakeHead()
+  policy = DeployableEvalPolicy(visual, actor, head, "ground-truth")
+  g = torch.Generator().manual_seed(1)
+  frame = {
+    "actor": obs["actor"][:1],
+    "depth": torch.rand(1, 1, H, W, generator=g),
+    "head": torch.tensor([[0.3, 0.6]]),
+  }
+  truth = torch.randn(1, 11, generator=g)
+  truth[:, 10] = 1.0
+
+  def act(privileged: torch.Tensor, in_view: bool) -> torch.Tensor:
+    policy.hidden = None  # every call from the same fresh GRU state
+    return policy.act({**frame, "privileged": privileged}, torch.tensor([in_view]))
+
+  moved_obstacle = truth.clone()
+  moved_obstacle[:, 6:10] += 1.0
+  moved_ball = truth.clone()
+  moved_ball[:, 0:3] += 0.5
+  out_of_view = act(truth, False)
+  # Out of view only the true ball position enters, encoded with the module's
+  # other estimates by the phase-1 encoder.
+  torch.testing.assert_close(act(moved_obstacle, False), out_of_view)
+  assert not torch.allclose(act(moved_ball, False), out_of_view)
+  with torch.no_grad():
+    out = visual.step(frame["depth"], frame["head"], visual.initial_hidden(1))
+    substituted = privileged_estimate(out)
+    substituted[:, 0:3] = moved_ball[:, 0:3]
+    expected = actor.action_mean(frame["actor"], actor.encode(substituted))
+  torch.testing.assert_close(act(moved_ball, False), expected)
+  ball_pos, visible = head.estimates[-1]  # the head aims at the same position
+  torch.testing.assert_close(ball_pos, moved_ball[:, 0:3])
+  assert visible.all()
+  # In view the policy sees no ground truth at all.
+  torch.testing.assert_close(act(moved_ball, True), act(truth, True))
+
+
+def test_deployable_forward_needs_only_proprio_head_depth_and_state():
   obs, actor, _ = make_models()
   policy = DeployablePolicy(VisualAdaptationModule(), actor)
   assert list(inspect.signature(policy.forward).parameters) == [
     "proprio",
+    "head_joint_pos",
     "depth",
     "hidden",
   ]
   assert not any(name.startswith("encoder") for name, _ in policy.named_parameters())
   proprio = obs["actor"][:2]
   action, hidden, *aux = policy(
-    proprio, torch.rand(2, 1, H, W), torch.zeros(2, HIDDEN_DIM)
+    proprio, torch.zeros(2, 2), torch.rand(2, 1, H, W), torch.zeros(2, HIDDEN_DIM)
   )
   assert action.shape == (2, 4) and hidden.shape == (2, HIDDEN_DIM)
-  assert [a.shape[-1] for a in aux] == [3, 3, 2, 2]
+  assert [a.shape[-1] for a in aux] == [3, 3, 2, 2, 1, 1]
+  assert all(((p >= 0.0) & (p <= 1.0)).all() for p in aux[-2:])  # probabilities
   # Same action as the actor on the same latent.
-  z = policy.visual.step(torch.rand(2, 1, H, W), torch.zeros(2, HIDDEN_DIM)).z
+  z = policy.visual.step(
+    torch.rand(2, 1, H, W), torch.zeros(2, 2), torch.zeros(2, HIDDEN_DIM)
+  ).z
   torch.testing.assert_close(
     policy.mlp(torch.cat([policy.obs_normalizer(proprio), z], -1)),
     actor.action_mean(proprio, z),
   )
+
+
+@pytest.mark.slow
+def test_distillation_rollout_meets_all_three_scene_kinds():
+  from conftest import build_env
+  from tensordict import TensorDict
+
+  from dribblelab.tasks.dribble.stages import DEPTH_TASK_ID
+  from dribblelab.train.phase1 import build_actor
+
+  env = build_env(DEPTH_TASK_ID, num_envs=6, play=False, sim="mujoco")
+  try:
+    torch.manual_seed(0)
+    obs, _ = env.reset()
+    obs = TensorDict(obs, batch_size=[env.num_envs])
+    actor = build_actor(obs, env.action_manager.total_action_dim)
+    trainer = _trainer(env, actor, VisualAdaptationModule(), steps=3, seq_len=3)
+    _, _, frames = trainer.rollout(obs, mix=0.0)
+  finally:
+    env.close()
+  privileged = frames["privileged"]  # [T, B, 11]
+  present = privileged[..., 10].bool().any(0)
+  moving = privileged[..., 8:10].norm(dim=-1).gt(0.0).any(0)
+  kinds = {"absent": ~present, "static": present & ~moving, "attacker": moving}
+  assert all(k.any() for k in kinds.values()), {k: v.tolist() for k, v in kinds.items()}
+  assert frames["head"].shape == (3, 6, 2) and frames["visible"].shape == (3, 6, 1)
 
 
 @pytest.mark.slow

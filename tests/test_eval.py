@@ -6,6 +6,7 @@ import json
 import shutil
 
 import pytest
+import torch
 
 from dribblelab.cli import main
 from dribblelab.eval.metrics import summarize
@@ -46,7 +47,8 @@ def test_random_policy_eval_writes_every_file(tmp_path):
     )
     assert r["perception"]["n_steps"] == round(r["episode_time_s"] / 0.02)
   protocol = json.loads((out / "protocol.json").read_text())
-  assert protocol["policy"] == "random" and protocol["out_of_view"] == "none"
+  # The paper's protocol by default.
+  assert protocol["policy"] == "random" and protocol["out_of_view"] == "ground-truth"
   for name in (
     "summary.json",
     "table1_main.md",
@@ -117,6 +119,39 @@ def test_privileged_and_deployable_checkpoints_evaluate(distilled_run, tmp_path)
   )
   p = read_records(deploy / "trials.jsonl")[0]["perception"]
   assert p["n_estimated"] == p["n_in_view"]
+
+
+def test_deployable_head_ignores_a_ball_it_cannot_see():
+  from scenes import reset_with, scene
+
+  from dribblelab.eval.protocol import build_eval_env
+  from dribblelab.policy.visual import VisualAdaptationModule
+  from dribblelab.tasks.dribble.mdp import metrics
+  from dribblelab.train.distill import DeployableEvalPolicy
+  from dribblelab.train.phase1 import build_actor
+
+  env = build_eval_env("no_obstacle", 2, "cpu", vision=True, sim="mujoco")
+  try:
+    env.reset()
+    # The robot faces +x; the two balls lie behind it, on either side.
+    obs = reset_with(env, [scene(ball_xy=(-1.0, 0.4)), scene(ball_xy=(-1.3, -0.7))])
+    torch.manual_seed(0)
+    head = env.action_manager.get_term("head")
+    actor = build_actor(obs, env.action_manager.total_action_dim)
+    policy = DeployableEvalPolicy(VisualAdaptationModule(), actor, head, "none")
+    targets = []
+    for _ in range(15):
+      in_view = metrics.ball_in_view(env) > 0
+      assert not in_view.any()
+      obs, *_ = env.step(policy.act(obs, in_view))
+      targets.append(head.target.clone())
+  finally:
+    env.close()
+  targets = torch.stack(targets)  # [T, 2 envs, (yaw, pitch)]
+  # Same image, same head angles, same estimate: the head moves alike in both
+  # envs, wherever the unseen ball is.
+  torch.testing.assert_close(targets[:, 0], targets[:, 1], atol=1e-4, rtol=0)
+  assert (targets[-1] - targets[0]).abs().max() > 0.1  # and it does move
 
 
 def test_ablation_writes_table4(smoke_run):

@@ -170,6 +170,47 @@ def test_write_tables_rejects_unknown_out_of_view(tmp_path: Path) -> None:
     write_tables(_summaries(), tmp_path, out_of_view="ground_truth")
 
 
+def test_strict_rows_sit_between_ours_and_the_papers(tmp_path: Path) -> None:
+  strict = _summaries()
+  strict["static"] = summarize(
+    [_record("static", "fall", trial=t) for t in range(4)]  # SR 0 of 4
+  )
+  write_tables(_summaries(), tmp_path, out_of_view="ground-truth", strict=strict)
+  for stem in ("table1_main", "table3_perception"):
+    rows = _csv_rows(tmp_path / f"{stem}.csv")
+    static = [(r["source"], r["n_trials"]) for r in rows if r["condition"] == "static"]
+    assert static == [("ours", "3"), ("ours_strict", "4"), ("paper", "50")], stem
+  by_key = {
+    (r["condition"], r["source"]): r for r in _csv_rows(tmp_path / "table1_main.csv")
+  }
+  assert float(by_key[("static", "ours")]["SR"]) == pytest.approx(100 / 3)
+  assert float(by_key[("static", "ours_strict")]["SR"]) == pytest.approx(0.0)
+  velocity = _csv_rows(tmp_path / "table2_velocity.csv")
+  assert [r["source"] for r in velocity if r["segment"] == "blocked"] == [
+    "ours",
+    "ours_strict",
+    "paper",
+  ]
+  md = (tmp_path / "table1_main.md").read_text()
+  assert "ours, strict (n=4)" in md
+  assert "`ground-truth`" in md and "`none`" in md and "paper's protocol" in md
+
+
+def test_build_report_adds_the_strict_evaluation(tmp_path: Path) -> None:
+  main = _eval_dir(tmp_path / "main")
+  strict = tmp_path / "strict"
+  strict.mkdir()
+  (strict / "trials.jsonl").write_text(json.dumps(_record("static", "fall")) + "\n")
+  (strict / "protocol.json").write_text(json.dumps({"out_of_view": "none"}))
+  names = {p.name for p in build_report(main, strict_dir=strict)}
+  assert "summary_strict.json" in names
+  rows = _csv_rows(main / "table1_main.csv")
+  assert ("static", "ours_strict") in {(r["condition"], r["source"]) for r in rows}
+  (strict / "protocol.json").write_text(json.dumps({"out_of_view": "ground-truth"}))
+  with pytest.raises(ValueError, match="--out-of-view none"):
+    build_report(main, strict_dir=strict)
+
+
 def test_ablation_table(tmp_path: Path) -> None:
   # String stage keys, as they come back from JSON.
   rates = {"1": {"no_obstacle": 80.0, "static": 12.0, "attacker": None}}
@@ -212,6 +253,7 @@ def test_plot_trajectories_needs_files(tmp_path: Path) -> None:
 
 def _eval_dir(tmp_path: Path) -> Path:
   """An evaluation directory with a blank line and a torn last record."""
+  tmp_path.mkdir(parents=True, exist_ok=True)
   lines = [json.dumps(r) for r in _records()]
   lines.insert(2, "")
   text = "\n".join(lines) + '\n{"condition": "static", "outco'

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import mujoco
@@ -11,7 +12,7 @@ import torch
 from scenes import reset_with, scene
 
 from dribblelab.robots import t1
-from dribblelab.scene import BALL_RADIUS
+from dribblelab.scene import BALL_RADIUS, OBSTACLE_PARK_XY
 from dribblelab.scene.ball import build_ball_spec
 from dribblelab.tasks.dribble import stages
 from dribblelab.tasks.dribble.mdp import geometry, metrics
@@ -114,6 +115,124 @@ def test_trial_scenes_depend_on_condition_seed_and_trial_only():
   assert not torch.equal(a.target_xy, c.target_xy)
   assert not torch.equal(a.target_xy, d.target_xy)
   assert 0.1 <= a.attacker_speed.item() <= 0.4
+
+
+# Trial scenes as drawn before the depth task's obstacle mix existed: (condition,
+# seed, trial) -> robot yaw, ball xy, target xy, obstacle xy, attacker speed, ball
+# speed command. Every evaluation must keep meeting exactly these scenes.
+PINNED_TRIALS = {
+  ("no_obstacle", 0, 0): (
+    0.22758,
+    0.507,
+    0.25698,
+    3.08477,
+    3.76031,
+    0.0,
+    60.0,
+    0.0,
+    0.72068,
+  ),
+  ("no_obstacle", 4, 9): (
+    1.30886,
+    0.06756,
+    0.38501,
+    -2.23791,
+    2.60324,
+    0.0,
+    60.0,
+    0.0,
+    0.54422,
+  ),
+  ("static", 0, 0): (
+    -0.51832,
+    0.29846,
+    -0.275,
+    1.64793,
+    -3.59174,
+    0.82185,
+    -2.1476,
+    0.0,
+    0.51452,
+  ),
+  ("static", 4, 9): (
+    -1.93107,
+    -0.21965,
+    -0.54349,
+    -3.60362,
+    -3.25638,
+    -1.81636,
+    -1.96111,
+    0.0,
+    0.58656,
+  ),
+  ("attacker", 0, 0): (
+    1.87549,
+    -0.03,
+    0.4204,
+    1.57718,
+    4.08234,
+    1.7906,
+    2.38736,
+    0.14044,
+    0.54327,
+  ),
+  ("attacker", 4, 9): (
+    2.52493,
+    -0.40943,
+    0.42919,
+    0.29722,
+    3.69342,
+    -0.95031,
+    3.02421,
+    0.12235,
+    0.58939,
+  ),
+}
+
+
+@pytest.mark.parametrize("key", list(PINNED_TRIALS))
+def test_trial_scenes_are_pinned(key):
+  condition, seed, trial = key
+  s = trial_scene(stages.CONDITIONS[condition], condition, seed, trial)
+  got = torch.cat(
+    [
+      s.robot_yaw,
+      s.ball_xy[0],
+      s.target_xy[0],
+      s.obstacle_xy[0],
+      s.attacker_speed,
+      s.ball_speed_command,
+    ]
+  )
+  torch.testing.assert_close(got, torch.tensor(PINNED_TRIALS[key]), atol=1e-5, rtol=0)
+  assert (
+    s.obstacle_mode.item()
+    == stages.OBSTACLE_MODE_IDS[stages.CONDITIONS[condition].obstacle_mode]
+  )
+
+
+def test_depth_scenes_mix_the_three_obstacle_modes():
+  s = sample_scenes(stages.DEPTH_SCENE, 3000, torch.Generator().manual_seed(0))
+  shares = torch.bincount(s.obstacle_mode, minlength=3) / 3000
+  torch.testing.assert_close(shares, torch.full((3,), 1 / 3), atol=0.03, rtol=0)
+  absent, attacker = s.obstacle_mode == 0, s.obstacle_mode == 2
+  parked = torch.tensor(OBSTACLE_PARK_XY)
+  assert (s.obstacle_xy[absent] == parked).all()
+  assert (s.attacker_speed[~attacker] == 0).all()
+  assert (
+    (s.attacker_speed[attacker] >= 0.1) & (s.attacker_speed[attacker] <= 0.4)
+  ).all()
+  # Blockers sit on the corridor, as in the static condition.
+  blocker = s.obstacle_mode == 1
+  segment = (s.target_xy - s.ball_xy)[blocker]
+  rel = (s.obstacle_xy - s.ball_xy)[blocker]
+  forward = (rel * segment).sum(-1) / segment.norm(dim=-1)
+  assert (forward > 0).all() and (forward < segment.norm(dim=-1)).all()
+
+
+def test_an_obstacle_mix_must_be_probabilities():
+  with pytest.raises(ValueError, match="obstacle_mix"):
+    dataclasses.replace(stages.DEPTH_SCENE, obstacle_mix=(0.5, 0.5, 0.5))
 
 
 @pytest.mark.slow
@@ -248,7 +367,9 @@ def test_privileged_observation_is_the_robot_frame_state(depth_env):
 @pytest.mark.slow
 def test_depth_image_shows_the_ball_where_the_camera_projects_it(depth_env):
   reset_with(depth_env, [scene(ball_xy=(1.2, 0.15)), scene(ball_xy=(0.6, -0.1))])
-  for _ in range(10):  # let the head settle on the ball
+  head = depth_env.action_manager.get_term("head")
+  for _ in range(10):  # let the head settle on the ball, given a perfect estimate
+    head.set_ball_estimate(geometry.ball_pos_b(depth_env), torch.ones(2, dtype=bool))
     obs, *_ = zero_step(depth_env)
   ball_w = depth_env.scene["ball"].data.root_link_pos_w
   column, row, centre_depth = geometry.project_to_head_camera(depth_env, ball_w)

@@ -56,6 +56,9 @@ class ReportConfig:
 
   eval_dir: Annotated[Path, tyro.conf.Positional]
   """A folder written by `dribble eval` (trials.jsonl, protocol.json)."""
+  strict: Path | None = None
+  """A second folder: the same checkpoint evaluated with --out-of-view none, shown
+  as labelled "ours, strict" rows beneath the main ones."""
 
 
 @dataclass
@@ -66,6 +69,27 @@ class CurvesConfig:
   """Run directory (walk/, stage0-3/, phase2/ with tensorboard event files)."""
   out: Path | None = None
   """Output folder; default: RUN/curves."""
+
+
+@dataclass
+class WalkCheckConfig:
+  """Check a walking-stage checkpoint: fixed velocity commands in 8 directions per
+  speed, fall rate and tracking error, and an MP4 of the fastest."""
+
+  checkpoint: Annotated[Path, tyro.conf.Positional]
+  """A checkpoint of the walking stage (RUN/walk/model_<it>.pt or final.pt)."""
+  out: Path | None = None
+  """Output folder; default: a walk_check/ folder beside the checkpoint."""
+  speeds: tuple[float, ...] = (0.0, 0.3, 0.6)
+  """Commanded speeds in m/s."""
+  seconds: float = 10.0
+  """Length of the check; errors count after the first 2 s."""
+  video: bool = True
+  """Also render walk.mp4 (one env at the fastest speed)."""
+  device: str = "auto"
+  """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
+  sim: SimBackend = "auto"
+  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
 
 
 @dataclass
@@ -84,7 +108,8 @@ class AblateConfig:
 
 @dataclass
 class PipelineConfig:
-  """Everything: stages 0-3, phase 2, evaluation of the deployable policy, report."""
+  """Everything: stages 0-3, phase 2, evaluation of the deployable policy (the
+  paper's protocol into RUN/eval, depth only into RUN/eval_strict), report."""
 
   run_dir: Path | None = None
   preset: PresetName = "auto"
@@ -109,7 +134,7 @@ def _eval(cfg: EvalConfig) -> None:
 def _report(cfg: ReportConfig) -> None:
   from dribblelab.eval.report import build_report
 
-  for path in build_report(cfg.eval_dir):
+  for path in build_report(cfg.eval_dir, strict_dir=cfg.strict):
     print(f"[dribble] wrote {path}")
 
 
@@ -118,6 +143,19 @@ def _curves(cfg: CurvesConfig) -> None:
 
   for path in write_curves(cfg.run_dir, cfg.out or cfg.run_dir / "curves"):
     print(f"[dribble] wrote {path}")
+
+
+def _walk_check(cfg: WalkCheckConfig) -> None:
+  from dribblelab.eval.walk import check_walker
+  from dribblelab.sim import resolve_backend
+  from dribblelab.train.phase1 import resolve_device
+
+  sim = resolve_backend(cfg.sim, resolve_device(cfg.device))
+  out = cfg.out or cfg.checkpoint.parent / "walk_check"
+  path = check_walker(
+    cfg.checkpoint, cfg.speeds, cfg.seconds, out, cfg.device, sim, cfg.video
+  )
+  print(f"[dribble] wrote {path}")
 
 
 def _ablate(cfg: AblateConfig) -> None:
@@ -163,6 +201,7 @@ def _commands() -> dict[str, tuple[type, Any]]:
     "ablate": (AblateConfig, _ablate),
     "report": (ReportConfig, _report),
     "curves": (CurvesConfig, _curves),
+    "walk-check": (WalkCheckConfig, _walk_check),
     "pipeline": (PipelineConfig, _pipeline),
     **deploy_commands(),
   }

@@ -19,6 +19,10 @@ from dribblelab.train.phase1 import (
 SMOKE_EVAL = (1, 2)
 """(seeds, trials) at the smoke preset: one trial per env is enough to run every
 piece; the paper's 5 x 10 is the default at paper scale."""
+EVAL_DIR = "eval"
+"""The main evaluation: the paper's protocol (true ball position while out of view)."""
+STRICT_EVAL_DIR = "eval_strict"
+"""The same policy with depth only at every step: the report's "ours, strict" rows."""
 
 
 def run_pipeline(
@@ -29,7 +33,8 @@ def run_pipeline(
   trials: int | None,
   sim: str = "auto",
 ) -> Path:
-  """Returns the evaluation folder of the deployable policy."""
+  """Returns the main evaluation folder of the deployable policy, which holds the
+  report: the paper's protocol, with the depth-only evaluation as stricter rows."""
   run_dir = run_dir or default_run_dir()
   device = resolve_device(device)
   preset = resolve_preset(preset, device)
@@ -47,16 +52,20 @@ def run_pipeline(
       )
     )
   default_seeds, default_trials = SMOKE_EVAL if preset == "smoke" else (5, 10)
-  out = evaluate(
-    EvalConfig(
-      checkpoint=phase2,
-      out=run_dir / "eval",
-      seeds=seeds or default_seeds,
-      trials=trials or default_trials,
-      device=device,
-      sim=sim,  # type: ignore[arg-type]
+  outs = {
+    mode: evaluate(
+      EvalConfig(
+        checkpoint=phase2,
+        out=run_dir / folder,
+        seeds=seeds or default_seeds,
+        trials=trials or default_trials,
+        out_of_view=mode,  # type: ignore[arg-type]
+        device=device,
+        sim=sim,  # type: ignore[arg-type]
+      )
     )
-  )
-  for path in build_report(out):
+    for mode, folder in (("ground-truth", EVAL_DIR), ("none", STRICT_EVAL_DIR))
+  }
+  for path in build_report(outs["ground-truth"], strict_dir=outs["none"]):
     print(f"[dribble] wrote {path}")
-  return out
+  return outs["ground-truth"]

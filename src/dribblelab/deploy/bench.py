@@ -195,7 +195,12 @@ def policy_latency(repeats: int) -> dict[str, tuple[float, float]]:
   torch.set_num_threads(1)
   obs = {"actor": torch.zeros(1, 73), "privileged": torch.zeros(1, 11)}
   policy = DeployablePolicy(VisualAdaptationModule(), build_actor(obs, 21))
-  inputs = (torch.zeros(1, 73), torch.rand(1, 1, 108, 192), torch.zeros(1, 256))
+  inputs = (
+    torch.zeros(1, 73),
+    torch.zeros(1, 2),
+    torch.rand(1, 1, 108, 192),
+    torch.zeros(1, 256),
+  )
 
   def timed(fn) -> tuple[float, float]:
     for _ in range(5):

@@ -17,7 +17,7 @@ import tyro
 from dribblelab.train.checkpoints import DribbleError, final_checkpoint, load_checkpoint
 
 OPSET = 18
-DEPLOYABLE_INPUTS = ("proprio", "depth", "hidden")
+DEPLOYABLE_INPUTS = ("proprio", "head_joint_pos", "depth", "hidden")
 DEPLOYABLE_OUTPUTS = (
   "action",
   "hidden_out",
@@ -25,6 +25,8 @@ DEPLOYABLE_OUTPUTS = (
   "ball_vel",
   "obstacle_pos",
   "obstacle_vel",
+  "ball_visible",
+  "obstacle_present",
 )
 PRIVILEGED_INPUTS = ("proprio", "privileged")
 
@@ -68,6 +70,43 @@ def _onnx_export(
       opset_version=OPSET,
       dynamo=False,
     )
+
+
+def head_controller(env, kind: str) -> dict[str, Any]:
+  """How the robot aims its head: from the policy's own ball estimate (deployable)
+  or at the ball's true position (privileged, sim-to-sim only)."""
+  from mjlab.utils.lab_api.math import quat_apply_inverse
+
+  head = env.action_manager.get_term("head")
+  cfg = head.cfg
+  data = env.scene["robot"].data
+  pivot_body = env.scene["robot"].find_bodies(("H1",))[0][0]
+  pivot_b = quat_apply_inverse(
+    data.root_link_quat_w[:1],
+    data.body_link_pos_w[:1, pivot_body] - data.root_link_pos_w[:1],
+  )[0]
+  common = {
+    "rate_limit_rad_s": cfg.max_rate,
+    "reset_pose_rad": {"yaw": 0.0, "pitch": cfg.fixed_pitch},
+    "pitch_sign": "positive pitch turns the camera down",
+  }
+  if kind != "deployable":
+    return {"aim": "the ball's true position (simulation only)", **common}
+  return {
+    "aim": (
+      "while ball_visible > 0.5: yaw = atan2(y, x), pitch = atan2(-z, hypot(x, y)) "
+      "of ball_pos - pivot_in_trunk_m (trunk frame)"
+    ),
+    "pivot_in_trunk_m": [round(float(v), 4) for v in pivot_b],
+    "search": {
+      "when": "ball_visible <= 0.5, and at the start of every episode",
+      "yaw_rad": "amplitude * sin(2 pi t / period), t advancing only while searching",
+      "amplitude_rad": cfg.search_yaw_amplitude,
+      "period_s": cfg.search_period_s,
+      "pitch_rad": cfg.search_pitch,
+    },
+    **common,
+  }
 
 
 def sidecar(env, kind: str) -> dict[str, Any]:
@@ -117,7 +156,7 @@ def sidecar(env, kind: str) -> dict[str, Any]:
       "action_offset": "default joint position",
       "target": "q_target = default + action_scale * action",
       "head_joints": list(t1.HEAD_JOINTS),
-      "head_controller": "points the camera at the ball (rate limit 4 rad/s)",
+      "head_controller": head_controller(env, kind),
     },
     "joints": {
       "order": list(t1.ALL_JOINTS),
@@ -133,6 +172,10 @@ def sidecar(env, kind: str) -> dict[str, Any]:
       "gait_phase": "[sin(2 pi phase), cos(2 pi phase)], phase advancing 1 per period",
       "ball_velocity_command": "m/s, robot heading frame, toward the target",
       "normalization": "inside the network",
+      "head_joint_pos": (
+        f"[1, 2] float32: {', '.join(t1.HEAD_JOINTS)} encoder angles in rad "
+        "(the home pose is 0); deployable policy only"
+      ),
     },
     "depth": {
       "height": t1.DEPTH_HEIGHT,
@@ -174,7 +217,12 @@ def export_checkpoint(path: Path, out: Path) -> list[Path]:
     proprio = torch.zeros(1, actor.proprio_dim)
     if kind == "deployable":
       module: nn.Module = DeployablePolicy(load_visual(data, path, "cpu"), actor)
-      inputs: tuple = (proprio, torch.zeros(1, 1, 108, 192), torch.zeros(1, 256))
+      inputs: tuple = (
+        proprio,
+        torch.zeros(1, 2),
+        torch.zeros(1, 1, 108, 192),
+        torch.zeros(1, 256),
+      )
       names_in, names_out = DEPLOYABLE_INPUTS, DEPLOYABLE_OUTPUTS
       stem = "deployable"
     else:

@@ -52,9 +52,10 @@ class EvalConfig:
   """Trials per seed (the paper: 10)."""
   policy: str = "auto"
   """auto (from the checkpoint), privileged, deployable, random or zero."""
-  out_of_view: OutOfView = "none"
-  """ground-truth gives the deployable policy the privileged latent while the ball
-  is out of the camera's view, as the paper does; none does not."""
+  out_of_view: OutOfView = "ground-truth"
+  """ground-truth (the paper's protocol): while the ball is out of the camera's
+  view, the true ball position replaces the deployable policy's estimate of it, and
+  only it; none: depth only at every step, stricter than the paper."""
   num_envs: int = 50
   """Most trials run in parallel (one env per trial)."""
   device: str = "auto"

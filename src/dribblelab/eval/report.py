@@ -41,14 +41,20 @@ from dribblelab.eval.records import read_records
 
 OUT_OF_VIEW_MODES: dict[str, str] = {
   "none": (
-    "no ground-truth substitute while the ball is out of view "
-    "(differs from the paper, which feeds ground truth)"
+    "depth only: no ground truth at any step, not even while the ball is out of "
+    "the camera's view (stricter than the paper)"
   ),
   "ground-truth": (
-    "ground-truth ball state is fed while the ball is out of view (as in the paper)"
+    "while the ball is out of the camera's view, the true ball position replaces "
+    "the visual module's estimate of it, and only it (the paper's protocol)"
   ),
 }
-"""How the policy's ball state is filled while the ball is outside the camera view."""
+"""How a deployable policy's ball position is filled while the ball is outside the
+camera's view (a privileged policy sees ground truth at every step)."""
+STRICT_MODE = "none"
+"""The out-of-view mode of the second, stricter "ours" row."""
+STRICT_SOURCE = ("ours_strict", "ours, strict")
+"""(CSV key, display label) of the stricter row."""
 
 EVAL_COMMAND = "dribble eval CHECKPOINT --out DIR"
 """The command that produces an evaluation directory."""
@@ -229,43 +235,52 @@ _PERCEPTION_COLUMNS = (
 )
 
 
-def _source_pair(
-  condition: str, n_trials: int, extra: tuple[tuple[str, str], ...] = ()
-) -> tuple[tuple[tuple[str, ...], tuple[str, ...]], ...]:
-  """(CSV labels, display labels) for the "ours" row and the "paper" row."""
-  label = condition_label(condition)
-  csv_extra = tuple(k for k, _ in extra)
-  shown_extra = tuple(v for _, v in extra)
+def _source_labels(
+  condition: str,
+  source: tuple[str, str],
+  n_trials: int,
+  extra: tuple[tuple[str, str], ...] = (),
+) -> tuple[tuple[str, ...], tuple[str, ...]]:
+  """(CSV labels, display labels) of one row from ``source`` (key, label)."""
+  key, label = source
   return (
-    (
-      (condition, *csv_extra, "ours", str(n_trials)),
-      (label, *shown_extra, f"ours (n={n_trials})"),
-    ),
-    (
-      (condition, *csv_extra, "paper", str(PAPER_TRIALS_PER_CONDITION)),
-      (label, *shown_extra, f"paper (n={PAPER_TRIALS_PER_CONDITION})"),
-    ),
+    (condition, *(k for k, _ in extra), key, str(n_trials)),
+    (condition_label(condition), *(v for _, v in extra), f"{label} (n={n_trials})"),
   )
+
+
+def _sources(
+  summaries: dict[str, dict[str, Any]], strict: dict[str, dict[str, Any]] | None
+) -> list[tuple[tuple[str, str], dict[str, dict[str, Any]]]]:
+  """Our evaluations, each with its (CSV key, label): the main one, then the
+  stricter one when given."""
+  sources = [(("ours", "ours"), summaries)]
+  if strict is not None:
+    sources.append((STRICT_SOURCE, strict))
+  return sources
 
 
 def _paired_rows(
   summaries: dict[str, dict[str, Any]],
   paper: dict[str, dict[str, float | None]],
   columns: tuple[_Column, ...],
+  strict: dict[str, dict[str, Any]] | None = None,
 ) -> tuple[_Row, ...]:
-  """For each condition an "ours" row and the paper's row below it."""
+  """For each condition our rows (main, then strict) and the paper's row below."""
   rows: list[_Row] = []
   for condition in _ordered_conditions(list(summaries)):
-    ours_summary = summaries[condition]
+    for source, table in _sources(summaries, strict):
+      ours = table.get(condition, {})
+      csv_labels, shown = _source_labels(
+        condition, source, int(ours.get("n_trials", 0))
+      )
+      rows.append(_Row(csv_labels, shown, tuple(ours.get(c.key) for c in columns)))
+    csv_labels, shown = _source_labels(
+      condition, ("paper", "paper"), PAPER_TRIALS_PER_CONDITION
+    )
     paper_summary = paper.get(condition, {})
-    (ours_csv, ours_shown), (paper_csv, paper_shown) = _source_pair(
-      condition, int(ours_summary.get("n_trials", 0))
-    )
     rows.append(
-      _Row(ours_csv, ours_shown, tuple(ours_summary.get(c.key) for c in columns))
-    )
-    rows.append(
-      _Row(paper_csv, paper_shown, tuple(paper_summary.get(c.key) for c in columns))
+      _Row(csv_labels, shown, tuple(paper_summary.get(c.key) for c in columns))
     )
   return tuple(rows)
 
@@ -275,49 +290,67 @@ def _velocity_segments(condition: str) -> tuple[str, ...]:
   return ("all",) if condition == "no_obstacle" else ("unblocked", "blocked")
 
 
-def _velocity_rows(summaries: dict[str, dict[str, Any]]) -> tuple[_Row, ...]:
-  """Table 2 rows: per condition and segment, ours then the paper's."""
+def _velocity_rows(
+  summaries: dict[str, dict[str, Any]],
+  strict: dict[str, dict[str, Any]] | None = None,
+) -> tuple[_Row, ...]:
+  """Table 2 rows: per condition and segment, ours (main, strict) then the paper's."""
   rows: list[_Row] = []
+  keys = [c.key for c in _VELOCITY_COLUMNS]
   for condition in _ordered_conditions(list(summaries)):
-    summary = summaries[condition]
     for segment in _velocity_segments(condition):
-      ours = summary.get("velocity", {}).get(segment, {})
-      paper = PAPER_VELOCITY.get(condition, {}).get(segment, {})
       extra = ((segment, SEGMENT_LABELS[segment]),)
-      (ours_csv, ours_shown), (paper_csv, paper_shown) = _source_pair(
-        condition, int(summary.get("n_trials", 0)), extra
+      for source, table in _sources(summaries, strict):
+        summary = table.get(condition, {})
+        ours = summary.get("velocity", {}).get(segment, {})
+        csv_labels, shown = _source_labels(
+          condition, source, int(summary.get("n_trials", 0)), extra
+        )
+        rows.append(_Row(csv_labels, shown, tuple(ours.get(k) for k in keys)))
+      paper = PAPER_VELOCITY.get(condition, {}).get(segment, {})
+      csv_labels, shown = _source_labels(
+        condition, ("paper", "paper"), PAPER_TRIALS_PER_CONDITION, extra
       )
-      keys = [c.key for c in _VELOCITY_COLUMNS]
-      rows.append(_Row(ours_csv, ours_shown, tuple(ours.get(k) for k in keys)))
-      rows.append(_Row(paper_csv, paper_shown, tuple(paper.get(k) for k in keys)))
+      rows.append(_Row(csv_labels, shown, tuple(paper.get(k) for k in keys)))
   return tuple(rows)
 
 
-def _common_notes(out_of_view: str) -> tuple[str, ...]:
-  """The notes every results table carries: value sources, out-of-view mode."""
-  if out_of_view not in OUT_OF_VIEW_MODES:
-    raise ValueError(
-      f"unknown out-of-view mode {out_of_view!r}; expected one of "
-      f"{list(OUT_OF_VIEW_MODES)}"
-    )
-  return (
+def _common_notes(out_of_view: str, strict: bool = False) -> tuple[str, ...]:
+  """The notes every results table carries: value sources, out-of-view modes."""
+  for mode in (out_of_view, *((STRICT_MODE,) if strict else ())):
+    if mode not in OUT_OF_VIEW_MODES:
+      raise ValueError(
+        f"unknown out-of-view mode {mode!r}; expected one of {list(OUT_OF_VIEW_MODES)}"
+      )
+  notes = [
     'Rows marked "ours" are this evaluation; rows marked "paper" are the values '
     "printed in the paper. -- means not applicable or nothing to average.",
-    f"Out-of-view mode: `{out_of_view}`: {OUT_OF_VIEW_MODES[out_of_view]}.",
-  )
+    f'Out-of-view mode of "ours": `{out_of_view}`: {OUT_OF_VIEW_MODES[out_of_view]}.',
+  ]
+  if strict:
+    notes.append(
+      f'Rows marked "{STRICT_SOURCE[1]}": the same policy in mode `{STRICT_MODE}`: '
+      f"{OUT_OF_VIEW_MODES[STRICT_MODE]}."
+    )
+  return tuple(notes)
 
 
 def write_tables(
-  summaries: dict[str, dict[str, Any]], out_dir: Path, out_of_view: str
+  summaries: dict[str, dict[str, Any]],
+  out_dir: Path,
+  out_of_view: str,
+  strict: dict[str, dict[str, Any]] | None = None,
 ) -> list[Path]:
   """Tables 1-3 (main, velocity, perception) as Markdown, LaTeX and CSV.
 
   ``summaries`` maps condition keys to :func:`summarize` outputs. Each condition
-  gets our row and the paper's row beneath it. ``out_of_view`` (``none`` or
-  ``ground-truth``) is stated in the Markdown files. Returns the written paths.
+  gets our row, then (when ``strict`` holds the summaries of the same policy
+  evaluated with ``--out-of-view none``) a labelled stricter row, and the paper's
+  row beneath. ``out_of_view`` (``none`` or ``ground-truth``) is the main row's
+  mode, stated in the Markdown files. Returns the written paths.
   """
   out_dir = Path(out_dir)
-  notes = _common_notes(out_of_view)
+  notes = _common_notes(out_of_view, strict is not None)
   source = ("condition", "source", "n_trials")
   shown = ("Condition", "Source")
   tables = (
@@ -328,7 +361,7 @@ def write_tables(
       csv_label_keys=source,
       label_headers=shown,
       columns=_MAIN_COLUMNS,
-      rows=_paired_rows(summaries, PAPER_MAIN, _MAIN_COLUMNS),
+      rows=_paired_rows(summaries, PAPER_MAIN, _MAIN_COLUMNS, strict),
       notes=notes,
     ),
     _Table(
@@ -338,7 +371,7 @@ def write_tables(
       csv_label_keys=("condition", "segment", "source", "n_trials"),
       label_headers=("Condition", "Segment", "Source"),
       columns=_VELOCITY_COLUMNS,
-      rows=_velocity_rows(summaries),
+      rows=_velocity_rows(summaries, strict),
       notes=notes,
     ),
     _Table(
@@ -348,7 +381,7 @@ def write_tables(
       csv_label_keys=source,
       label_headers=shown,
       columns=_PERCEPTION_COLUMNS,
-      rows=_paired_rows(summaries, PAPER_PERCEPTION, _PERCEPTION_COLUMNS),
+      rows=_paired_rows(summaries, PAPER_PERCEPTION, _PERCEPTION_COLUMNS, strict),
       notes=notes,
     ),
   )
@@ -598,15 +631,17 @@ def _pick_trajectories(traj_dir: Path) -> list[Path]:
   return [p for key in keys for p in by_condition[key][:TRAJECTORIES_PER_CONDITION]]
 
 
-def build_report(eval_dir: Path) -> list[Path]:
-  """Summaries, Tables 1-3 and plots of an evaluation directory.
+@dataclass(frozen=True)
+class _Evaluation:
+  """One evaluation directory read back: its protocol, records and summaries."""
 
-  Reads ``trials.jsonl`` and ``protocol.json`` (which gives ``out_of_view`` and,
-  optionally, ``horizon_s``), writes ``summary.json``, the tables,
-  ``outcomes.png`` and, when ``trajectories/*.npz`` exist, ``trajectories.png``
-  (the first few per condition). Returns the written paths.
-  """
-  eval_dir = Path(eval_dir)
+  protocol: dict[str, Any]
+  groups: dict[str, list[dict[str, Any]]]
+  summaries: dict[str, dict[str, Any]]
+
+
+def _read_evaluation(eval_dir: Path) -> _Evaluation:
+  """The records of ``eval_dir`` grouped and summarised, with its protocol."""
   records = load_trials(_require(eval_dir / "trials.jsonl"))
   protocol = json.loads(_require(eval_dir / "protocol.json").read_text())
   if not records:
@@ -616,11 +651,55 @@ def build_report(eval_dir: Path) -> list[Path]:
   horizon_s = float(protocol.get("horizon_s", HORIZON_S))
   groups = group_by_condition(records)
   summaries = {c: summarize(rs, horizon_s=horizon_s) for c, rs in groups.items()}
+  return _Evaluation(protocol, groups, summaries)
+
+
+def _check_strict(main: _Evaluation, strict: _Evaluation, strict_dir: Path) -> None:
+  """Refuse a strict companion of another mode or another checkpoint."""
+  mode = strict.protocol["out_of_view"]
+  if mode != STRICT_MODE:
+    raise BadRecordsError(
+      f"{strict_dir} was evaluated with --out-of-view {mode}, not {STRICT_MODE}: "
+      f"the strict rows need `dribble eval CHECKPOINT --out-of-view {STRICT_MODE}`."
+    )
+  sha = "checkpoint_sha256"
+  if strict.protocol.get(sha) != main.protocol.get(sha):
+    raise BadRecordsError(
+      f"{strict_dir} evaluates another checkpoint: the strict rows must come "
+      "from the same policy as the main ones."
+    )
+
+
+def build_report(eval_dir: Path, strict_dir: Path | None = None) -> list[Path]:
+  """Summaries, Tables 1-3 and plots of an evaluation directory.
+
+  Reads ``trials.jsonl`` and ``protocol.json`` (which gives ``out_of_view`` and,
+  optionally, ``horizon_s``), writes ``summary.json``, the tables,
+  ``outcomes.png`` and, when ``trajectories/*.npz`` exist, ``trajectories.png``
+  (the first few per condition). ``strict_dir``, an evaluation of the same policy
+  with ``--out-of-view none``, adds the stricter "ours, strict" rows and
+  ``summary_strict.json``. Returns the written paths.
+  """
+  eval_dir = Path(eval_dir)
+  main = _read_evaluation(eval_dir)
+  strict = None
+  if strict_dir is not None:
+    strict = _read_evaluation(Path(strict_dir))
+    _check_strict(main, strict, Path(strict_dir))
   summary_path = eval_dir / "summary.json"
-  summary_path.write_text(json.dumps(summaries, indent=2) + "\n")
+  summary_path.write_text(json.dumps(main.summaries, indent=2) + "\n")
   written = [summary_path]
-  written += write_tables(summaries, eval_dir, str(protocol["out_of_view"]))
-  written.append(plot_outcomes(groups, eval_dir / "outcomes.png"))
+  if strict is not None:
+    strict_path = eval_dir / "summary_strict.json"
+    strict_path.write_text(json.dumps(strict.summaries, indent=2) + "\n")
+    written.append(strict_path)
+  written += write_tables(
+    main.summaries,
+    eval_dir,
+    str(main.protocol["out_of_view"]),
+    strict.summaries if strict is not None else None,
+  )
+  written.append(plot_outcomes(main.groups, eval_dir / "outcomes.png"))
   trajectories = _pick_trajectories(eval_dir / "trajectories")
   if trajectories:
     written.append(plot_trajectories(trajectories, eval_dir / "trajectories.png"))

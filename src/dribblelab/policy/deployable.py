@@ -1,7 +1,9 @@
 """The deployable policy: the visual module feeding the frozen phase-1 actor.
 
-Its forward takes proprioception, the depth frame and the recurrent state, and
-nothing else: no privileged quantity can reach it.
+Its forward takes proprioception, the head's joint angles, the depth frame and the
+recurrent state, and nothing else: no privileged quantity can reach it. Besides
+the action it returns the module's scene estimates, from which the robot aims its
+head (``ball_pos`` while ``ball_visible`` is above 0.5, a search sweep otherwise).
 """
 
 from __future__ import annotations
@@ -15,9 +17,10 @@ from dribblelab.policy.visual import VisualAdaptationModule
 
 
 class DeployablePolicy(nn.Module):
-  """forward(proprio [B, 73], depth [B, 1, 108, 192], hidden [B, 256]) ->
-  (action [B, 21], hidden [B, 256], ball_pos [B, 3], ball_vel [B, 3],
-  obstacle_pos [B, 2], obstacle_vel [B, 2])."""
+  """forward(proprio [B, 73], head_joint_pos [B, 2], depth [B, 1, 108, 192],
+  hidden [B, 256]) -> (action [B, 21], hidden [B, 256], ball_pos [B, 3],
+  ball_vel [B, 3], obstacle_pos [B, 2], obstacle_vel [B, 2], ball_visible [B, 1],
+  obstacle_present [B, 1]); the last two are probabilities."""
 
   def __init__(self, visual: VisualAdaptationModule, actor: nn.Module) -> None:
     super().__init__()
@@ -29,9 +32,13 @@ class DeployablePolicy(nn.Module):
     self.eval()
 
   def forward(
-    self, proprio: torch.Tensor, depth: torch.Tensor, hidden: torch.Tensor
+    self,
+    proprio: torch.Tensor,
+    head_joint_pos: torch.Tensor,
+    depth: torch.Tensor,
+    hidden: torch.Tensor,
   ) -> tuple[torch.Tensor, ...]:
-    out = self.visual.step(depth, hidden)
+    out = self.visual.step(depth, head_joint_pos, hidden)
     action = self.mlp(torch.cat([self.obs_normalizer(proprio), out.z], dim=-1))
     aux = out.aux
     return (
@@ -41,4 +48,6 @@ class DeployablePolicy(nn.Module):
       aux["ball_vel"],
       aux["obstacle_pos"],
       aux["obstacle_vel"],
+      torch.sigmoid(out.ball_visible),
+      torch.sigmoid(out.obstacle_present),
     )

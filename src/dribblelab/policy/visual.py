@@ -1,7 +1,14 @@
 """The phase-2 visual adaptation module: depth frames to the policy's latent.
 
-e_t = f_cnn(D_t) in R^64,  h_t = GRU(e_t, h_{t-1}) in R^256,  z_t = f_proj(h_t) in R^64,
-with auxiliary heads regressing the ball and nearest-obstacle state from z_t.
+e_t = f_cnn(D_t) in R^64,  h_t = GRU([e_t, q_head_t], h_{t-1}) in R^256,
+z_t = f_proj(h_t) in R^64, with auxiliary heads regressing the ball and
+nearest-obstacle state (and classifying the obstacle's presence) from z_t, and a
+head on h_t that says whether the ball is in the image.
+
+The head joint angles q_head (yaw, pitch: the head's encoders) join the image
+embedding because the camera moves with the head: where the ball lies in the
+trunk frame, which the latent and its auxiliary targets are expressed in, depends
+on where the head points, and the image alone cannot say that.
 """
 
 from __future__ import annotations
@@ -14,6 +21,8 @@ import torch.nn as nn
 from dribblelab.robots.t1 import DEPTH_HEIGHT, DEPTH_WIDTH
 
 EMBED_DIM = 64
+HEAD_DIM = 2
+"""Head joint angles (yaw, pitch) in rad, read beside each frame."""
 HIDDEN_DIM = 256
 LATENT_DIM = 64
 AUX_DIMS = {"ball_pos": 3, "ball_vel": 3, "obstacle_pos": 2, "obstacle_vel": 2}
@@ -71,6 +80,10 @@ class VisualOutput:
   """[B, 256] the GRU state after the last frame."""
   aux: dict[str, torch.Tensor]
   """Auxiliary estimates keyed as AUX_DIMS."""
+  obstacle_present: torch.Tensor
+  """[..., 1] logit that an obstacle is in the scene (the privileged flag)."""
+  ball_visible: torch.Tensor
+  """[..., 1] logit that the ball is in this frame's view."""
 
 
 class VisualAdaptationModule(nn.Module):
@@ -79,43 +92,83 @@ class VisualAdaptationModule(nn.Module):
   def __init__(self) -> None:
     super().__init__()
     self.cnn = DepthCNN()
-    self.gru = nn.GRUCell(EMBED_DIM, HIDDEN_DIM)
+    self.gru = nn.GRUCell(EMBED_DIM + HEAD_DIM, HIDDEN_DIM)
     self.proj = nn.Sequential(
       nn.Linear(HIDDEN_DIM, 128), nn.ELU(), nn.Linear(128, LATENT_DIM)
     )
     self.aux_heads = nn.ModuleDict(
       {name: nn.Linear(LATENT_DIM, dim) for name, dim in AUX_DIMS.items()}
     )
+    self.presence_head = nn.Linear(LATENT_DIM, 1)
+    # Visibility is a fact about the image, not the scene the latent summarises,
+    # so it is read from the GRU state and leaves the latent free to match z_priv.
+    self.visibility_head = nn.Linear(HIDDEN_DIM, 1)
 
   def initial_hidden(
     self, batch: int, device: torch.device | str = "cpu"
   ) -> torch.Tensor:
     return torch.zeros(batch, HIDDEN_DIM, device=device)
 
-  def step(self, depth: torch.Tensor, hidden: torch.Tensor) -> VisualOutput:
-    """One frame per env: depth [B, 1, H, W], hidden [B, 256]."""
-    hidden = self.gru(self.cnn(depth), hidden)
-    z = self.proj(hidden)
+  def _outputs(self, states: torch.Tensor, hidden: torch.Tensor) -> VisualOutput:
+    """Every head on GRU states [..., 256]; ``hidden`` is the last one [B, 256]."""
+    z = self.proj(states)
     return VisualOutput(
-      z=z, hidden=hidden, aux={k: head(z) for k, head in self.aux_heads.items()}
+      z=z,
+      hidden=hidden,
+      aux={k: head(z) for k, head in self.aux_heads.items()},
+      obstacle_present=self.presence_head(z),
+      ball_visible=self.visibility_head(states),
     )
 
-  def sequence(
-    self, depth: torch.Tensor, hidden: torch.Tensor, episode_start: torch.Tensor
+  def step(
+    self, depth: torch.Tensor, head: torch.Tensor, hidden: torch.Tensor
   ) -> VisualOutput:
-    """Frames [T, B, 1, H, W] from state ``hidden``; ``episode_start`` [T, B] marks
-    frames that begin a new episode, where the GRU state is zeroed first."""
+    """One frame per env: depth [B, 1, H, W], head angles [B, 2], hidden [B, 256]."""
+    hidden = self.gru(torch.cat([self.cnn(depth), head], dim=-1), hidden)
+    return self._outputs(hidden, hidden)
+
+  def sequence(
+    self,
+    depth: torch.Tensor,
+    head: torch.Tensor,
+    hidden: torch.Tensor,
+    episode_start: torch.Tensor,
+  ) -> VisualOutput:
+    """Frames [T, B, 1, H, W] and head angles [T, B, 2] from state ``hidden``;
+    ``episode_start`` [T, B] marks frames that begin a new episode, where the GRU
+    state is zeroed first."""
     steps, batch = depth.shape[:2]
     embeddings = self.cnn(depth.flatten(0, 1)).view(steps, batch, EMBED_DIM)
+    inputs = torch.cat([embeddings, head], dim=-1)  # [T, B, 66]
     states = []
     for t in range(steps):
       hidden = hidden * (~episode_start[t]).float().unsqueeze(-1)
-      hidden = self.gru(embeddings[t], hidden)
+      hidden = self.gru(inputs[t], hidden)
       states.append(hidden)
-    z = self.proj(torch.stack(states))
-    return VisualOutput(
-      z=z, hidden=hidden, aux={k: head(z) for k, head in self.aux_heads.items()}
-    )
+    return self._outputs(torch.stack(states), hidden)
+
+
+def head_estimate(out: VisualOutput) -> tuple[torch.Tensor, torch.Tensor]:
+  """What the head aims at: the ball estimate [B, 3] (trunk frame) and whether the
+  module sees the ball [B] (its visibility logit above 0)."""
+  return out.aux["ball_pos"], out.ball_visible[..., 0] > 0.0
+
+
+def privileged_estimate(out: VisualOutput) -> torch.Tensor:
+  """The module's estimate of the privileged observation [..., 11], in its layout:
+  obstacle entries read 0 where the module finds no obstacle, as the truth does."""
+  present = (out.obstacle_present > 0.0).float()  # [..., 1]
+  aux = out.aux
+  return torch.cat(
+    [
+      aux["ball_pos"],
+      aux["ball_vel"],
+      aux["obstacle_pos"] * present,
+      aux["obstacle_vel"] * present,
+      present,
+    ],
+    dim=-1,
+  )
 
 
 def split_privileged(privileged: torch.Tensor) -> dict[str, torch.Tensor]:

@@ -2,12 +2,18 @@
 
 The stage-3 actor and its privileged encoder are loaded and frozen. Rollouts run
 the actor on the student's latent (on-policy for the student, as RMA does), with
-the teacher's latent mixed in early: each env acts on z_priv with probability
-``teacher_mix`` (annealed linearly to 0 over ``teacher_mix_iterations``). The module
-learns by truncated backpropagation through time over ``seq_len`` frames, from the
-GRU state the rollout had at the window's start.
+the teacher's latent mixed in early: each episode acts on z_priv throughout with
+probability ``teacher_mix`` (annealed linearly to 0 over ``teacher_mix_iterations``),
+drawn when the episode starts, so the latent an episode acts on never switches
+source. The head is aimed as in deployment, from the student's own ball estimate
+(a search sweep while it does not see the ball), whichever latent the actor acts
+on. The scenes mix no obstacle, a static blocker and an attacker
+(:data:`~dribblelab.tasks.dribble.stages.DEPTH_SCENE`). The module learns by
+truncated backpropagation through time over ``seq_len`` frames, from the GRU state
+the rollout had at the window's start.
 
 L_adapt = ||z_adapt - z_priv||^2 + sum_k lambda_k ||aux_k - truth_k||^2
+          + lambda_present BCE(present) + lambda_visible BCE(ball in view)
 """
 
 from __future__ import annotations
@@ -80,8 +86,13 @@ class DistillConfig:
   """Weight of the obstacle-position auxiliary loss (m^2), counted while present."""
   lambda_obs_vel: float = 0.25
   """Weight of the obstacle-velocity auxiliary loss, counted while present."""
+  lambda_obs_present: float = 0.5
+  """Weight of the obstacle-presence classification loss (binary cross-entropy)."""
+  lambda_ball_visible: float = 0.5
+  """Weight of the ball-in-view classification loss (binary cross-entropy): the
+  head searches for the ball when this head says it is out of view."""
   teacher_mix: float = 0.5
-  """Initial probability that an env acts on the teacher's latent."""
+  """Initial probability that an episode acts on the teacher's latent throughout."""
   teacher_mix_iterations: int = 200
   """Iterations over which that probability falls linearly to 0."""
   resume: bool = False
@@ -248,38 +259,50 @@ class _Trainer:
   ):
     self.cfg, self.env, self.actor, self.visual = cfg, env, actor, visual
     self.optimizer, self.steps, self.seq_len = optimizer, steps, seq_len
+    self.head = env.action_manager.get_term("head")
     self.hidden = visual.initial_hidden(env.num_envs, env.device)
     self.episode_start = torch.ones(env.num_envs, dtype=torch.bool, device=env.device)
+    self.use_teacher = torch.zeros(env.num_envs, 1, dtype=torch.bool, device=env.device)
 
   @torch.no_grad()
   def rollout(self, obs, mix: float):
-    depth, privileged, starts, window_starts = [], [], [], []
+    from dribblelab.policy.visual import head_estimate
+    from dribblelab.tasks.dribble.env_cfg import HEAD_GROUP, VISIBILITY_GROUP
+
+    frames: dict[str, list[torch.Tensor]] = {
+      k: [] for k in ("depth", "head", "privileged", "visible", "starts")
+    }
+    window_starts = []
     for t in range(self.steps):
       if t % self.seq_len == 0:
         # TBPTT restarts each window from the state the rollout had there.
         window_starts.append(self.hidden.clone())
       self.hidden = self.hidden * (~self.episode_start).float().unsqueeze(-1)
-      out = self.visual.step(obs["depth"], self.hidden)
+      # Each episode draws its latent's source once, when it starts.
+      draw = torch.rand(self.env.num_envs, 1, device=self.env.device) < mix
+      start = self.episode_start.unsqueeze(-1)
+      self.use_teacher = torch.where(start, draw, self.use_teacher)
+      out = self.visual.step(obs["depth"], obs[HEAD_GROUP], self.hidden)
       self.hidden = out.hidden
+      self.head.set_ball_estimate(*head_estimate(out))
       z_priv = self.actor.encode(obs["privileged"])
-      use_teacher = torch.rand(self.env.num_envs, 1, device=self.env.device) < mix
-      z = torch.where(use_teacher, z_priv, out.z)
-      depth.append(obs["depth"])
-      privileged.append(obs["privileged"])
-      starts.append(self.episode_start.clone())
+      z = torch.where(self.use_teacher, z_priv, out.z)
+      frames["depth"].append(obs["depth"])
+      frames["head"].append(obs[HEAD_GROUP])
+      frames["privileged"].append(obs["privileged"])
+      frames["visible"].append(obs[VISIBILITY_GROUP])
+      frames["starts"].append(self.episode_start.clone())
       action = self.actor.action_mean(obs["actor"], z)
       next_obs, _, terminated, timed_out, _ = self.env.step(action)
       self.episode_start = terminated | timed_out
       obs = type(obs)(next_obs, batch_size=obs.batch_size)
-    return (
-      obs,
-      window_starts,
-      torch.stack(depth),
-      torch.stack(privileged),
-      torch.stack(starts),
-    )
+    return obs, window_starts, {k: torch.stack(v) for k, v in frames.items()}
 
-  def losses(self, out, privileged: torch.Tensor) -> dict[str, torch.Tensor]:
+  def losses(
+    self, out, privileged: torch.Tensor, visible: torch.Tensor
+  ) -> dict[str, torch.Tensor]:
+    from torch.nn.functional import binary_cross_entropy_with_logits as bce
+
     from dribblelab.policy.visual import split_privileged
 
     with torch.no_grad():
@@ -299,6 +322,8 @@ class _Trainer:
       "ball_vel": sq("ball_vel").mean(),
       "obs_pos": masked(sq("obstacle_pos")),
       "obs_vel": masked(sq("obstacle_vel")),
+      "obs_present": bce(out.obstacle_present[..., 0], present),
+      "ball_visible": bce(out.ball_visible, visible),
     }
 
   def total(self, terms: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -309,17 +334,25 @@ class _Trainer:
       + c.lambda_ball_vel * terms["ball_vel"]
       + c.lambda_obs_pos * terms["obs_pos"]
       + c.lambda_obs_vel * terms["obs_vel"]
+      + c.lambda_obs_present * terms["obs_present"]
+      + c.lambda_ball_visible * terms["ball_visible"]
     )
 
   def iteration(self, obs, mix: float) -> tuple[dict[str, float], Any]:
-    obs, window_starts, depth, privileged, starts = self.rollout(obs, mix)
+    obs, window_starts, frames = self.rollout(obs, mix)
     sums: dict[str, float] = {}
     errors = {"ball_pos_error_m": 0.0, "ball_vel_error_mps": 0.0}
     windows = self.steps // self.seq_len
     for w in range(windows):
       window = slice(w * self.seq_len, (w + 1) * self.seq_len)
-      out = self.visual.sequence(depth[window], window_starts[w], starts[window])
-      terms = self.losses(out, privileged[window])
+      out = self.visual.sequence(
+        frames["depth"][window],
+        frames["head"][window],
+        window_starts[w],
+        frames["starts"][window],
+      )
+      privileged = frames["privileged"][window]
+      terms = self.losses(out, privileged, frames["visible"][window])
       loss = self.total(terms)
       self.optimizer.zero_grad()
       loss.backward()
@@ -328,25 +361,31 @@ class _Trainer:
       for key, value in {**terms, "total": loss}.items():
         sums[key] = sums.get(key, 0.0) + value.item() / windows
       with torch.no_grad():
-        target = privileged[window]
-        errors["ball_pos_error_m"] += (out.aux["ball_pos"] - target[..., 0:3]).norm(
-          dim=-1
-        ).mean().item() / windows
-        errors["ball_vel_error_mps"] += (out.aux["ball_vel"] - target[..., 3:6]).norm(
-          dim=-1
-        ).mean().item() / windows
-    return {**sums, **errors, "teacher_mix": mix}, obs
+        ball_pos_error = (out.aux["ball_pos"] - privileged[..., 0:3]).norm(dim=-1)
+        ball_vel_error = (out.aux["ball_vel"] - privileged[..., 3:6]).norm(dim=-1)
+      errors["ball_pos_error_m"] += ball_pos_error.mean().item() / windows
+      errors["ball_vel_error_mps"] += ball_vel_error.mean().item() / windows
+    teacher_share = self.use_teacher.float().mean().item()
+    return {**sums, **errors, "teacher_mix": mix, "teacher_share": teacher_share}, obs
 
 
 class DeployableEvalPolicy:
-  """Evaluation adapter for a distilled checkpoint. With ``out_of_view ==
-  "ground-truth"`` the actor gets the privileged latent while the ball is out of
-  view, as in the paper; the visual module still runs every step."""
+  """Evaluation adapter for a distilled checkpoint: the visual module and the
+  frozen actor, with the head aimed from the module's ball estimate.
+
+  ``out_of_view == "none"``: depth only, at every step. ``"ground-truth"`` (the
+  paper): while the ball is out of the camera's view the true ball position
+  replaces the module's estimate of it, and only it. The substituted estimate
+  (true ball position; the module's ball velocity, obstacle and presence) is
+  mapped to the latent by the phase-1 encoder, the map the actor was trained
+  on, and the head aims at that same position.
+  """
 
   kind = "deployable"
 
-  def __init__(self, visual, actor, out_of_view: str) -> None:
+  def __init__(self, visual, actor, head, out_of_view: str) -> None:
     self.visual, self.actor, self.out_of_view = visual.eval(), actor.eval(), out_of_view
+    self.head = head
     self.hidden: torch.Tensor | None = None
     self._estimates = None
 
@@ -357,16 +396,24 @@ class DeployableEvalPolicy:
   @torch.no_grad()
   def act(self, obs, in_view: torch.Tensor) -> torch.Tensor:
     from dribblelab.eval.policies import Estimates
+    from dribblelab.policy.visual import head_estimate, privileged_estimate
+    from dribblelab.tasks.dribble.env_cfg import HEAD_GROUP
 
     depth = obs["depth"]
     if self.hidden is None:
       self.hidden = self.visual.initial_hidden(depth.shape[0], depth.device)
-    out = self.visual.step(depth, self.hidden)
+    out = self.visual.step(depth, obs[HEAD_GROUP], self.hidden)
     self.hidden = out.hidden
     z = out.z
+    ball_pos, visible = head_estimate(out)
     if self.out_of_view == "ground-truth":
-      z_priv = self.actor.encode(obs["privileged"])
-      z = torch.where(in_view.to(z.device).unsqueeze(-1), z, z_priv)
+      shown = in_view.to(z.device).unsqueeze(-1)  # [B, 1]
+      substituted = privileged_estimate(out)
+      substituted[:, 0:3] = obs["privileged"][:, 0:3]
+      z = torch.where(shown, z, self.actor.encode(substituted))
+      ball_pos = torch.where(shown, ball_pos, substituted[:, 0:3])
+      visible = torch.ones_like(visible)
+    self.head.set_ball_estimate(ball_pos, visible)
     self._estimates = Estimates(
       out.aux["ball_pos"],
       out.aux["ball_vel"],
@@ -396,5 +443,12 @@ def load_visual(data: dict[str, Any], path: Path, device: str):
 def deployable_eval_policy(data: dict[str, Any], env, path: Path, out_of_view: str):
   from dribblelab.train.phase1 import actor_from_checkpoint
 
+  head = env.action_manager.get_term("head")
+  if head.cfg.mode != "estimate":
+    raise DribbleError(
+      f"the deployable policy aims the head itself, but this env's head is in "
+      f"'{head.cfg.mode}' mode: build the env with vision=True."
+    )
   actor = actor_from_checkpoint(data, env, path)
-  return DeployableEvalPolicy(load_visual(data, path, env.device), actor, out_of_view)
+  visual = load_visual(data, path, env.device)
+  return DeployableEvalPolicy(visual, actor, head, out_of_view)

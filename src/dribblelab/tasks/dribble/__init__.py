@@ -19,7 +19,7 @@ def _register(task_id: str, scene: stages.SceneParams, vision: bool = False) -> 
 
 for _stage, _scene in stages.STAGES.items():
   _register(stages.stage_task_id(_stage), _scene)
-_register(stages.DEPTH_TASK_ID, stages.STAGES[3], vision=True)
+_register(stages.DEPTH_TASK_ID, stages.DEPTH_SCENE, vision=True)
 for _condition, _scene in stages.CONDITIONS.items():
   _register(stages.CONDITION_TASK_IDS[_condition], _scene)
 register_mjlab_task(

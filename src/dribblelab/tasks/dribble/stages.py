@@ -29,6 +29,11 @@ class SceneParams:
   target_bearing: tuple[float, float]
   """Target bearing relative to the robot-to-ball direction."""
   obstacle_mode: ObstacleMode
+  """The obstacle of every episode, unless ``obstacle_mix`` is set."""
+  obstacle_mix: tuple[float, float, float] | None = None
+  """Per-episode probabilities of (absent, static, attacker). When set, each episode
+  draws its obstacle mode from it and ``obstacle_mode`` is not read; the draw comes
+  after every other one, so the scenes of single-mode rows are unchanged."""
   blocker_fraction: tuple[float, float] = (0.35, 0.65)
   """Static blocker: position along the ball-to-target segment (0 ball, 1 target)."""
   blocker_lateral: tuple[float, float] = (-0.3, 0.3)
@@ -43,6 +48,13 @@ class SceneParams:
   """Commanded ball speed toward the target, drawn once per episode."""
   ball_lost_distance: float = 2.0
   """Robot-ball distance above which the episode ends as ball lost."""
+
+  def __post_init__(self) -> None:
+    mix = self.obstacle_mix
+    if mix is not None and (min(mix) < 0.0 or not math.isclose(sum(mix), 1.0)):
+      raise ValueError(
+        f"obstacle_mix {mix} must be three non-negative probabilities summing to 1."
+      )
 
 
 _NEAR_BALL = dict(ball_distance=(0.35, 0.6), ball_bearing=(-0.3, 0.3))
@@ -70,6 +82,16 @@ WALK_SCENE = SceneParams(
   ball_bearing=(-math.pi, math.pi),
   obstacle_mode="absent",
   ball_lost_distance=math.inf,
+  **_TARGET,
+)
+
+DEPTH_SCENE = SceneParams(
+  # Phase 2 meets the three evaluation conditions in equal shares: the report
+  # weighs them equally, and the module must learn what "no obstacle" and a still
+  # blocker look like, not only a moving attacker.
+  obstacle_mode="attacker",
+  obstacle_mix=(1 / 3, 1 / 3, 1 / 3),
+  **_NEAR_BALL,
   **_TARGET,
 )
 

@@ -1,8 +1,11 @@
 """The head controller: an action term that takes no policy input.
 
 The paper's policy acts on the 21 body joints; "the head is controlled
-independently". This term points the head camera at the ball each policy step,
-within the head joints' ranges and a rate limit, or holds a fixed pose.
+independently". This term points the head camera each policy step, within the head
+joints' ranges and a rate limit: at the true ball (``track_ball``, phase 1 only,
+where no image is used), at a ball estimate that the deployable policy supplies
+(``estimate``, sweeping in search of the ball while the policy does not see it), or
+at a fixed pose (``fixed``).
 """
 
 from __future__ import annotations
@@ -21,6 +24,8 @@ from dribblelab.tasks.dribble.mdp import geometry
 if TYPE_CHECKING:
   from mjlab.envs.manager_based_rl_env import ManagerBasedRlEnv
 
+HeadMode = Literal["track_ball", "estimate", "fixed"]
+
 
 class HeadController(ActionTerm):
   cfg: HeadControllerCfg
@@ -35,6 +40,9 @@ class HeadController(ActionTerm):
     self._fixed = torch.tensor([0.0, cfg.fixed_pitch], device=self.device)
     self._target = self._fixed.repeat(self.num_envs, 1)
     self._empty = torch.zeros(self.num_envs, 0, device=self.device)
+    self._estimate_b = torch.zeros(self.num_envs, 3, device=self.device)
+    self._visible = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+    self._search_phase = torch.zeros(self.num_envs, device=self.device)
 
   @property
   def action_dim(self) -> int:
@@ -44,22 +52,53 @@ class HeadController(ActionTerm):
   def raw_action(self) -> torch.Tensor:
     return self._empty
 
+  @property
+  def target(self) -> torch.Tensor:
+    """[B, 2] the (yaw, pitch) joint targets the head is driven to."""
+    return self._target
+
+  def set_ball_estimate(self, ball_pos_b: torch.Tensor, visible: torch.Tensor) -> None:
+    """What ``estimate`` mode aims at from the next step on: the ball [B, 3] in the
+    trunk frame (as the privileged ``ball_pos``), trusted where ``visible`` [B]."""
+    self._estimate_b = ball_pos_b.detach().to(self.device)
+    self._visible = visible.to(device=self.device, dtype=torch.bool)
+
   def desired_angles(self) -> torch.Tensor:
-    """[B, 2] (yaw, pitch) that point the head's x axis at the ball."""
+    """[B, 2] (yaw, pitch) that point the head's x axis at the true ball."""
+    return self._aim(geometry.ball_pos_b(self._env))
+
+  def _aim(self, ball_pos_b: torch.Tensor) -> torch.Tensor:
+    """[B, 2] (yaw, pitch) that point the head at a trunk-frame point [B, 3]."""
     data = self._entity.data
-    pivot = data.body_link_pos_w[:, self._pivot_body]
-    rel_b = quat_apply_inverse(
-      data.root_link_quat_w, geometry.ball(self._env).data.root_link_pos_w - pivot
+    pivot_b = quat_apply_inverse(
+      data.root_link_quat_w,
+      data.body_link_pos_w[:, self._pivot_body] - data.root_link_pos_w,
     )
+    rel_b = ball_pos_b - pivot_b
     yaw = torch.atan2(rel_b[:, 1], rel_b[:, 0])
     # Positive head pitch turns the camera down.
     pitch = torch.atan2(-rel_b[:, 2], torch.norm(rel_b[:, :2], dim=-1))
     return torch.stack([yaw, pitch], dim=-1)
 
+  def _search(self) -> torch.Tensor:
+    """[B, 2] the sweep while the ball is not seen: yaw swings side to side at the
+    search pitch; its clock runs only while searching."""
+    searching = (~self._visible).float()
+    self._search_phase += searching * self._env.step_dt / self.cfg.search_period_s
+    yaw = self.cfg.search_yaw_amplitude * torch.sin(2.0 * math.pi * self._search_phase)
+    return torch.stack([yaw, torch.full_like(yaw, self.cfg.search_pitch)], dim=-1)
+
+  def _estimate_goal(self) -> torch.Tensor:
+    """[B, 2] aim at the supplied estimate where it is trusted, else search."""
+    search = self._search()
+    return torch.where(self._visible[:, None], self._aim(self._estimate_b), search)
+
   def process_actions(self, actions: torch.Tensor) -> None:
     del actions  # The head takes no policy input.
     if self.cfg.mode == "fixed":
       goal = self._fixed.expand(self.num_envs, 2)
+    elif self.cfg.mode == "estimate":
+      goal = self._estimate_goal()
     else:
       goal = self.desired_angles()
     max_step = self.cfg.max_rate * self._env.step_dt
@@ -74,17 +113,31 @@ class HeadController(ActionTerm):
   def reset(self, env_ids: torch.Tensor | slice | None = None) -> None:
     ids = env_ids if env_ids is not None else slice(None)
     self._target[ids] = self._fixed
+    # A new episode starts searching: the last one's estimate says nothing of it.
+    self._visible[ids] = False
+    self._search_phase[ids] = 0.0
 
 
 @dataclass(kw_only=True)
 class HeadControllerCfg(ActionTermCfg):
   entity_name: str = "robot"
-  mode: Literal["track_ball", "fixed"] = "track_ball"
-  """``track_ball`` aims the camera at the ball; ``fixed`` holds ``fixed_pitch``."""
+  mode: HeadMode = "track_ball"
+  """``track_ball`` aims the camera at the true ball (phase 1: no image is used);
+  ``estimate`` aims it at the estimate given to ``set_ball_estimate`` and searches
+  while that is not trusted (the deployable policy); ``fixed`` holds
+  ``fixed_pitch``."""
   max_rate: float = 4.0
   """Head joint speed limit in rad/s (well within what 7 N m moves a 0.6 kg head)."""
   fixed_pitch: float = math.radians(30.0)
   """Pitch held in ``fixed`` mode and at every reset: 30 deg down."""
+  search_pitch: float = math.radians(45.0)
+  """Pitch of the search sweep: 45 deg down puts the ground from about 0.3 m to
+  4 m ahead in the 58 deg vertical view, where a lost ball lies before the 2 m
+  ball-lost limit."""
+  search_yaw_amplitude: float = 1.2
+  """Largest yaw of the search sweep (rad), inside the joint's +-1.57."""
+  search_period_s: float = 3.0
+  """One left-right sweep: a peak yaw rate of 2.5 rad/s, under ``max_rate``."""
 
   def build(self, env: ManagerBasedRlEnv) -> HeadController:
     return HeadController(self, env)

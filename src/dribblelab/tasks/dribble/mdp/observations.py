@@ -38,6 +38,11 @@ def obstacle_present(env: ManagerBasedRlEnv) -> torch.Tensor:
   return geometry.target_term(env).obstacle_present.float()[:, None]
 
 
+def ball_in_view(env: ManagerBasedRlEnv, max_depth: float) -> torch.Tensor:
+  """1 where the ball's centre projects into the head camera's image [B, 1]."""
+  return geometry.ball_in_view(env, max_depth).float()[:, None]
+
+
 def command_xy(env: ManagerBasedRlEnv, command_name: str) -> torch.Tensor:
   """The planar part [B, 2] of a command term's command (the walk's base velocity)."""
   return env.command_manager.get_command(command_name)[:, :2]

@@ -78,7 +78,6 @@ def sample_scenes(
   normal = torch.stack([-target_dir[:, 1], target_dir[:, 0]], dim=-1)
   segment = target_xy - ball_xy
 
-  mode_id = OBSTACLE_MODE_IDS[params.obstacle_mode]
   # Every draw happens whatever the mode, so the layout of the random stream (and
   # with it robot, ball and target) does not depend on the obstacle mode.
   blocker_xy = (
@@ -94,18 +93,33 @@ def sample_scenes(
   )
   attacker_speed = _uniform(params.attacker_speed, n, generator)
   ball_speed_command = _uniform(params.ball_speed_command, n, generator)
+  mode = _obstacle_modes(params, n, generator)  # [N]
   parked = torch.tensor(OBSTACLE_PARK_XY).expand(n, 2)
-  obstacle_xy = {0: parked, 1: blocker_xy, 2: attacker_xy}[mode_id].clone()
+  candidates = torch.stack([parked, blocker_xy, attacker_xy])  # [3, N, 2]
   return SceneBatch(
     robot_xy=robot_xy,
     robot_yaw=robot_yaw,
     ball_xy=ball_xy,
     target_xy=target_xy,
-    obstacle_xy=obstacle_xy,
-    obstacle_mode=torch.full((n,), mode_id, dtype=torch.long),
-    attacker_speed=attacker_speed if mode_id == 2 else torch.zeros(n),
+    obstacle_xy=candidates[mode, torch.arange(n)],
+    obstacle_mode=mode,
+    attacker_speed=torch.where(mode == 2, attacker_speed, torch.zeros(n)),
     ball_speed_command=ball_speed_command,
   )
+
+
+def _obstacle_modes(
+  params: SceneParams, n: int, generator: torch.Generator | None
+) -> torch.Tensor:
+  """[N] obstacle mode ids: the row's one mode, or per-episode draws from its mix.
+
+  Called after every other draw: only a mixed row takes anything more from the
+  generator, so single-mode rows (every evaluation condition) keep their scenes.
+  """
+  if params.obstacle_mix is None:
+    return torch.full((n,), OBSTACLE_MODE_IDS[params.obstacle_mode], dtype=torch.long)
+  cumulative = torch.tensor(params.obstacle_mix).cumsum(0)[:-1]  # [2]
+  return torch.bucketize(torch.rand(n, generator=generator), cumulative, right=True)
 
 
 def trial_seed(condition: str, seed: int, trial: int) -> int:

@@ -1,0 +1,167 @@
+"""Does the walker walk? Fixed velocity commands, tracking error and falls, a video.
+
+Each env holds one command (a speed in a world direction, as in training) for the
+whole check; the robot has to turn to it and follow it. The error is the planar
+speed error in m/s averaged over the steps after a settling time, the fall rate the
+share of envs that fell.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import torch
+
+from dribblelab.errors import DribbleError
+
+SETTLE_S = 2.0
+"""Seconds allowed to turn toward the command and get going before errors count."""
+DIRECTIONS = 8
+"""Commanded directions per speed, evenly around the robot's start heading."""
+
+
+@dataclass
+class WalkCheck:
+  speed_mps: float
+  envs: int
+  fall_rate: float
+  """Share of envs that fell during the check."""
+  velocity_error_mps: float
+  """Mean |v_cmd - v_base| after SETTLE_S, over envs that stayed up."""
+  achieved_speed_mps: float
+  """Mean planar base speed after SETTLE_S, over envs that stayed up."""
+
+
+def _walk_env(num_envs: int, seconds: float, device: str, sim: str, video: bool):
+  import mjlab.tasks  # noqa: F401
+
+  from dribblelab.sim.env import make_env
+  from dribblelab.tasks.dribble.env_cfg import make_walk_env_cfg
+
+  cfg = make_walk_env_cfg(play=True, video=video)
+  command_cfg = cfg.commands["walk"]
+  command_cfg.resampling_time_range = (1.0e9, 1.0e9)
+  command_cfg.rel_standing_envs = 0.0
+  cfg.scene.num_envs = num_envs
+  cfg.episode_length_s = seconds + 1.0
+  cfg.auto_reset = False
+  cfg.seed = 0
+  return make_env(cfg, device, sim)
+
+
+def _command(env, speed: torch.Tensor, angle: torch.Tensor) -> dict:
+  """Reset ``env`` and hold, per env, ``speed`` in the direction ``angle`` from its
+  start heading, fixed in the world; returns the first observation."""
+  env.reset()
+  term = env.command_manager.get_term("walk")
+  direction = env.scene["robot"].data.heading_w + angle
+  term.vel_command_w[:, 0] = speed * torch.cos(direction)
+  term.vel_command_w[:, 1] = speed * torch.sin(direction)
+  term.vel_command_w[:, 2] = 0.0
+  term.is_world_env[:] = True
+  term.is_standing_env[:] = False
+  term.compute(dt=0.0)
+  return env.observation_manager.compute()
+
+
+def _rollout(env, actor, obs, seconds: float, video: bool):
+  """Run the actor; returns (fell [B], mean error [B], mean speed [B], frames)."""
+  from dribblelab.eval.video import chase_rgb
+
+  term = env.command_manager.get_term("walk")
+  steps = round(seconds / env.step_dt)
+  settle = round(SETTLE_S / env.step_dt)
+  fell = torch.zeros(env.num_envs, dtype=torch.bool, device=env.device)
+  error_sum = torch.zeros(env.num_envs, device=env.device)
+  speed_sum = torch.zeros(env.num_envs, device=env.device)
+  frames = []
+  for t in range(steps):
+    with torch.no_grad():
+      action = actor.action_mean(obs["actor"], actor.encode(obs["privileged"]))
+    obs, _, terminated, _, _ = env.step(action)
+    fell |= terminated
+    if t >= settle:
+      vel = env.scene["robot"].data.root_link_lin_vel_b[:, :2]
+      error_sum += torch.norm(term.command[:, :2] - vel, dim=-1) * ~fell
+      speed_sum += torch.norm(vel, dim=-1) * ~fell
+    if video:
+      frames.append(chase_rgb(env)[0][..., :3])
+  counted = max(steps - settle, 1)
+  return fell, error_sum / counted, speed_sum / counted, frames
+
+
+def check_walker(
+  checkpoint: Path,
+  speeds: tuple[float, ...],
+  seconds: float,
+  out: Path,
+  device: str,
+  sim: str,
+  video: bool,
+) -> Path:
+  """Write ``walk_check.json`` (and ``walk.mp4``, one env walking at the fastest
+  speed: rendering every env would cost far more than the check) into ``out``."""
+  from dribblelab.train.checkpoints import load_checkpoint
+  from dribblelab.train.phase1 import actor_from_checkpoint, resolve_device
+
+  if seconds <= SETTLE_S:
+    raise DribbleError(f"--seconds must exceed the {SETTLE_S} s settling time.")
+  if not speeds or min(speeds) < 0:
+    raise DribbleError("--speeds must be one or more non-negative speeds in m/s.")
+  data = load_checkpoint(checkpoint)
+  device = resolve_device(device)
+  env = _walk_env(len(speeds) * DIRECTIONS, seconds, device, sim, video=False)
+  try:
+    actor = actor_from_checkpoint(data, env, checkpoint)
+    angles = torch.arange(DIRECTIONS, device=env.device) * (2 * math.pi / DIRECTIONS)
+    speed = torch.tensor(speeds, device=env.device).repeat_interleave(DIRECTIONS)
+    obs = _command(env, speed, angles.repeat(len(speeds)))
+    fell, error, achieved, _ = _rollout(env, actor, obs, seconds, video=False)
+  finally:
+    env.close()
+  results = []
+  for i, v in enumerate(speeds):
+    rows = slice(i * DIRECTIONS, (i + 1) * DIRECTIONS)
+    up = (~fell[rows]).float()
+    standing = max(float(up.sum()), 1.0)
+    results.append(
+      WalkCheck(
+        speed_mps=v,
+        envs=DIRECTIONS,
+        fall_rate=float(fell[rows].float().mean()),
+        velocity_error_mps=float((error[rows] * up).sum()) / standing,
+        achieved_speed_mps=float((achieved[rows] * up).sum()) / standing,
+      )
+    )
+  out.mkdir(parents=True, exist_ok=True)
+  if video:
+    import imageio.v2 as imageio
+
+    env = _walk_env(1, seconds, device, sim, video=True)
+    try:
+      actor = actor_from_checkpoint(data, env, checkpoint)
+      top = torch.tensor([max(speeds)], device=env.device)
+      obs = _command(env, top, torch.tensor([math.pi / 2], device=env.device))
+      *_, frames = _rollout(env, actor, obs, seconds, video=True)
+      fps = round(1.0 / env.step_dt)
+    finally:
+      env.close()
+    imageio.mimwrite(out / "walk.mp4", frames, fps=fps, macro_block_size=8)
+  path = out / "walk_check.json"
+  report = {
+    "checkpoint": str(checkpoint),
+    "seconds": seconds,
+    "settle_s": SETTLE_S,
+    "sim": sim,
+    "results": [asdict(r) for r in results],
+  }
+  path.write_text(json.dumps(report, indent=2) + "\n")
+  for r in results:
+    print(
+      f"[walk] {r.speed_mps:.2f} m/s: falls {100 * r.fall_rate:.0f}%, error "
+      f"{r.velocity_error_mps:.2f} m/s, achieved {r.achieved_speed_mps:.2f} m/s"
+    )
+  return path
