@@ -229,3 +229,61 @@ def test_raycast_depth_sees_what_warps_camera_sees():
   finally:
     for env in envs.values():
       env.close()
+
+
+@pytest.mark.slow
+def test_culled_depth_equals_full_ray_casting():
+  """The culling (ground met analytically, MuJoCo's ray casting only near other
+  geoms) changes no pixel against casting every ray, on states with the ground,
+  the sky, the robot's own body, the ball and the obstacle in view."""
+  import mujoco
+  import numpy as np
+  from conftest import build_env
+
+  env = build_env("Dribble-T1-Depth", 6, sim="mujoco")
+  try:
+    generator = torch.Generator().manual_seed(2)
+    for _ in range(20):
+      env.step(0.5 * torch.randn(6, 21, generator=generator))
+    head = env.scene["robot"].find_joints(t1.HEAD_JOINTS, preserve_order=True)[0]
+    joints = env.scene["robot"].data.joint_pos.clone()
+    joints[:3, head[1]] = torch.tensor([0.05, -0.3, 0.8])  # horizon, sky, feet
+    env.scene["robot"].write_joint_position_to_sim(joints)
+    env.sim.forward()
+    renderer = env.sim._depth
+    model, data = env.sim.mj_model, renderer._datas[0]
+    camera = renderer._cameras[0]
+    unit, planar, groups = renderer._rays[0]
+    qpos = env.sim._bound("qpos")
+    sky = 0
+    for i in range(env.num_envs):
+      data.qpos[:] = qpos[i]
+      data.mocap_pos[:] = env.sim._bound("mocap_pos")[i]
+      data.mocap_quat[:] = env.sim._bound("mocap_quat")[i]
+      mujoco.mj_kinematics(model, data)
+      mujoco.mj_camlight(model, data)
+      culled = renderer._cast(data, camera, unit, planar, groups)
+      rotation = data.cam_xmat[camera.cam_id].reshape(3, 3)
+      directions = np.ascontiguousarray(unit @ rotation.T).reshape(-1)
+      dist = np.empty(unit.shape[0])
+      geom = np.empty(unit.shape[0], dtype=np.int32)
+      mujoco.mj_multiRay(
+        model,
+        data,
+        data.cam_xpos[camera.cam_id].copy(),
+        directions,
+        groups,
+        1,
+        -1,
+        geom,
+        dist,
+        None,
+        unit.shape[0],
+        100.0,
+      )
+      full = np.where(geom >= 0, dist * planar, 0.0).astype(np.float32)
+      np.testing.assert_allclose(culled.reshape(-1), full, atol=1e-5, rtol=0)
+      sky += int((full == 0).sum())
+    assert sky > 0  # the sky was in view somewhere
+  finally:
+    env.close()

@@ -18,8 +18,11 @@ import mujoco
 import numpy as np
 import torch
 
+BLOCK = 4
+"""Pixel blocks of this side share one culling test (the image sides divide by it)."""
 RAY_CUTOFF_M = 100.0
-"""Geoms farther than this are ignored (far beyond any depth the task clips to)."""
+"""Bounded geoms farther than this are ignored (far beyond any depth the task clips
+to); as in MuJoCo's ray casting, the cutoff does not apply to infinite planes."""
 
 
 @dataclass
@@ -67,6 +70,10 @@ class RaycastDepthRenderer:
       groups = np.zeros(mujoco.mjNGROUP, dtype=np.uint8)
       groups[list(cam.geom_groups)] = 1
       self._rays.append((unit, planar, groups))
+    groups0 = self._rays[0][2] if self._rays else np.ones(mujoco.mjNGROUP, np.uint8)
+    self._planes_ids = self._plane_geoms(groups0)
+    self._coarse: dict[tuple[int, int, int], tuple[np.ndarray, float]] = {}
+    self._bounded: dict[bytes, np.ndarray | None] = {}
     self.depth = {
       cam.cam_id: torch.zeros(num_envs, cam.height, cam.width, 1) for cam in cameras
     }
@@ -113,27 +120,142 @@ class RaycastDepthRenderer:
     planar: np.ndarray,
     groups: np.ndarray,
   ) -> np.ndarray:
+    """One frame. Every ray is first met with the ground planes analytically;
+    MuJoCo's ray casting then runs only on the rays that pass near some other geom
+    (inside the image box of its bounding sphere), which is where it could hit
+    anything else. Most of a frame is ground or sky, and ``mj_multiRay`` tests
+    every ray against every geom, so this gives the same image several times
+    faster."""
+    origin = data.cam_xpos[cam.cam_id].copy()
     rotation = data.cam_xmat[cam.cam_id].reshape(3, 3)  # columns: camera axes
-    directions = np.ascontiguousarray(unit @ rotation.T).reshape(-1)
-    nray = unit.shape[0]
-    dist = np.empty(nray)
-    geom = np.empty(nray, dtype=np.int32)
-    mujoco.mj_multiRay(
-      self._model,
-      data,
-      data.cam_xpos[cam.cam_id].copy(),
-      directions,
-      groups,
-      1,
-      -1,
-      geom,
-      dist,
-      None,
-      nray,
-      RAY_CUTOFF_M,
-    )
-    depth = np.where(geom >= 0, dist * planar, 0.0)
+    dist = self._planes(data, origin, rotation, unit)
+    near = self._near_geoms(data, cam, origin, rotation, groups)
+    if near.any():
+      rays = np.flatnonzero(near.reshape(-1))
+      subset = np.ascontiguousarray(unit[rays] @ rotation.T).reshape(-1)
+      hit = np.empty(rays.size)
+      geom = np.empty(rays.size, dtype=np.int32)
+      mujoco.mj_multiRay(
+        self._model,
+        data,
+        origin,
+        subset,
+        groups,
+        1,
+        -1,
+        geom,
+        hit,
+        None,
+        rays.size,
+        RAY_CUTOFF_M,
+      )
+      dist[rays] = np.where(geom >= 0, hit, np.inf)
+    depth = np.where(np.isfinite(dist), dist * planar, 0.0)
     return depth.astype(np.float32).reshape(cam.height, cam.width)
+
+  def _planes(
+    self,
+    data: mujoco.MjData,
+    origin: np.ndarray,
+    rotation: np.ndarray,
+    unit: np.ndarray,
+  ) -> np.ndarray:
+    """Distance along each ray (``unit``, camera frame) to the nearest infinite
+    plane geom seen from its front side, as MuJoCo's ray casting does; inf where
+    none is hit."""
+    dist = np.full(unit.shape[0], np.inf)
+    for g in self._planes_ids:
+      normal = data.geom_xmat[g].reshape(3, 3)[:, 2]
+      facing = unit @ (rotation.T @ normal)  # < 0: the ray meets the front side
+      height = float(normal @ (origin - data.geom_xpos[g]))
+      if height <= 0.0:
+        continue  # the camera is behind the plane: it sees none of it
+      with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(facing < 0.0, -height / facing, np.inf)
+      np.minimum(dist, t, out=dist)
+    return dist
+
+  def _plane_geoms(self, groups: np.ndarray) -> list[int]:
+    model = self._model
+    return [
+      g
+      for g in range(model.ngeom)
+      if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE
+      and groups[model.geom_group[g]]
+      and not model.geom_size[g, :2].any()
+    ]
+
+  def _near_geoms(
+    self,
+    data: mujoco.MjData,
+    cam: DepthCamera,
+    origin: np.ndarray,
+    rotation: np.ndarray,
+    groups: np.ndarray,
+  ) -> np.ndarray:
+    """[H, W] True for pixels whose ray may hit a geom other than an infinite
+    plane.
+
+    A ray from outside a geom's bounding sphere (centre c, radius r) can hit it
+    only within the angle asin(r / |c|) of c. That is tested on one ray per
+    ``BLOCK`` x ``BLOCK`` block of pixels, with the angle widened by the most a
+    pixel's ray in the block can deviate from the block's, so the mask never
+    misses a pixel that MuJoCo's ray casting would hit.
+    """
+    coarse, widen = self._coarse_rays(cam)
+    everywhere = np.ones((cam.height, cam.width), dtype=bool)
+    key = groups.tobytes()
+    if key not in self._bounded:
+      self._bounded[key] = self._bounded_geoms(groups)
+    geoms = self._bounded[key]
+    if geoms is None:
+      return everywhere  # a finite plane or an unbounded geom: cast every ray
+    radius = self._model.geom_rbound[geoms]  # [G]
+    centre = (data.geom_xpos[geoms] - origin) @ rotation  # [G, 3] camera frame
+    distance = np.linalg.norm(centre, axis=-1)
+    if np.any(distance <= radius):
+      return everywhere  # the camera is inside a bounding sphere
+    reach = np.arcsin(radius / distance) + widen
+    if np.any(reach >= math.pi):
+      return everywhere
+    cosine = coarse @ (centre / distance[:, None]).T  # [blocks, G]
+    hits = np.any(cosine >= np.cos(reach), axis=-1)
+    blocks = hits.reshape(cam.height // BLOCK, cam.width // BLOCK)
+    return np.repeat(np.repeat(blocks, BLOCK, axis=0), BLOCK, axis=1)
+
+  def _bounded_geoms(self, groups: np.ndarray) -> np.ndarray | None:
+    """Ids of the rendered geoms other than infinite planes; None if one of them
+    has no bounding sphere to cull with."""
+    model = self._model
+    ids = [
+      g
+      for g in range(model.ngeom)
+      if groups[model.geom_group[g]] and g not in self._planes_ids
+    ]
+    for g in ids:
+      if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE or model.geom_rbound[g] <= 0:
+        return None
+    return np.array(ids, dtype=np.int64)
+
+  def _coarse_rays(self, cam: DepthCamera) -> tuple[np.ndarray, float]:
+    """Unit rays through the centres of the pixel blocks (camera frame), and the
+    largest angle between a block's ray and the ray of any pixel in it."""
+    key = (cam.height, cam.width, cam.cam_id)
+    if key not in self._coarse:
+      fovy = float(self._model.cam_fovy[cam.cam_id])
+      focal = 0.5 * cam.height / math.tan(math.radians(fovy) / 2.0)
+      cols = np.arange(cam.width // BLOCK) * BLOCK + 0.5 * BLOCK
+      rows = np.arange(cam.height // BLOCK) * BLOCK + 0.5 * BLOCK
+      uu, vv = np.meshgrid(
+        (cols - 0.5 * cam.width) / focal, -(rows - 0.5 * cam.height) / focal
+      )
+      rays = np.stack([uu, vv, -np.ones_like(uu)], axis=-1).reshape(-1, 3)
+      rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
+      # A pixel centre lies at most (BLOCK - 1) / 2 pixels from the block's centre
+      # along each axis, and one pixel subtends at most 1 / focal radians.
+      widen = math.sqrt(2.0) * 0.5 * (BLOCK - 1) / focal * 1.01
+      self._coarse[key] = (rays, widen)
+    return self._coarse[key]
 
   def close(self) -> None:
     self._pool.shutdown(wait=False)
