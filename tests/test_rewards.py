@@ -82,6 +82,7 @@ class _MockEnv:
     # The real gait mask, on a hand-set phase.
     self.gait = SimpleNamespace(phase=torch.zeros(n))
     self.gait.swing_mask = functools.partial(GaitCommand.swing_mask, self.gait)
+    self.gait.swing_arc = functools.partial(GaitCommand.swing_arc, self.gait)
     self.commands = {"walk": torch.zeros(n, 3)}
     terms = {"target": self.target, "gait": self.gait}
     self.command_manager = SimpleNamespace(
@@ -273,15 +274,28 @@ def _gait_env() -> _MockEnv:
   return env
 
 
-def test_swing_phase_counts_feet_in_the_air_that_should_swing():
+def test_swing_phase_pays_for_following_the_clocks_arc():
   env = _gait_env()
-  # env 0: left should swing and is in the air -> 1.
-  # env 1: right should swing but is down; left is up but should stand -> 0.
-  # env 2: nobody should swing -> 0.
+  # Sites are (imu, left, right). env 0 (phase 0.25): the left foot is at mid-swing,
+  # h_ref = 0.08; it is at 0.08 -> exp(0) = 1. The right foot stands: not counted.
+  # env 1 (phase 0.75): the right foot should be at 0.08 but is on the ground ->
+  # exp(-(0.08 / 0.05)^2) = exp(-2.56); the left is lifted but should stand.
+  # env 2 (phase 0): sin = 0, nobody swings -> 0.
+  env.robot.data.site_pos_w[:, 0, 2] = 1.0  # the imu decoy
+  env.robot.data.site_pos_w[0, 1, 2] = 0.08
+  env.robot.data.site_pos_w[1, 1, 2] = 0.05
   swing = rewards.swing_phase(
-    env, sensor_name="feet_ground_contact", command_name="gait"
+    env, command_name="gait", swing_height=0.08, std=0.05, asset_cfg=FEET
   )
-  _close(swing, [1.0, 0.0, 0.0])
+  _close(swing, [1.0, math.exp(-2.56), 0.0])
+  # Early in the swing (phase 1/12: progress 1/6, h_ref = 0.08 sin(pi/6) = 0.04)
+  # a foot at 0.02 earns exp(-(0.02 / 0.05)^2) = exp(-0.16).
+  env.gait.phase = torch.tensor([1.0 / 12.0, 1.0 / 12.0, 1.0 / 12.0])
+  env.robot.data.site_pos_w[:, 1, 2] = torch.tensor([0.02, 0.04, 0.0])
+  swing = rewards.swing_phase(
+    env, command_name="gait", swing_height=0.08, std=0.05, asset_cfg=FEET
+  )
+  _close(swing, [math.exp(-0.16), 1.0, math.exp(-0.64)])
 
 
 def test_stance_phase_counts_feet_on_the_ground_that_should_stand():

@@ -58,6 +58,9 @@ GRASS = MaterialCfg(
   geom_names_expr=("terrain$",),
 )
 """mjlab's ground plane, tinted grass green so the white ball stands out in videos."""
+SWING_HEIGHT_M = 0.08
+"""Peak sole height of a step: the swing reward's arc and the landing penalty's
+target (clears grass and a rolling ball's contact patch without a high march)."""
 BODY_JOINTS = SceneEntityCfg("robot", joint_names=t1.BODY_JOINTS, preserve_order=True)
 HEAD_JOINTS = SceneEntityCfg("robot", joint_names=t1.HEAD_JOINTS, preserve_order=True)
 FEET_SITES = SceneEntityCfg("robot", site_names=t1.FOOT_SITES, preserve_order=True)
@@ -256,7 +259,12 @@ def _rewards() -> dict[str, RewardTermCfg]:
     "swing_phase": RewardTermCfg(
       func=rewards.swing_phase,
       weight=3.0,
-      params={"sensor_name": feet, "command_name": "gait"},
+      params={
+        "command_name": "gait",
+        "swing_height": SWING_HEIGHT_M,
+        "std": 0.05,
+        "asset_cfg": FEET_SITES,
+      },
     ),
     "stance_phase": RewardTermCfg(
       func=rewards.stance_phase,
@@ -336,7 +344,11 @@ def _rewards() -> dict[str, RewardTermCfg]:
     "foot_swing_height": RewardTermCfg(
       func=rewards.foot_swing_height,
       weight=-0.25,
-      params={"sensor_name": feet, "target_height": 0.08, "asset_cfg": FEET_SITES},
+      params={
+        "sensor_name": feet,
+        "target_height": SWING_HEIGHT_M,
+        "asset_cfg": FEET_SITES,
+      },
     ),
     "soft_landing": RewardTermCfg(
       func=velocity_mdp.soft_landing, weight=-1e-5, params={"sensor_name": feet}

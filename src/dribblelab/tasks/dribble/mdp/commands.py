@@ -194,6 +194,13 @@ class GaitCommand(CommandTerm):
     angle = 2.0 * math.pi * self.phase
     self._clock = torch.stack([torch.sin(angle), torch.cos(angle)], dim=-1)
 
+  def swing_arc(self) -> torch.Tensor:
+    """[B, 2] (left, right): sin(pi x progress through the foot's swing), 0 while
+    the foot stands; the swing of the left foot spans phase 0-0.5, the right's
+    0.5-1, so this is |sin(2 pi phase)| on the swinging foot."""
+    s = torch.sin(2.0 * math.pi * self.phase)
+    return torch.stack([s.clamp(min=0.0), (-s).clamp(min=0.0)], dim=-1)
+
   def swing_mask(self) -> torch.Tensor:
     """[B, 2] (left, right): 1 where that foot should be in the air now."""
     s = torch.sin(2.0 * math.pi * self.phase)

@@ -145,11 +145,29 @@ def _gait(env: ManagerBasedRlEnv, command_name: str) -> GaitCommand:
 
 
 def swing_phase(
-  env: ManagerBasedRlEnv, sensor_name: str, command_name: str
+  env: ManagerBasedRlEnv,
+  command_name: str,
+  swing_height: float,
+  std: float,
+  asset_cfg: SceneEntityCfg,
 ) -> torch.Tensor:
-  """Number of feet in the air while the gait clock says they should swing."""
-  in_air = (~_contact(env, sensor_name)).float()
-  return torch.sum(_gait(env, command_name).swing_mask() * in_air, dim=-1)
+  """Sum over the feet the gait clock says should swing of
+  exp(-(h - h_ref)^2 / std^2), with h the sole's height and h_ref the clock's arc,
+  ``swing_height`` x sin(pi x the swing's progress).
+
+  It pays for lifting the right foot at the right time, and from the first
+  millimetre: a count of feet in the air (the first form used here) pays nothing
+  until a foot leaves the ground, and three CPU runs (two of stage 0, one of the
+  walking stage) learned to stand still beside it, stance reward full and swing
+  reward near zero. A foot left on the ground still earns exp(-(0.08 / 0.05)^2) =
+  0.08 at mid-swing, and more near the ends of the arc, so the slope toward
+  lifting it is there from the start.
+  """
+  gait = _gait(env, command_name)
+  height = geometry.robot(env).data.site_pos_w[:, asset_cfg.site_ids, 2]  # [B, 2]
+  target = swing_height * gait.swing_arc()  # [B, 2]
+  match = torch.exp(-((height - target) ** 2) / std**2)
+  return torch.sum(gait.swing_mask() * match, dim=-1)
 
 
 def stance_phase(
