@@ -163,7 +163,7 @@ def test_eval_video_names_the_outcome(tmp_path):
     "eval",
     "--policy",
     "zero",
-    "--conditions",
+    "--condition",
     "no_obstacle",
     "--seeds",
     "1",
@@ -183,10 +183,29 @@ def _free_port() -> int:
     return s.getsockname()[1]
 
 
-def test_play_starts_the_headless_viser_viewer():
-  from dribblelab.deploy.play import play
+def test_play_starts_the_headless_viser_viewer(monkeypatch):
+  from dribblelab.deploy import play as play_module
 
-  play(None, "zero", "static", 1, "viser", "cpu", num_steps=3, port=_free_port())
+  servers, actions = [], []
+  start, act = play_module.start_viser_server, play_module.ViewerPolicy.__call__
+
+  def spy_start(host, port):
+    servers.append(start(host, port))
+    return servers[-1]
+
+  def spy_act(self, obs):
+    actions.append(act(self, obs))
+    return actions[-1]
+
+  monkeypatch.setattr(play_module, "start_viser_server", spy_start)
+  monkeypatch.setattr(play_module.ViewerPolicy, "__call__", spy_act)
+  port = _free_port()
+  play_module.play(None, "zero", "static", 1, "viser", "cpu", num_steps=3, port=port)
+  (server,) = servers
+  assert server.get_host() == "127.0.0.1" and server.get_port() == port
+  # The viewer drove the zero policy at every step, one [num_envs, A] batch each.
+  assert len(actions) >= 3
+  assert all(a.shape[0] == 1 and not a.any() for a in actions)
 
 
 def test_bench_runs_at_its_smallest_size(tmp_path):

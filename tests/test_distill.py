@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 import inspect
 import re
+import shutil
 
 import pytest
 import torch
@@ -340,10 +341,15 @@ def test_distill_smoke_writes_a_deployable_checkpoint(distilled_run):
 
 
 @pytest.mark.slow
-def test_distill_resume_continues_from_the_last_checkpoint(distilled_run, monkeypatch):
+def test_distill_resume_continues_from_the_last_checkpoint(
+  distilled_run, tmp_path, monkeypatch
+):
   from dribblelab.train import distill as distill_module
 
-  phase2 = distilled_run / "phase2"
+  # A copy: the session's distilled run stays whole for the tests that read it.
+  run = tmp_path / "run"
+  shutil.copytree(distilled_run, run)
+  phase2 = run / "phase2"
   (phase2 / "final.pt").unlink()
   (phase2 / "model_2.pt").unlink()
   seen = []
@@ -354,9 +360,7 @@ def test_distill_resume_continues_from_the_last_checkpoint(distilled_run, monkey
     return original(self, obs, mix)
 
   monkeypatch.setattr(distill_module._Trainer, "iteration", spy)
-  distill(
-    DistillConfig(run_dir=distilled_run, preset="smoke", device="cpu", resume=True)
-  )
+  distill(DistillConfig(run_dir=run, preset="smoke", device="cpu", resume=True))
   assert len(seen) == 1  # only iteration 2 was left
   assert seen[0] == pytest.approx(0.5 * (1 - 2 / 200))
 

@@ -79,6 +79,40 @@ def test_interrupted_evaluation_resumes_to_the_same_summary(tmp_path):
     assert got[key] == pytest.approx(expected[key], rel=1e-4, abs=1e-6), key
 
 
+def _by_trial(records):
+  return {(r["seed"], r["trial"]): (r["outcome"], r["episode_time_s"]) for r in records}
+
+
+def test_an_interrupted_random_baseline_resumes_to_the_same_records(tmp_path):
+  """The random policy's noise is seeded per trial: which env runs a trial, and
+  what ran there before, change nothing."""
+  full = run_eval(tmp_path / "full", policy="random", conditions=("static",), trials=4)
+  expected = _by_trial(read_records(full / "trials.jsonl"))
+  cut = tmp_path / "cut"
+  shutil.copytree(full, cut)
+  lines = (cut / "trials.jsonl").read_text().splitlines()
+  (cut / "trials.jsonl").write_text(lines[0] + "\n")  # killed after one trial
+  run_eval(cut, policy="random", conditions=("static",), trials=4)
+  assert _by_trial(read_records(cut / "trials.jsonl")) == expected
+
+
+def test_first_seed_draws_fresh_scenes(tmp_path):
+  out = run_eval(
+    tmp_path / "held_out",
+    policy="zero",
+    conditions=("no_obstacle",),
+    first_seed=7,
+    seeds=2,
+    trials=1,
+  )
+  assert set(_by_trial(read_records(out / "trials.jsonl"))) == {(7, 0), (8, 0)}
+  assert json.loads((out / "protocol.json").read_text())["first_seed"] == 7
+  # Trajectories come from the first seed evaluated, here seed 7.
+  assert [p.name.split("_t")[0] for p in (out / "trajectories").glob("*.npz")] == [
+    "no_obstacle_s7"
+  ]
+
+
 def test_bad_input_fails_clearly_and_keeps_records(tmp_path):
   out = run_eval(
     tmp_path / "eval", policy="zero", conditions=("no_obstacle",), trials=1
@@ -90,6 +124,8 @@ def test_bad_input_fails_clearly_and_keeps_records(tmp_path):
     run_eval(out, policy="zero", conditions=("mud",))
   with pytest.raises(DribbleError, match="--trials must be positive"):
     run_eval(out, policy="zero", trials=0)
+  with pytest.raises(DribbleError, match="--first-seed must be >= 0"):
+    run_eval(out, policy="zero", first_seed=-1)
   with pytest.raises(DribbleError, match="does not exist"):
     run_eval(out, checkpoint=tmp_path / "missing.pt")
   assert (out / "trials.jsonl").read_bytes() == before
@@ -154,11 +190,12 @@ def test_deployable_head_ignores_a_ball_it_cannot_see():
   assert (targets[-1] - targets[0]).abs().max() > 0.1  # and it does move
 
 
-def test_ablation_writes_table4(smoke_run):
-  assert (
-    main(["ablate", str(smoke_run), "--seeds", "1", "--trials", "1", "--device", "cpu"])
-    == 0
-  )
-  table = (smoke_run / "ablation" / "table4_curriculum.md").read_text()
+def test_ablation_writes_table4(smoke_run, tmp_path):
+  # A copy: RUN/ablation would otherwise land in the session's smoke run.
+  run = tmp_path / "run"
+  shutil.copytree(smoke_run, run)
+  argv = ["ablate", "--run-dir", str(run), "--seeds", "1", "--trials", "1"]
+  assert main(argv + ["--device", "cpu"]) == 0
+  table = (run / "ablation" / "table4_curriculum.md").read_text()
   assert "Stage 1" in table and "Stage 3" in table and "paper" in table
-  assert (smoke_run / "ablation" / "ablation_heatmap.png").is_file()
+  assert (run / "ablation" / "ablation_heatmap.png").is_file()

@@ -133,6 +133,34 @@ def test_smoke_curriculum_leaves_four_stage_checkpoints(smoke_run):
     assert meta["stage"] == stage and meta["finished"] is True
     assert meta["iteration"] == 1  # two iterations: 0 and 1
     assert list((smoke_run / f"stage{stage}").glob("events.out.tfevents.*"))
+    # Quiet by default: the manager tables and rsl_rl's blocks went to the log.
+    log = (smoke_run / f"stage{stage}" / "train.log").read_text()
+    assert "Base Environment" in log and "Learning iteration 1/2" in log
+
+
+def test_a_quiet_run_prints_one_line_per_block(tmp_path, capsys):
+  from types import SimpleNamespace
+
+  from dribblelab.train.runner import _quietly
+
+  def log(**kwargs):
+    print(f"the full block of iteration {kwargs['it']}")
+    logger.tot_time += 2.0
+
+  logger = SimpleNamespace(log=log, tot_time=0.0, rewbuffer=[1.0, 2.0], lenbuffer=[40])
+  quiet = _quietly(logger, tmp_path / "train.log")
+  for it in range(5, 25):
+    quiet(it=it, start_it=5, total_it=25)
+  lines = capsys.readouterr().out.splitlines()
+  # The first iteration, every tenth and the last; the ETA from the mean time.
+  assert lines == [
+    "[dribble] iteration 6/25, mean reward 1.50, episode length 40, ETA 0:00:38",
+    "[dribble] iteration 10/25, mean reward 1.50, episode length 40, ETA 0:00:30",
+    "[dribble] iteration 20/25, mean reward 1.50, episode length 40, ETA 0:00:10",
+    "[dribble] iteration 25/25, mean reward 1.50, episode length 40, ETA 0:00:00",
+  ]
+  log_text = (tmp_path / "train.log").read_text()
+  assert log_text.count("the full block") == 20
 
 
 @pytest.mark.slow

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import json
 
+import pytest
 from test_report import _record
 
 from dribblelab import pipeline
+from dribblelab.errors import DribbleError
 from dribblelab.eval.protocol import EvalConfig
 
 
@@ -42,3 +44,11 @@ def test_pipeline_reports_the_papers_protocol_with_a_strict_row(tmp_path, monkey
     "ours, strict (n=1)",
     "paper (n=50)",
   ]
+
+
+def test_pipeline_refuses_a_preset_phase_2_lacks_before_training(tmp_path, monkeypatch):
+  trained = []
+  monkeypatch.setattr(pipeline, "curriculum", trained.append)
+  with pytest.raises(DribbleError, match="no --preset cpu"):
+    pipeline.run_pipeline(tmp_path / "run", "cpu", "cpu", None, None, sim="mujoco")
+  assert not trained

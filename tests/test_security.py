@@ -82,8 +82,11 @@ def _refused(argv: list[str], capsys) -> str:
 # (files to plant under tmp_path, argv); {run}, {file}, {out} are filled in.
 COMMANDS: dict[str, tuple[tuple[str, ...], list[str]]] = {
   "eval": (("evil.pt",), ["eval", "{file}", "--out", "{out}"]),
-  "export": (("evil.pt",), ["export", "{file}", "--out", "{out}"]),
-  "export_run": (("run/phase2/final.pt",), ["export", "{run}", "--out", "{out}"]),
+  "export": (("evil.pt",), ["export", "--run-dir", "{file}", "--out", "{out}"]),
+  "export_run": (
+    ("run/phase2/final.pt",),
+    ["export", "--run-dir", "{run}", "--out", "{out}"],
+  ),
   "video": (("evil.pt",), ["video", "{file}", "--out", "{out}"]),
   "play": (("evil.pt",), ["play", "{file}", "--viewer", "viser", "--port", "0"]),
   "distill": (
@@ -105,7 +108,7 @@ COMMANDS: dict[str, tuple[tuple[str, ...], list[str]]] = {
   ),
   "ablate": (
     ("run/stage1/final.pt", "run/stage2/final.pt", "run/stage3/final.pt"),
-    ["ablate", "{run}"],
+    ["ablate", "--run-dir", "{run}"],
   ),
 }
 

@@ -6,120 +6,34 @@ from __future__ import annotations
 import os
 import sys
 import warnings
-from dataclasses import dataclass, fields
-from pathlib import Path
-from typing import Annotated, Any
+from typing import Any
 
 import tyro
 
-# rsl_rl imports torch.jit.script at import time; the deprecation is not ours to fix.
-warnings.filterwarnings(
-  "ignore", category=FutureWarning, message=".*torch.jit.script.*"
+# Only configs are imported up here (no torch, no mjlab): `dribble --help` and the
+# parsing of every command answer at once; each handler imports its work.
+from dribblelab.configs import (
+  AblateConfig,
+  CurriculumConfig,
+  CurvesConfig,
+  DistillConfig,
+  EvalConfig,
+  PipelineConfig,
+  ReportConfig,
+  TrainConfig,
+  WalkCheckConfig,
 )
+from dribblelab.errors import DribbleError
 
-from dribblelab.eval.protocol import EvalConfig  # noqa: E402
-from dribblelab.sim import SimBackend  # noqa: E402
-from dribblelab.train.checkpoints import DribbleError  # noqa: E402
-from dribblelab.train.phase1 import PresetName, TrainConfig  # noqa: E402
-
-
-@dataclass
-class CurriculumConfig:
-  """Train stages 0-3 in order into one run directory, skipping finished stages."""
-
-  run_dir: Path | None = None
-  """Run directory; default: a fresh timestamped folder under runs/."""
-  preset: PresetName = "auto"
-  """smoke (CPU, minutes), cpu (real training on a CPU, with the walking stage
-  first) or paper (GPU scale); auto picks paper on CUDA and smoke otherwise."""
-  sim: SimBackend = "auto"
-  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
-  num_envs: int | None = None
-  """Parallel environments (default: the preset's)."""
-  learning_rate: float = 1.0e-3
-  imitation_coef: float = TrainConfig.imitation_coef
-  """lambda_imit of the DAgger term in stages 1-3."""
-  from_scratch: bool = False
-  """No walking stage: stage 0 from random weights (the paper's path)."""
-  overwrite: bool = False
-  """Retrain every stage, replacing what the run directory holds."""
-  device: str = "auto"
-  seed: int = 42
-
-  def to_train(self) -> TrainConfig:
-    return TrainConfig(**{f.name: getattr(self, f.name) for f in fields(self)})
-
-
-@dataclass
-class ReportConfig:
-  """Write Tables 1-3 (md, tex, csv), summary.json and plots from an eval folder."""
-
-  eval_dir: Annotated[Path, tyro.conf.Positional]
-  """A folder written by `dribble eval` (trials.jsonl, protocol.json)."""
-  strict: Path | None = None
-  """A second folder: the same checkpoint evaluated with --out-of-view none, shown
-  as labelled "ours, strict" rows beneath the main ones."""
-
-
-@dataclass
-class CurvesConfig:
-  """Write learning curves (CSV + PNG per stage) from a run's training logs."""
-
-  run_dir: Path
-  """Run directory (walk/, stage0-3/, phase2/ with tensorboard event files)."""
-  out: Path | None = None
-  """Output folder; default: RUN/curves."""
-
-
-@dataclass
-class WalkCheckConfig:
-  """Check a walking-stage checkpoint: fixed velocity commands in 8 directions per
-  speed, fall rate and tracking error, and an MP4 of the fastest."""
-
-  checkpoint: Annotated[Path, tyro.conf.Positional]
-  """A checkpoint of the walking stage (RUN/walk/model_<it>.pt or final.pt)."""
-  out: Path | None = None
-  """Output folder; default: a walk_check/ folder beside the checkpoint."""
-  speeds: tuple[float, ...] = (0.0, 0.3, 0.6)
-  """Commanded speeds in m/s."""
-  seconds: float = 10.0
-  """Length of the check; errors count after the first 2 s."""
-  video: bool = True
-  """Also render walk.mp4 (one env at the fastest speed)."""
-  device: str = "auto"
-  """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
-  sim: SimBackend = "auto"
-  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
-
-
-@dataclass
-class AblateConfig:
-  """Evaluate the stage-1, -2 and -3 checkpoints of a run on every condition and
-  write Table 4 (success rate per stage and condition)."""
-
-  run_dir: Annotated[Path, tyro.conf.Positional]
-  seeds: int = 5
-  trials: int = 10
-  num_envs: int = 50
-  device: str = "auto"
-  sim: SimBackend = "auto"
-  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
-
-
-@dataclass
-class PipelineConfig:
-  """Everything: stages 0-3, phase 2, evaluation of the deployable policy (the
-  paper's protocol into RUN/eval, depth only into RUN/eval_strict), report."""
-
-  run_dir: Path | None = None
-  preset: PresetName = "auto"
-  device: str = "auto"
-  sim: SimBackend = "auto"
-  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
-  seeds: int | None = None
-  """Evaluation seeds (default: 5 at paper scale, 1 at smoke scale)."""
-  trials: int | None = None
-  """Trials per seed (default: 10 at paper scale, 2 at smoke scale)."""
+__all__ = [
+  "AblateConfig",
+  "CurriculumConfig",
+  "CurvesConfig",
+  "PipelineConfig",
+  "ReportConfig",
+  "WalkCheckConfig",
+  "main",
+]
 
 
 def _eval(cfg: EvalConfig) -> None:
@@ -186,17 +100,19 @@ def _curriculum(cfg: CurriculumConfig) -> None:
     print(f"[dribble] {path}")
 
 
+def _distill(cfg: DistillConfig) -> None:
+  from dribblelab.train.distill import distill
+
+  print(f"[dribble] phase 2 finished: {distill(cfg)}")
+
+
 def _commands() -> dict[str, tuple[type, Any]]:
   from dribblelab.deploy.cli_configs import deploy_commands
-  from dribblelab.train.distill import DistillConfig, distill
 
   return {
     "train": (TrainConfig, _train),
     "curriculum": (CurriculumConfig, _curriculum),
-    "distill": (
-      DistillConfig,
-      lambda c: print(f"[dribble] phase 2 finished: {distill(c)}"),
-    ),
+    "distill": (DistillConfig, _distill),
     "eval": (EvalConfig, _eval),
     "ablate": (AblateConfig, _ablate),
     "report": (ReportConfig, _report),
@@ -207,8 +123,45 @@ def _commands() -> dict[str, tuple[type, Any]]:
   }
 
 
+MULTICCD_PREFIX = "MULTICCD is enabled"
+
+
+def _explain_known_warnings() -> None:
+  """Say once what MuJoCo Warp's MULTICCD warning means, instead of repeating it
+  at every env build (a checkpoint load resets Python's once-only registry)."""
+  show = warnings.showwarning
+  if getattr(show, "explains_multiccd", False):  # main() called again
+    return
+  explained = False
+
+  def showwarning(message, category, filename, lineno, file=None, line=None):
+    nonlocal explained
+    text = str(message)
+    if not text.startswith(MULTICCD_PREFIX):
+      show(message, category, filename, lineno, file, line)
+      return
+    if not explained:
+      pairs = text[text.find("[") : text.rfind("]") + 1]
+      print(
+        f"[dribble] note: MuJoCo Warp gives these geom pairs at most one contact "
+        f"each: {pairs}. Expected: the T1's limbs are cylinders and boxes and the "
+        "obstacle is a capsule (see dribblelab/scene/obstacle.py). Said once, not "
+        "at every env build.",
+        file=sys.stderr,
+      )
+      explained = True
+
+  showwarning.explains_multiccd = True  # type: ignore[attr-defined]
+  warnings.showwarning = showwarning
+
+
 def main(argv: list[str] | None = None) -> int:
   os.environ.setdefault("MJLAB_WARP_QUIET", "1")
+  # rsl_rl calls torch.jit.script at import time; the deprecation is not ours.
+  warnings.filterwarnings(
+    "ignore", category=FutureWarning, message=".*torch.jit.script.*"
+  )
+  _explain_known_warnings()
   commands = _commands()
   cfg = tyro.extras.subcommand_cli_from_dict(
     {name: config for name, (config, _) in commands.items()},

@@ -6,14 +6,13 @@ from __future__ import annotations
 import json
 import math
 import warnings
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Any
 
 import torch
 import torch.nn as nn
-import tyro
 
+from dribblelab.configs import ExportConfig
 from dribblelab.train.checkpoints import DribbleError, final_checkpoint, load_checkpoint
 
 OPSET = 18
@@ -29,17 +28,6 @@ DEPLOYABLE_OUTPUTS = (
   "obstacle_present",
 )
 PRIVILEGED_INPUTS = ("proprio", "privileged")
-
-
-@dataclass
-class ExportConfig:
-  """Export a run's deployable policy (RUN/phase2/final.pt) and its stage-3
-  policy as ONNX, each with a sidecar JSON."""
-
-  run_dir: Annotated[Path, tyro.conf.Positional]
-  """A run directory (or a checkpoint file to export just that one)."""
-  out: Path | None = None
-  """Output folder; default: RUN/export."""
 
 
 class _PrivilegedExport(nn.Module):

@@ -10,12 +10,8 @@ from pathlib import Path
 
 import torch
 
+from dribblelab.configs import DEFAULT_HOST, DEFAULT_PORT
 from dribblelab.errors import DribbleError
-
-DEFAULT_HOST = "127.0.0.1"
-"""Loopback: the viewer has no authentication, and whoever reaches it can
-watch and drive the simulation."""
-DEFAULT_PORT = 8080
 
 
 class ViewerPolicy:

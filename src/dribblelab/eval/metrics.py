@@ -5,7 +5,7 @@ No simulator import here: tools outside the package call these directly.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal, get_args
 
 BLOCK_FORWARD_M = 2.0
 """An obstacle blocks only within this forward distance ahead of the ball."""
@@ -49,7 +49,8 @@ def is_blocked(
   return blocked
 
 
-CONDITIONS: tuple[str, ...] = ("no_obstacle", "static", "attacker")
+Condition = Literal["no_obstacle", "static", "attacker"]
+CONDITIONS: tuple[Condition, ...] = get_args(Condition)
 """The paper's evaluation conditions, in its table order."""
 OUTCOMES: tuple[str, ...] = ("success", "fall", "ball_lost", "timeout")
 """Every way a trial can end."""

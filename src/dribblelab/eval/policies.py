@@ -5,13 +5,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, get_args
 
 import torch
 
+from dribblelab.configs import PolicyKind
 from dribblelab.train.checkpoints import DribbleError, checkpoint_meta, load_checkpoint
 
-POLICY_KINDS = ("auto", "privileged", "deployable", "random", "zero")
+POLICY_KINDS: tuple[str, ...] = get_args(PolicyKind)
 
 
 @dataclass
@@ -39,12 +40,24 @@ class EvalPolicy(Protocol):
 
 
 class BaselinePolicy:
-  """Uniform random actions in [-1, 1], or all zeros (the home pose)."""
+  """Uniform random actions in [-1, 1], or all zeros (the home pose).
 
-  def __init__(self, kind: str, num_actions: int, seed: int = 0) -> None:
+  Each env draws its noise from its own generator, reseeded per trial by
+  :meth:`seed_trials`: a trial's actions then depend on the trial alone, not on
+  which env runs it or what ran before, so a resumed evaluation matches an
+  uninterrupted one."""
+
+  def __init__(
+    self, kind: str, num_actions: int, num_envs: int = 1, seed: int = 0
+  ) -> None:
     self.kind = kind
     self.num_actions = num_actions
-    self.generator = torch.Generator().manual_seed(seed)
+    self.generators = [torch.Generator().manual_seed(seed + i) for i in range(num_envs)]
+
+  def seed_trials(self, env_ids: list[int], seeds: list[int]) -> None:
+    """Start the noise of env ``env_ids[i]`` from ``seeds[i]``."""
+    for env_id, seed in zip(env_ids, seeds, strict=True):
+      self.generators[env_id].manual_seed(seed)
 
   def reset(self, env_ids: torch.Tensor) -> None:
     del env_ids
@@ -54,7 +67,8 @@ class BaselinePolicy:
     batch = obs["actor"].shape[0]
     if self.kind == "zero":
       return torch.zeros(batch, self.num_actions)
-    return torch.rand(batch, self.num_actions, generator=self.generator) * 2.0 - 1.0
+    noise = [torch.rand(self.num_actions, generator=g) for g in self.generators]
+    return torch.stack(noise[:batch]) * 2.0 - 1.0
 
   def estimates(self) -> Estimates | None:
     return None
@@ -124,7 +138,7 @@ def load_policy(
   kind = description["policy"]
   num_actions = env.action_manager.total_action_dim
   if kind in ("random", "zero"):
-    return BaselinePolicy(kind, num_actions)
+    return BaselinePolicy(kind, num_actions, env.num_envs)
   assert data is not None
   path = Path(description["checkpoint"])
   if kind == "privileged":

@@ -13,58 +13,29 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Any
 
 import numpy as np
 import torch
-import tyro
 from tqdm import tqdm
 
+from dribblelab.configs import EvalConfig
 from dribblelab.eval.metrics import CONDITIONS as ALL_CONDITIONS
-from dribblelab.eval.policies import EvalPolicy, load_policy
+from dribblelab.eval.policies import BaselinePolicy, EvalPolicy, load_policy
 from dribblelab.eval.records import append_record, read_records
-from dribblelab.sim import SimBackend, resolve_backend
+from dribblelab.sim import resolve_backend
 from dribblelab.tasks.dribble.mdp import geometry, metrics
-from dribblelab.tasks.dribble.mdp.scene_sampler import SceneBatch, trial_scene
+from dribblelab.tasks.dribble.mdp.scene_sampler import (
+  SceneBatch,
+  trial_scene,
+  trial_seed,
+)
 from dribblelab.tasks.dribble.stages import CONDITIONS, EPISODE_LENGTH_S, SUCCESS_RADIUS
 from dribblelab.train.checkpoints import DribbleError, file_sha256
 
-OutOfView = Literal["none", "ground-truth"]
 MOVING_BALL_SPEED = 0.05
 """Below this ball speed (m/s) the angular error e_ang is undefined and skipped."""
 SEGMENTS = ("all", "unblocked", "blocked")
-
-
-@dataclass
-class EvalConfig:
-  """Evaluate a policy under the paper's protocol."""
-
-  checkpoint: Annotated[Path | None, tyro.conf.Positional] = None
-  """A stage checkpoint (privileged) or a distilled one (deployable); omit for
-  --policy random or zero."""
-  out: Path | None = None
-  """Output folder; default: an eval/ folder beside the checkpoint."""
-  conditions: tuple[str, ...] = ALL_CONDITIONS
-  """Any of no_obstacle, static, attacker."""
-  seeds: int = 5
-  """Seeds per condition (the paper: 5)."""
-  trials: int = 10
-  """Trials per seed (the paper: 10)."""
-  policy: str = "auto"
-  """auto (from the checkpoint), privileged, deployable, random or zero."""
-  out_of_view: OutOfView = "ground-truth"
-  """ground-truth (the paper's protocol): while the ball is out of the camera's
-  view, the true ball position replaces the deployable policy's estimate of it, and
-  only it; none: depth only at every step, stricter than the paper."""
-  num_envs: int = 50
-  """Most trials run in parallel (one env per trial)."""
-  device: str = "auto"
-  sim: SimBackend = "auto"
-  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
-  trajectories: int = 3
-  """Trials per condition whose top-down trajectories are saved for plots."""
-  video: int = 0
-  """Write an MP4 of the first N trials per condition."""
 
 
 def resolve_out(cfg: EvalConfig) -> Path:
@@ -82,12 +53,14 @@ def validate(cfg: EvalConfig) -> None:
       f"unknown condition(s) {', '.join(unknown)}: choose from {', '.join(ALL_CONDITIONS)}."
     )
   if not cfg.conditions:
-    raise DribbleError("--conditions is empty: name at least one condition.")
+    raise DribbleError("--condition is empty: name at least one condition.")
   for name in ("seeds", "trials", "num_envs"):
     if getattr(cfg, name) <= 0:
       raise DribbleError(
         f"--{name.replace('_', '-')} must be positive, got {getattr(cfg, name)}."
       )
+  if cfg.first_seed < 0:
+    raise DribbleError(f"--first-seed must be >= 0, got {cfg.first_seed}.")
   if cfg.out_of_view not in ("none", "ground-truth"):
     raise DribbleError(f"--out-of-view {cfg.out_of_view}: choose none or ground-truth.")
 
@@ -329,8 +302,11 @@ def run_condition(
   trajectory_dir: Path,
   trajectory_trials: int,
   recorder=None,
+  trajectory_seed: int = 0,
 ) -> None:
-  """Run the pending (seed, trial) pairs of one condition, one env per trial."""
+  """Run the pending (seed, trial) pairs of one condition, one env per trial; the
+  first ``trajectory_trials`` trials of seed ``trajectory_seed`` save their
+  trajectories."""
   params = CONDITIONS[condition]
   term = env.command_manager.get_term("target")
   slots: list[TrialAccumulator | None] = [None] * env.num_envs
@@ -338,23 +314,28 @@ def run_condition(
   progress = tqdm(total=len(pending), desc=condition, unit="trial")
 
   def assign(env_ids: list[int]) -> dict[str, torch.Tensor]:
-    scenes, fill = [], []
+    scenes, fill, noise_seeds = [], [], []
     for env_id in env_ids:
       if queue:
         seed, trial = queue.pop(0)
         scenes.append(trial_scene(params, condition, seed, trial))
+        noise_seeds.append(trial_seed(f"{condition}/noise", seed, trial))
         fill.append(env_id)
         slots[env_id] = TrialAccumulator(
           condition,
           seed,
           trial,
           obstacle_present=params.obstacle_mode != "absent",
-          trajectory=[] if seed == 0 and trial < trajectory_trials else None,
+          trajectory=[]
+          if seed == trajectory_seed and trial < trajectory_trials
+          else None,
         )
       else:
         slots[env_id] = None
     if fill:
       term.set_next_scenes(torch.tensor(fill), SceneBatch.cat(scenes))
+      if isinstance(policy, BaselinePolicy):
+        policy.seed_trials(fill, noise_seeds)
     ids = torch.tensor(env_ids, device=env.device)
     obs, _ = env.reset(env_ids=ids)
     policy.reset(ids)
@@ -405,7 +386,8 @@ def evaluate(cfg: EvalConfig) -> Path:
   data, description = describe_policy(cfg.checkpoint, cfg.policy)
   identity = protocol_identity(cfg, description, sim)
   check_protocol(out, identity)  # before anything is written
-  wanted = [(s, t) for s in range(cfg.seeds) for t in range(cfg.trials)]
+  seeds = range(cfg.first_seed, cfg.first_seed + cfg.seeds)
+  wanted = [(s, t) for s in seeds for t in range(cfg.trials)]
   for condition in cfg.conditions:
     done = {
       (r["seed"], r["trial"])
@@ -445,6 +427,7 @@ def evaluate(cfg: EvalConfig) -> Path:
         out / "trajectories",
         cfg.trajectories,
         recorder,
+        trajectory_seed=cfg.first_seed,
       )
     finally:
       env.close()
@@ -458,6 +441,7 @@ def _write_protocol(
     **identity,
     **description,
     "seeds": cfg.seeds,
+    "first_seed": cfg.first_seed,
     "trials": cfg.trials,
     "conditions": list(cfg.conditions),
     "success_radius_m": SUCCESS_RADIUS,

@@ -100,10 +100,10 @@ def render_trial(
   sim: str = "auto",
 ) -> Path:
   """One evaluation trial, rendered for at most ``seconds`` (or until it ends)."""
-  from dribblelab.eval.policies import describe_policy, load_policy
+  from dribblelab.eval.policies import BaselinePolicy, describe_policy, load_policy
   from dribblelab.eval.protocol import EvalConfig, build_eval_env, outcome_of, validate
   from dribblelab.tasks.dribble.mdp import metrics
-  from dribblelab.tasks.dribble.mdp.scene_sampler import trial_scene
+  from dribblelab.tasks.dribble.mdp.scene_sampler import trial_scene, trial_seed
   from dribblelab.tasks.dribble.stages import CONDITIONS
   from dribblelab.train.checkpoints import DribbleError
 
@@ -119,6 +119,8 @@ def render_trial(
     term.set_next_scenes(
       torch.tensor([0]), trial_scene(CONDITIONS[condition], condition, seed, trial)
     )
+    if isinstance(policy, BaselinePolicy):  # the noise `dribble eval` gives it
+      policy.seed_trials([0], [trial_seed(f"{condition}/noise", seed, trial)])
     ids = torch.tensor([0], device=env.device)
     obs, _ = env.reset(env_ids=ids)
     policy.reset(ids)

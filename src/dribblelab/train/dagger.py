@@ -19,13 +19,8 @@ from rsl_rl.algorithms import PPO
 from rsl_rl.models import MLPModel
 from tensordict import TensorDict
 
+from dribblelab.configs import IMITATION_COEF_DEFAULT
 from dribblelab.policy.actor import OBSTACLE_TERMS, PRIVILEGED_GROUP, privileged_slice
-
-IMITATION_COEF_DEFAULT = 1.0
-"""lambda_imit. The squared error is summed over the 21 action dimensions, so at
-1.0 a 0.1 rad mean deviation on every joint costs 0.21, the order of PPO's
-surrogate and value losses early in a stage: strong enough to hold the stage-0 gait,
-weak enough for the new skill to move it."""
 
 
 def imitation_loss(

@@ -27,8 +27,9 @@ from typing import Any
 
 import torch
 
+from dribblelab.configs import DistillConfig
 from dribblelab.errors import require_positive
-from dribblelab.sim import SimBackend, resolve_backend
+from dribblelab.sim import resolve_backend
 from dribblelab.train.checkpoints import (
   DribbleError,
   atomic_save,
@@ -37,7 +38,7 @@ from dribblelab.train.checkpoints import (
   load_checkpoint,
   resume_point,
 )
-from dribblelab.train.phase1 import PresetName, resolve_device, resolve_preset
+from dribblelab.train.phase1 import resolve_device, resolve_preset
 
 PHASE2_DIR = "phase2"
 
@@ -60,48 +61,6 @@ DISTILL_PRESETS = {
     num_envs=1024, iterations=2000, num_steps_per_env=32, seq_len=32, save_interval=100
   ),
 }
-
-
-@dataclass
-class DistillConfig:
-  """Phase 2: distil the privileged latent into the depth-based visual module."""
-
-  run_dir: Path | None = None
-  """Run directory of phase 1; phase 2 writes into RUN/phase2."""
-  checkpoint: Path | None = None
-  """Frozen stage-3 policy; default: RUN/stage3/final.pt."""
-  preset: PresetName = "auto"
-  num_envs: int | None = None
-  iterations: int | None = None
-  num_steps_per_env: int | None = None
-  """Rollout length per iteration."""
-  seq_len: int | None = None
-  """Truncated-BPTT window (frames); divides the rollout length."""
-  learning_rate: float = 5.0e-4
-  lambda_ball_pos: float = 1.0
-  """Weight of the ball-position auxiliary loss (m^2)."""
-  lambda_ball_vel: float = 0.5
-  """Weight of the ball-velocity auxiliary loss ((m/s)^2)."""
-  lambda_obs_pos: float = 0.5
-  """Weight of the obstacle-position auxiliary loss (m^2), counted while present."""
-  lambda_obs_vel: float = 0.25
-  """Weight of the obstacle-velocity auxiliary loss, counted while present."""
-  lambda_obs_present: float = 0.5
-  """Weight of the obstacle-presence classification loss (binary cross-entropy)."""
-  lambda_ball_visible: float = 0.5
-  """Weight of the ball-in-view classification loss (binary cross-entropy): the
-  head searches for the ball when this head says it is out of view."""
-  teacher_mix: float = 0.5
-  """Initial probability that an episode acts on the teacher's latent throughout."""
-  teacher_mix_iterations: int = 200
-  """Iterations over which that probability falls linearly to 0."""
-  resume: bool = False
-  overwrite: bool = False
-  device: str = "auto"
-  sim: SimBackend = "auto"
-  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
-  seed: int = 42
-  save_interval: int | None = None
 
 
 def teacher_mix_at(cfg: DistillConfig, iteration: int) -> float:
@@ -130,7 +89,13 @@ def distill(cfg: DistillConfig) -> Path:
     raise DribbleError("give --run-dir RUN (phase 1's run) or --checkpoint STAGE3.pt.")
   device = resolve_device(cfg.device)
   sim = resolve_backend(cfg.sim, device)
-  preset = DISTILL_PRESETS[resolve_preset(cfg.preset, device)]
+  preset_name = resolve_preset(cfg.preset, device)
+  if preset_name not in DISTILL_PRESETS:
+    raise DribbleError(
+      f"phase 2 has no --preset {preset_name}: choose "
+      f"{' or '.join(DISTILL_PRESETS)} (and --num-envs, --iterations to scale it)."
+    )
+  preset = DISTILL_PRESETS[preset_name]
   num_envs = cfg.num_envs or preset.num_envs
   iterations = cfg.iterations or preset.iterations
   steps = cfg.num_steps_per_env or preset.num_steps_per_env

@@ -7,18 +7,20 @@ stage's budget is spent, ``final.pt``. A stage with ``final.pt`` is finished.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import shutil
 from dataclasses import asdict, dataclass, replace
 from datetime import datetime
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import torch
 
+from dribblelab.configs import TrainConfig
 from dribblelab.errors import require_positive
-from dribblelab.sim import SimBackend, resolve_backend
-from dribblelab.tasks.dribble.rl_cfg import ACTION_INIT_STD
+from dribblelab.sim import resolve_backend
 from dribblelab.train.checkpoints import (
   DribbleError,
   checkpoint_meta,
@@ -28,15 +30,12 @@ from dribblelab.train.checkpoints import (
   resume_point,
   stage_dir,
 )
-from dribblelab.train.dagger import IMITATION_COEF_DEFAULT
 
 UNSEEN_VAR = 1.0e-6
 """Running variance under which a normalised input counts as never seen varying."""
 STAGE_IDS = (0, 1, 2, 3)
 WALK = "walk"
 """The optional locomotion stage before stage 0 (task Dribble-T1-Walk)."""
-StageId = Literal["walk", 0, 1, 2, 3]
-PresetName = Literal["auto", "smoke", "cpu", "paper"]
 
 
 @dataclass(frozen=True)
@@ -82,52 +81,6 @@ PRESETS: dict[str, Preset] = {
     walk_iterations=1500,
   ),
 }
-
-
-@dataclass
-class TrainConfig:
-  """Train one phase-1 stage (or, through `dribble curriculum`, all four)."""
-
-  stage: StageId = 0
-  """Curriculum stage: walk (locomotion, no ball), 0 (ball far), 1 (ball near),
-  2 (static blocker), 3 (attacker)."""
-  run_dir: Path | None = None
-  """Run directory; default: a fresh timestamped folder under runs/."""
-  preset: PresetName = "auto"
-  """smoke (CPU, minutes), cpu (real training on a CPU) or paper (GPU scale);
-  auto picks paper on CUDA and smoke otherwise."""
-  sim: SimBackend = "auto"
-  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
-  num_envs: int | None = None
-  """Parallel environments (default: the preset's)."""
-  iterations: int | None = None
-  """PPO iterations for this stage (default: the preset's budget for the stage)."""
-  learning_rate: float = 1.0e-3
-  """Initial Adam learning rate (PPO's adaptive KL schedule adjusts it)."""
-  init_std: float = ACTION_INIT_STD
-  """Initial std of the Gaussian over actions (a fresh stage 0 only; later stages
-  inherit the std they are initialised from)."""
-  imitation_coef: float = IMITATION_COEF_DEFAULT
-  """lambda_imit of the DAgger term in stages 1-3 (ignored in stage 0)."""
-  init: Path | None = None
-  """Checkpoint to start from; default for stage N>0: the run's stage N-1 final.pt,
-  for stage 0: the run's walk/final.pt when it exists (see --from-scratch)."""
-  from_scratch: bool = False
-  """Stage 0 from random weights even if the run has a trained walker (the
-  paper's path)."""
-  teacher: Path | None = None
-  """Frozen teacher for stages 1-3; default: the run's stage-0 final.pt."""
-  resume: bool = False
-  """Continue this stage from its last interval checkpoint."""
-  overwrite: bool = False
-  """Replace this stage's existing checkpoints and logs."""
-  device: str = "auto"
-  """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
-  seed: int = 42
-  save_interval: int | None = None
-  """Iterations between checkpoints (default: the preset's)."""
-  num_steps_per_env: int | None = None
-  """Rollout length per iteration (default: the preset's)."""
 
 
 @dataclass
@@ -336,7 +289,7 @@ def widen_unseen_inputs(model: torch.nn.Module) -> int:
 
 def train_stage(cfg: TrainConfig) -> Path:
   """Train one stage to its budget; returns its final checkpoint."""
-  from dribblelab.train.runner import DribbleRunner
+  from dribblelab.train.runner import LOG_NAME, DribbleRunner
 
   stage = resolve_stage(cfg)
   task_id = task_of(stage.stage)
@@ -355,7 +308,19 @@ def train_stage(cfg: TrainConfig) -> Path:
   )
 
   here = stage_dir(stage.run_dir, stage.stage)
-  env = build_vec_env(task_id, stage.num_envs, stage.device, stage.seed, sim=stage.sim)
+  # Quiet, the env's manager tables and the runner's model printout are kept for
+  # train.log, written once the stage's folder exists.
+  tables = io.StringIO()
+
+  def quiet():
+    return (
+      contextlib.nullcontext() if cfg.verbose else contextlib.redirect_stdout(tables)
+    )
+
+  with quiet():
+    env = build_vec_env(
+      task_id, stage.num_envs, stage.device, stage.seed, sim=stage.sim
+    )
   meta = {
     "stage": stage.stage,
     "task_id": task_id,
@@ -365,9 +330,15 @@ def train_stage(cfg: TrainConfig) -> Path:
       k: str(v) if isinstance(v, Path) else v for k, v in asdict(stage).items()
     },
   }
-  runner = DribbleRunner(
-    env, runner_cfg_dict(stage), str(here), stage.device, meta=meta
-  )
+  with quiet():
+    runner = DribbleRunner(
+      env,
+      runner_cfg_dict(stage),
+      str(here),
+      stage.device,
+      meta=meta,
+      verbose=cfg.verbose,
+    )
   try:
     for data, path, what in (
       (init_data, stage.init, "--init checkpoint"),
@@ -388,6 +359,9 @@ def train_stage(cfg: TrainConfig) -> Path:
       shutil.rmtree(here)
     here.mkdir(parents=True, exist_ok=True)
     (here / "train_config.json").write_text(json.dumps(meta["config"], indent=2) + "\n")
+    if tables.getvalue():
+      with (here / LOG_NAME).open("a") as log:
+        log.write(tables.getvalue())
 
     if teacher_data is not None:
       runner.alg.set_teacher(make_teacher(runner, teacher_data))

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
+import datetime
+import statistics
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -12,6 +15,33 @@ from mjlab.rl.runner import MjlabOnPolicyRunner
 from dribblelab.sim.env import backend_of
 from dribblelab.sim.mujoco_c import physics_threads
 from dribblelab.train.checkpoints import META_KEY, atomic_save
+
+LOG_NAME = "train.log"
+"""Within a stage's folder: the manager tables and rsl_rl's full iteration blocks."""
+PROGRESS_EVERY = 10
+"""Iterations between the one-line progress reports of a quiet run."""
+
+
+def _quietly(logger, log_path: Path) -> Callable[..., None]:
+  """rsl_rl's ``Logger.log`` with its console block sent to ``log_path``, and one
+  line on the console every :data:`PROGRESS_EVERY` iterations instead."""
+  log = logger.log
+
+  def log_quietly(**kwargs) -> None:
+    with log_path.open("a") as file, contextlib.redirect_stdout(file):
+      log(**kwargs)
+    it, start_it, total_it = kwargs["it"], kwargs["start_it"], kwargs["total_it"]
+    done = it + 1 - start_it
+    if done > 1 and (it + 1) % PROGRESS_EVERY and it + 1 < total_it:
+      return
+    eta = logger.tot_time / done * (total_it - start_it - done)
+    line = f"[dribble] iteration {it + 1}/{total_it}"
+    if logger.rewbuffer:
+      line += f", mean reward {statistics.mean(logger.rewbuffer):.2f}"
+      line += f", episode length {statistics.mean(logger.lenbuffer):.0f}"
+    print(f"{line}, ETA {datetime.timedelta(seconds=int(eta))}", flush=True)
+
+  return log_quietly
 
 
 def _with_all_threads(update: Callable[[], dict]) -> Callable[[], dict]:
@@ -36,7 +66,8 @@ class DribbleRunner(MjlabOnPolicyRunner):
 
   The metadata (stage, task, iteration budget, configuration, whether the stage
   finished) lets ``--resume``, the curriculum and evaluation read a checkpoint
-  without guessing where it came from.
+  without guessing where it came from. Unless ``verbose``, the console gets one
+  line per :data:`PROGRESS_EVERY` iterations and LOG_DIR/train.log the rest.
   """
 
   def __init__(
@@ -46,9 +77,12 @@ class DribbleRunner(MjlabOnPolicyRunner):
     log_dir: str | None = None,
     device: str = "cpu",
     meta: dict[str, Any] | None = None,
+    verbose: bool = True,
   ) -> None:
     super().__init__(env, train_cfg, log_dir, device)
     self.meta = dict(meta or {})
+    if not verbose and log_dir is not None:
+      self.logger.log = _quietly(self.logger, Path(log_dir) / LOG_NAME)
     if backend_of(env) == "mujoco":
       self.alg.update = _with_all_threads(self.alg.update)
 

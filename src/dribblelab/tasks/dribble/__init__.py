@@ -5,20 +5,31 @@ from mjlab.tasks.registry import register_mjlab_task
 
 from dribblelab.tasks.dribble import stages
 from dribblelab.tasks.dribble.env_cfg import make_dribble_env_cfg, make_walk_env_cfg
-from dribblelab.tasks.dribble.rl_cfg import dribble_runner_cfg
+from dribblelab.tasks.dribble.rl_cfg import TeacherRequiredRunner, dribble_runner_cfg
 
 
-def _register(task_id: str, scene: stages.SceneParams, vision: bool = False) -> None:
+def _register(
+  task_id: str,
+  scene: stages.SceneParams,
+  vision: bool = False,
+  runner_cls: type | None = None,
+) -> None:
   register_mjlab_task(
     task_id=task_id,
     env_cfg=make_dribble_env_cfg(scene, vision=vision),
     play_env_cfg=make_dribble_env_cfg(scene, vision=vision, play=True),
     rl_cfg=dribble_runner_cfg(),
+    runner_cls=runner_cls,
   )
 
 
 for _stage, _scene in stages.STAGES.items():
-  _register(stages.stage_task_id(_stage), _scene)
+  # Stages 1-3 need the stage-0 teacher: mjlab's `train` is refused on them.
+  _register(
+    stages.stage_task_id(_stage),
+    _scene,
+    runner_cls=TeacherRequiredRunner if _stage > 0 else None,
+  )
 _register(stages.DEPTH_TASK_ID, stages.DEPTH_SCENE, vision=True)
 for _condition, _scene in stages.CONDITIONS.items():
   _register(stages.CONDITION_TASK_IDS[_condition], _scene)

@@ -4,18 +4,11 @@ mjlab's own ``train`` on the dribbling tasks."""
 from dataclasses import dataclass
 
 from mjlab.rl import RslRlModelCfg, RslRlOnPolicyRunnerCfg, RslRlPpoAlgorithmCfg
+from mjlab.rl.runner import MjlabOnPolicyRunner
 
+from dribblelab.configs import ACTION_INIT_STD, IMITATION_COEF_DEFAULT
+from dribblelab.errors import DribbleError
 from dribblelab.policy.actor import LATENT_DIM
-from dribblelab.train.dagger import IMITATION_COEF_DEFAULT
-
-ACTION_INIT_STD = 0.5
-"""Initial std of the action distribution, in units of the 0.25 rad action scale.
-
-Measured on the CPU (docs/benchmarks.md): with mjlab's usual 1.0, the exploration
-noise alone costs more action-rate penalty than the positive terms pay early on,
-the return per step is negative, and stage 0 learned to fall sooner (mean episode
-length 53 -> 39 steps over 150 iterations). With 0.5 the return is positive and
-episodes grew (62 -> 93 steps over the first 30 iterations)."""
 
 
 @dataclass
@@ -57,3 +50,22 @@ def dribble_runner_cfg() -> RslRlOnPolicyRunnerCfg:
     num_steps_per_env=24,
     max_iterations=10_000,
   )
+
+
+class TeacherRequiredRunner(MjlabOnPolicyRunner):
+  """The runner mjlab's own ``train`` gets for stages 1-3: it refuses to learn.
+
+  Those stages are DAgger-regularised toward the frozen stage-0 teacher, and only
+  `dribble train` loads one (the teacher and the stage N-1 initialisation live in a
+  run directory mjlab knows nothing of); without it mjlab would train plain PPO
+  from random weights and call it stage N. Playing a checkpoint needs no teacher,
+  so only :meth:`learn` refuses."""
+
+  def learn(self, *args, **kwargs):
+    if getattr(self.alg, "teacher", None) is None:
+      raise DribbleError(
+        "dribbling stages 1-3 train toward the frozen stage-0 teacher, which "
+        "mjlab's `train` does not attach: run `dribble train --stage N --run-dir "
+        "RUN` (or `dribble curriculum --run-dir RUN`) instead."
+      )
+    return super().learn(*args, **kwargs)

@@ -1,0 +1,392 @@
+"""The configs of every `dribble` command, and the defaults they show.
+
+This module imports only the standard library, tyro and light project modules (no
+torch, no mjlab), so `dribble --help` and the parsing of any command answer at
+once; the command modules import their config from here and do the heavy work."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Annotated, Literal
+
+import tyro
+
+from dribblelab.eval.metrics import CONDITIONS, Condition
+from dribblelab.sim import SimBackend
+
+StageId = Literal["walk", 0, 1, 2, 3]
+PresetName = Literal["auto", "smoke", "cpu", "paper"]
+DistillPresetName = Literal["auto", "smoke", "paper"]
+"""Phase 2 has no cpu preset: no CPU-scale budget for it has been measured."""
+PolicyKind = Literal["auto", "privileged", "deployable", "random", "zero"]
+OutOfView = Literal["none", "ground-truth"]
+ViewerKind = Literal["auto", "native", "viser"]
+
+ACTION_INIT_STD = 0.5
+"""Initial std of the action distribution, in units of the 0.25 rad action scale.
+
+Measured on the CPU (docs/benchmarks.md): with mjlab's usual 1.0, the exploration
+noise alone costs more action-rate penalty than the positive terms pay early on,
+the return per step is negative, and stage 0 learned to fall sooner (mean episode
+length 53 -> 39 steps over 150 iterations). With 0.5 the return is positive and
+episodes grew (62 -> 93 steps over the first 30 iterations)."""
+IMITATION_COEF_DEFAULT = 1.0
+"""lambda_imit. The squared error is summed over the 21 action dimensions, so at
+1.0 a 0.1 rad mean deviation on every joint costs 0.21, the order of PPO's
+surrogate and value losses early in a stage: strong enough to hold the stage-0 gait,
+weak enough for the new skill to move it."""
+DEFAULT_HOST = "127.0.0.1"
+"""Loopback: the viewer has no authentication, and whoever reaches it can
+watch and drive the simulation."""
+DEFAULT_PORT = 8080
+
+
+@dataclass
+class TrainConfig:
+  """Train one phase-1 stage (or, through `dribble curriculum`, all four)."""
+
+  stage: StageId = 0
+  """Curriculum stage: walk (locomotion, no ball), 0 (ball far), 1 (ball near),
+  2 (static blocker), 3 (attacker)."""
+  run_dir: Path | None = None
+  """Run directory; default: a fresh timestamped folder under runs/."""
+  preset: PresetName = "auto"
+  """smoke (CPU, minutes), cpu (real training on a CPU) or paper (GPU scale);
+  auto picks paper on CUDA and smoke otherwise."""
+  sim: SimBackend = "auto"
+  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
+  num_envs: int | None = None
+  """Parallel environments (default: the preset's)."""
+  iterations: int | None = None
+  """PPO iterations for this stage (default: the preset's budget for the stage)."""
+  learning_rate: float = 1.0e-3
+  """Initial Adam learning rate (PPO's adaptive KL schedule adjusts it)."""
+  init_std: float = ACTION_INIT_STD
+  """Initial std of the Gaussian over actions (a fresh stage 0 only; later stages
+  inherit the std they are initialised from)."""
+  imitation_coef: float = IMITATION_COEF_DEFAULT
+  """lambda_imit of the DAgger term in stages 1-3 (ignored in stage 0)."""
+  init: Path | None = None
+  """Checkpoint to start from; default for stage N>0: the run's stage N-1 final.pt,
+  for stage 0: the run's walk/final.pt when it exists (see --from-scratch)."""
+  from_scratch: bool = False
+  """Stage 0 from random weights even if the run has a trained walker (the
+  paper's path)."""
+  teacher: Path | None = None
+  """Frozen teacher for stages 1-3; default: the run's stage-0 final.pt."""
+  resume: bool = False
+  """Continue this stage from its last interval checkpoint."""
+  overwrite: bool = False
+  """Replace this stage's existing checkpoints and logs."""
+  device: str = "auto"
+  """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
+  seed: int = 42
+  """Seed of the environments and of the policy's initialisation."""
+  save_interval: int | None = None
+  """Iterations between checkpoints (default: the preset's)."""
+  num_steps_per_env: int | None = None
+  """Rollout length per iteration (default: the preset's)."""
+  verbose: bool = False
+  """Print rsl_rl's full block every iteration and the env's manager tables; by
+  default one line every 10 iterations, the rest into RUN/<stage>/train.log."""
+
+
+@dataclass
+class CurriculumConfig:
+  """Train stages 0-3 in order into one run directory, skipping finished stages."""
+
+  run_dir: Path | None = None
+  """Run directory; default: a fresh timestamped folder under runs/."""
+  preset: PresetName = "auto"
+  """smoke (CPU, minutes), cpu (real training on a CPU, with the walking stage
+  first) or paper (GPU scale); auto picks paper on CUDA and smoke otherwise."""
+  sim: SimBackend = "auto"
+  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
+  num_envs: int | None = None
+  """Parallel environments (default: the preset's)."""
+  learning_rate: float = 1.0e-3
+  """Initial Adam learning rate of every stage."""
+  imitation_coef: float = IMITATION_COEF_DEFAULT
+  """lambda_imit of the DAgger term in stages 1-3."""
+  from_scratch: bool = False
+  """No walking stage: stage 0 from random weights (the paper's path)."""
+  overwrite: bool = False
+  """Retrain every stage, replacing what the run directory holds."""
+  device: str = "auto"
+  """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
+  seed: int = 42
+  """Seed of the environments and of the policy's initialisation."""
+  verbose: bool = False
+  """Print rsl_rl's full block every iteration and the env's manager tables; by
+  default one line every 10 iterations, the rest into RUN/<stage>/train.log."""
+
+  def to_train(self) -> TrainConfig:
+    return TrainConfig(**{f.name: getattr(self, f.name) for f in fields(self)})
+
+
+@dataclass
+class DistillConfig:
+  """Phase 2: distil the privileged latent into the depth-based visual module."""
+
+  run_dir: Path | None = None
+  """Run directory of phase 1; phase 2 writes into RUN/phase2."""
+  checkpoint: Path | None = None
+  """Frozen stage-3 policy; default: RUN/stage3/final.pt."""
+  preset: DistillPresetName = "auto"
+  """smoke (CPU, minutes) or paper (GPU scale); auto picks paper on CUDA and smoke
+  otherwise."""
+  num_envs: int | None = None
+  """Parallel environments (default: the preset's)."""
+  iterations: int | None = None
+  """Training iterations (default: the preset's)."""
+  num_steps_per_env: int | None = None
+  """Rollout length per iteration."""
+  seq_len: int | None = None
+  """Truncated-BPTT window (frames); divides the rollout length."""
+  learning_rate: float = 5.0e-4
+  """Adam learning rate of the visual module."""
+  lambda_ball_pos: float = 1.0
+  """Weight of the ball-position auxiliary loss (m^2)."""
+  lambda_ball_vel: float = 0.5
+  """Weight of the ball-velocity auxiliary loss ((m/s)^2)."""
+  lambda_obs_pos: float = 0.5
+  """Weight of the obstacle-position auxiliary loss (m^2), counted while present."""
+  lambda_obs_vel: float = 0.25
+  """Weight of the obstacle-velocity auxiliary loss, counted while present."""
+  lambda_obs_present: float = 0.5
+  """Weight of the obstacle-presence classification loss (binary cross-entropy)."""
+  lambda_ball_visible: float = 0.5
+  """Weight of the ball-in-view classification loss (binary cross-entropy): the
+  head searches for the ball when this head says it is out of view."""
+  teacher_mix: float = 0.5
+  """Initial probability that an episode acts on the teacher's latent throughout."""
+  teacher_mix_iterations: int = 200
+  """Iterations over which that probability falls linearly to 0."""
+  resume: bool = False
+  """Continue phase 2 from its last interval checkpoint."""
+  overwrite: bool = False
+  """Replace phase 2's existing checkpoints and logs."""
+  device: str = "auto"
+  """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
+  sim: SimBackend = "auto"
+  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
+  seed: int = 42
+  """Seed of the environments and of the visual module's initialisation."""
+  save_interval: int | None = None
+  """Iterations between checkpoints (default: the preset's)."""
+
+
+@dataclass
+class EvalConfig:
+  """Evaluate a policy under the paper's protocol."""
+
+  checkpoint: Annotated[Path | None, tyro.conf.Positional] = None
+  """A stage checkpoint (privileged) or a distilled one (deployable); omit for
+  --policy random or zero."""
+  out: Path | None = None
+  """Output folder; default: an eval/ folder beside the checkpoint."""
+  # One flag name for a condition in every command; eval takes several.
+  conditions: Annotated[tuple[Condition, ...], tyro.conf.arg(name="condition")] = (
+    CONDITIONS
+  )
+  """One or more of no_obstacle, static, attacker."""
+  seeds: int = 5
+  """Seeds per condition (the paper: 5)."""
+  first_seed: int = 0
+  """First seed: the scenes of seeds K, K+1, ... (above the protocol's 0-4 for
+  fresh, held-out scenes)."""
+  trials: int = 10
+  """Trials per seed (the paper: 10)."""
+  policy: PolicyKind = "auto"
+  """auto (from the checkpoint), privileged, deployable, random or zero."""
+  out_of_view: OutOfView = "ground-truth"
+  """ground-truth (the paper's protocol): while the ball is out of the camera's
+  view, the true ball position replaces the deployable policy's estimate of it, and
+  only it; none: depth only at every step, stricter than the paper."""
+  num_envs: int = 50
+  """Most trials run in parallel (one env per trial)."""
+  device: str = "auto"
+  """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
+  sim: SimBackend = "auto"
+  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
+  trajectories: int = 3
+  """Trials per condition whose top-down trajectories are saved for plots."""
+  video: int = 0
+  """Write an MP4 of the first N trials per condition."""
+
+
+@dataclass
+class ReportConfig:
+  """Write Tables 1-3 (md, tex, csv), summary.json and plots from an eval folder."""
+
+  eval_dir: Annotated[Path, tyro.conf.Positional]
+  """A folder written by `dribble eval` (trials.jsonl, protocol.json)."""
+  strict: Path | None = None
+  """A second folder: the same checkpoint evaluated with --out-of-view none, shown
+  as labelled "ours, strict" rows beneath the main ones."""
+
+
+@dataclass
+class CurvesConfig:
+  """Write learning curves (CSV + PNG per stage) from a run's training logs."""
+
+  run_dir: Path
+  """Run directory (walk/, stage0-3/, phase2/ with tensorboard event files)."""
+  out: Path | None = None
+  """Output folder; default: RUN/curves."""
+
+
+@dataclass
+class WalkCheckConfig:
+  """Check a walking-stage checkpoint: fixed velocity commands in 8 directions per
+  speed, fall rate and tracking error, and an MP4 of the fastest."""
+
+  checkpoint: Annotated[Path, tyro.conf.Positional]
+  """A checkpoint of the walking stage (RUN/walk/model_<it>.pt or final.pt)."""
+  out: Path | None = None
+  """Output folder; default: a walk_check/ folder beside the checkpoint."""
+  speeds: tuple[float, ...] = (0.0, 0.3, 0.6)
+  """Commanded speeds in m/s."""
+  seconds: float = 10.0
+  """Length of the check; errors count after the first 2 s."""
+  video: bool = True
+  """Also render walk.mp4 (one env at the fastest speed)."""
+  device: str = "auto"
+  """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
+  sim: SimBackend = "auto"
+  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
+
+
+@dataclass
+class AblateConfig:
+  """Evaluate the stage-1, -2 and -3 checkpoints of a run on every condition and
+  write Table 4 (success rate per stage and condition)."""
+
+  run_dir: Path
+  """Run directory with stage1-3/final.pt; results go to RUN/ablation."""
+  seeds: int = 5
+  """Seeds per condition (the paper: 5)."""
+  trials: int = 10
+  """Trials per seed (the paper: 10)."""
+  num_envs: int = 50
+  """Most trials run in parallel (one env per trial)."""
+  device: str = "auto"
+  """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
+  sim: SimBackend = "auto"
+  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
+
+
+@dataclass
+class PipelineConfig:
+  """Everything: stages 0-3, phase 2, evaluation of the deployable policy (the
+  paper's protocol into RUN/eval, depth only into RUN/eval_strict), report."""
+
+  run_dir: Path | None = None
+  """Run directory; default: a fresh timestamped folder under runs/."""
+  preset: DistillPresetName = "auto"
+  """smoke (CPU, minutes) or paper (GPU scale); auto picks paper on CUDA and smoke
+  otherwise. (Phase 2 has no cpu preset: run curriculum and distill apart.)"""
+  device: str = "auto"
+  """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
+  sim: SimBackend = "auto"
+  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
+  seeds: int | None = None
+  """Evaluation seeds (default: 5 at paper scale, 1 at smoke scale)."""
+  trials: int | None = None
+  """Trials per seed (default: 10 at paper scale, 2 at smoke scale)."""
+
+
+@dataclass
+class ExportConfig:
+  """Export a run's deployable policy (RUN/phase2/final.pt) and its stage-3
+  policy as ONNX, each with a sidecar JSON."""
+
+  run_dir: Path
+  """A run directory (or a checkpoint file to export just that one)."""
+  out: Path | None = None
+  """Output folder; default: RUN/export."""
+
+
+@dataclass
+class PlayConfig:
+  """Watch a policy in mjlab's viewer on one evaluation condition."""
+
+  checkpoint: Annotated[Path | None, tyro.conf.Positional] = None
+  """A stage or distilled checkpoint; omit with --policy random or zero."""
+  policy: PolicyKind = "auto"
+  """auto (from the checkpoint), privileged, deployable, random or zero."""
+  condition: Condition = "attacker"
+  """no_obstacle, static or attacker."""
+  num_envs: int = 1
+  """Environments shown side by side."""
+  viewer: ViewerKind = "auto"
+  """auto (native with a display, else viser), native or viser."""
+  host: str = DEFAULT_HOST
+  """Address the viser web viewer listens on. The default, loopback, keeps it on
+  this machine: it has no authentication. To watch from another machine, tunnel
+  it (`ssh -L 8080:127.0.0.1:8080 user@machine`, then open http://127.0.0.1:8080
+  there) rather than pass 0.0.0.0, which opens it to the whole network."""
+  port: int = DEFAULT_PORT
+  """Port of the viser web viewer (the next free one if it is taken; 0: any)."""
+  device: str = "auto"
+  """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
+  sim: SimBackend = "auto"
+  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
+  num_steps: int | None = None
+  """Stop after this many steps (default: run until closed)."""
+
+
+@dataclass
+class VideoConfig:
+  """Render one evaluation trial to MP4 (chase camera, head depth inset)."""
+
+  checkpoint: Annotated[Path | None, tyro.conf.Positional] = None
+  """A stage or distilled checkpoint; omit with --policy random or zero."""
+  policy: PolicyKind = "auto"
+  """auto (from the checkpoint), privileged, deployable, random or zero."""
+  condition: Condition = "attacker"
+  """no_obstacle, static or attacker."""
+  seed: int = 0
+  """Protocol seed of the trial's scene."""
+  trial: int = 0
+  """Trial index within the seed."""
+  seconds: float = 30.0
+  """Longest video; it stops earlier when the trial ends."""
+  out: Path = Path("videos")
+  """Output folder of the MP4."""
+  device: str = "auto"
+  """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
+  sim: SimBackend = "auto"
+  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
+
+
+@dataclass
+class BenchConfig:
+  """Measure env-steps/s of our tasks on each physics backend side by side, where a
+  step's time goes, PPO training throughput and the deployable policy's latency."""
+
+  env_counts: list[int] = field(default_factory=lambda: [64, 256])
+  """Parallel env counts to time each task at."""
+  steps: int = 20
+  """Timed steps per task and env count (after 3 warm-up steps)."""
+  sims: list[str] = field(default_factory=lambda: ["warp", "mujoco"])
+  """Backends to compare in the same run (warp, mujoco)."""
+  tasks: list[str] = field(
+    default_factory=lambda: [
+      "Dribble-T1-Stage0",
+      "Dribble-T1-Stage3",
+      "Dribble-T1-Depth",
+    ]
+  )
+  """Registered task ids to time (mjlab's Mjlab-Velocity-Flat-Unitree-G1 works too)."""
+  train_envs: int | None = None
+  """Also time stage-0 PPO training at this many envs on each backend."""
+  train_iterations: int = 3
+  """Timed PPO iterations (after one warm-up iteration)."""
+  repeats: int = 200
+  """Timed policy calls for the latency percentiles."""
+  device: str = "auto"
+  """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
+  out: Path | None = None
+  """Markdown file to append the table to (default: print only)."""
