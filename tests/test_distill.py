@@ -234,8 +234,8 @@ def test_teacher_latent_is_drawn_once_per_episode(monkeypatch):
 
 
 def test_ground_truth_mode_substitutes_the_ball_position_only():
+  from dribblelab.eval.policies import DeployableEvalPolicy
   from dribblelab.policy.visual import privileged_estimate
-  from dribblelab.train.distill import DeployableEvalPolicy
 
   obs, actor, _ = make_models()
   torch.manual_seed(0)
@@ -310,7 +310,7 @@ def test_distillation_rollout_meets_all_three_scene_kinds():
   from tensordict import TensorDict
 
   from dribblelab.tasks.dribble.stages import DEPTH_TASK_ID
-  from dribblelab.train.phase1 import build_actor
+  from dribblelab.train.models import build_actor
 
   env = build_env(DEPTH_TASK_ID, num_envs=6, play=False, sim="mujoco")
   try:
@@ -375,7 +375,7 @@ def test_distill_bad_inputs(tmp_path):
 
 @pytest.mark.slow
 def test_visual_module_of_another_architecture_is_refused(distilled_run, tmp_path):
-  from dribblelab.train.distill import load_visual
+  from dribblelab.train.models import load_visual
 
   data = load_checkpoint(distilled_run / "phase2" / "final.pt")
   data["visual_state_dict"]["cnn.conv.0.weight"] = torch.zeros(8, 1, 5, 5)

@@ -160,11 +160,11 @@ def test_privileged_and_deployable_checkpoints_evaluate(distilled_run, tmp_path)
 def test_deployable_head_ignores_a_ball_it_cannot_see():
   from scenes import reset_with, scene
 
+  from dribblelab.eval.policies import DeployableEvalPolicy
   from dribblelab.eval.protocol import build_eval_env
   from dribblelab.policy.visual import VisualAdaptationModule
   from dribblelab.tasks.dribble.mdp import metrics
-  from dribblelab.train.distill import DeployableEvalPolicy
-  from dribblelab.train.phase1 import build_actor
+  from dribblelab.train.models import build_actor
 
   env = build_eval_env("no_obstacle", 2, "cpu", vision=True, sim="mujoco")
   try:

@@ -60,9 +60,9 @@ def _curves(cfg: CurvesConfig) -> None:
 
 
 def _walk_check(cfg: WalkCheckConfig) -> None:
+  from dribblelab.device import resolve_device
   from dribblelab.eval.walk import check_walker
   from dribblelab.sim import resolve_backend
-  from dribblelab.train.phase1 import resolve_device
 
   sim = resolve_backend(cfg.sim, resolve_device(cfg.device))
   out = cfg.out or cfg.checkpoint.parent / "walk_check"

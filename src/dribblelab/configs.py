@@ -12,8 +12,8 @@ from typing import Annotated, Literal
 
 import tyro
 
-from dribblelab.eval.metrics import CONDITIONS, Condition
 from dribblelab.sim import SimBackend
+from dribblelab.spec import CONDITIONS, Condition
 
 StageId = Literal["walk", 0, 1, 2, 3]
 PresetName = Literal["auto", "smoke", "cpu", "paper"]

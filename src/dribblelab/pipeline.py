@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from dribblelab.device import resolve_device
 from dribblelab.errors import DribbleError
 from dribblelab.eval.protocol import EvalConfig, evaluate
 from dribblelab.eval.report import build_report
@@ -13,7 +14,6 @@ from dribblelab.train.phase1 import (
   TrainConfig,
   curriculum,
   default_run_dir,
-  resolve_device,
   resolve_preset,
 )
 

@@ -190,7 +190,7 @@ def policy_latency(repeats: int) -> dict[str, tuple[float, float]]:
   )
   from dribblelab.policy.deployable import DeployablePolicy
   from dribblelab.policy.visual import VisualAdaptationModule
-  from dribblelab.train.phase1 import build_actor
+  from dribblelab.train.models import build_actor
 
   torch.set_num_threads(1)
   obs = {"actor": torch.zeros(1, 73), "privileged": torch.zeros(1, 11)}
@@ -315,9 +315,9 @@ def bench(
   train_envs: int | None,
   train_iterations: int,
 ) -> str:
+  from dribblelab.device import resolve_device
   from dribblelab.sim import resolve_backend
   from dribblelab.train.checkpoints import DribbleError
-  from dribblelab.train.phase1 import resolve_device
 
   if not env_counts or min(env_counts) <= 0 or steps <= 0 or repeats <= 0:
     raise DribbleError("--env-counts, --steps and --repeats must all be positive.")

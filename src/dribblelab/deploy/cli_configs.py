@@ -35,8 +35,8 @@ def _play(cfg: PlayConfig) -> None:
 
 
 def _video(cfg: VideoConfig) -> None:
+  from dribblelab.device import resolve_device
   from dribblelab.eval.video import render_trial
-  from dribblelab.train.phase1 import resolve_device
 
   path = render_trial(
     cfg.checkpoint,

@@ -194,8 +194,7 @@ def export_checkpoint(path: Path, out: Path) -> list[Path]:
   from dribblelab.eval.policies import infer_kind
   from dribblelab.eval.protocol import build_eval_env
   from dribblelab.policy.deployable import DeployablePolicy
-  from dribblelab.train.distill import load_visual
-  from dribblelab.train.phase1 import actor_from_checkpoint
+  from dribblelab.train.models import actor_from_checkpoint, load_visual
 
   data = load_checkpoint(path, "checkpoint")
   kind = infer_kind(data)

@@ -114,11 +114,11 @@ def play(
   from mjlab.rl import RslRlVecEnvWrapper
   from mjlab.viewer import NativeMujocoViewer, ViserPlayViewer
 
+  from dribblelab.device import resolve_device
   from dribblelab.eval.policies import describe_policy, load_policy
   from dribblelab.eval.protocol import EvalConfig, validate
   from dribblelab.tasks.dribble.env_cfg import make_dribble_env_cfg
   from dribblelab.tasks.dribble.stages import CONDITIONS
-  from dribblelab.train.phase1 import resolve_device
 
   validate(EvalConfig(conditions=(condition,), num_envs=num_envs))
   kind = resolve_viewer(viewer)

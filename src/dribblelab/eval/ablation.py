@@ -5,10 +5,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from dribblelab.errors import DribbleError
 from dribblelab.eval.metrics import summarize
 from dribblelab.eval.protocol import ALL_CONDITIONS, EvalConfig, evaluate, read_records
 from dribblelab.eval.report import plot_ablation_heatmap, write_ablation_table
-from dribblelab.train.checkpoints import DribbleError, final_checkpoint, load_checkpoint
+from dribblelab.train.checkpoints import final_checkpoint, load_checkpoint
 
 ABLATION_STAGES = (1, 2, 3)
 """Stage 0 is left out, as in the paper: it only teaches the shared prerequisite."""

@@ -5,61 +5,34 @@ No simulator import here: tools outside the package call these directly.
 
 from __future__ import annotations
 
-from typing import Any, Literal, get_args
+from typing import Any
 
-BLOCK_FORWARD_M = 2.0
-"""An obstacle blocks only within this forward distance ahead of the ball."""
-BLOCK_LATERAL_M = 0.75
-"""An obstacle blocks only within this distance of the ball-to-target line."""
+from dribblelab.spec import (
+  BLOCK_FORWARD_M,
+  BLOCK_LATERAL_M,
+  CONDITIONS,
+  HORIZON_S,
+  SEGMENTS,
+  SUCCESS_RADIUS_M,
+  Condition,
+  is_blocked,
+)
 
+__all__ = [
+  "BLOCK_FORWARD_M",
+  "BLOCK_LATERAL_M",
+  "CONDITIONS",
+  "HORIZON_S",
+  "OUTCOMES",
+  "SEGMENTS",
+  "SUCCESS_RADIUS_M",
+  "Condition",
+  "is_blocked",
+  "summarize",
+]
 
-def is_blocked(
-  ball_xy: Any, target_xy: Any, obstacle_xy: Any, present: Any = None
-) -> Any:
-  """The paper's blocked predicate, batched over the leading axes.
-
-  A step is blocked when an active obstacle lies ahead of the ball along the
-  ball-to-target direction (forward > 0), before the target (forward < the
-  ball-target distance), within 2.0 m forward (inclusive) and within 0.75 m of the
-  ball-to-target line (inclusive).
-
-  Works on numpy arrays and torch tensors alike ([..., 2] inputs, [...] boolean
-  output). ``present`` (boolean [...]) marks active obstacles; None means all are.
-  A ball already on its target has no direction and is never blocked.
-  """
-  to_target = target_xy - ball_xy
-  to_obstacle = obstacle_xy - ball_xy
-  distance = (to_target**2).sum(-1) ** 0.5
-  has_direction = distance > 1e-9
-  safe_distance = distance + (~has_direction) * 1.0
-  forward = (to_obstacle * to_target).sum(-1) / safe_distance
-  cross = (
-    to_target[..., 0] * to_obstacle[..., 1] - to_target[..., 1] * to_obstacle[..., 0]
-  )
-  lateral = abs(cross) / safe_distance
-  blocked = (
-    has_direction
-    & (forward > 0)
-    & (forward <= BLOCK_FORWARD_M)
-    & (forward < distance)
-    & (lateral <= BLOCK_LATERAL_M)
-  )
-  if present is not None:
-    blocked = blocked & present
-  return blocked
-
-
-Condition = Literal["no_obstacle", "static", "attacker"]
-CONDITIONS: tuple[Condition, ...] = get_args(Condition)
-"""The paper's evaluation conditions, in its table order."""
 OUTCOMES: tuple[str, ...] = ("success", "fall", "ball_lost", "timeout")
 """Every way a trial can end."""
-SEGMENTS: tuple[str, ...] = ("all", "unblocked", "blocked")
-"""Time-step subsets of the velocity diagnostic."""
-HORIZON_S = 30.0
-"""Trial timeout; failed trials count at this time in T2T-C (the paper)."""
-SUCCESS_RADIUS_M = 0.75
-"""Ball-target distance that counts as reaching the target (the paper)."""
 
 
 def _mean(values: list[float]) -> float | None:

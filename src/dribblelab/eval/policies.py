@@ -10,7 +10,10 @@ from typing import Any, Protocol, get_args
 import torch
 
 from dribblelab.configs import PolicyKind
-from dribblelab.train.checkpoints import DribbleError, checkpoint_meta, load_checkpoint
+from dribblelab.errors import DribbleError
+from dribblelab.spec import BALL_POS
+from dribblelab.train.checkpoints import checkpoint_meta, load_checkpoint
+from dribblelab.train.models import actor_from_checkpoint, load_visual
 
 POLICY_KINDS: tuple[str, ...] = get_args(PolicyKind)
 
@@ -94,6 +97,74 @@ class PrivilegedPolicy:
     return None
 
 
+class DeployableEvalPolicy:
+  """Evaluation adapter for a distilled checkpoint: the visual module and the
+  frozen actor, with the head aimed from the module's ball estimate.
+
+  ``out_of_view == "none"``: depth only, at every step. ``"ground-truth"`` (the
+  paper): while the ball is out of the camera's view the true ball position
+  replaces the module's estimate of it, and only it. The substituted estimate
+  (true ball position; the module's ball velocity, obstacle and presence) is
+  mapped to the latent by the phase-1 encoder, the map the actor was trained
+  on, and the head aims at that same position.
+  """
+
+  kind = "deployable"
+
+  def __init__(self, visual, actor, head, out_of_view: str) -> None:
+    self.visual, self.actor, self.out_of_view = visual.eval(), actor.eval(), out_of_view
+    self.head = head
+    self.hidden: torch.Tensor | None = None
+    self._estimates = None
+
+  def reset(self, env_ids: torch.Tensor) -> None:
+    if self.hidden is not None:
+      self.hidden[env_ids] = 0.0
+
+  @torch.no_grad()
+  def act(self, obs, in_view: torch.Tensor) -> torch.Tensor:
+    from dribblelab.policy.visual import head_estimate, privileged_estimate
+    from dribblelab.tasks.dribble.env_cfg import HEAD_GROUP
+
+    depth = obs["depth"]
+    if self.hidden is None:
+      self.hidden = self.visual.initial_hidden(depth.shape[0], depth.device)
+    out = self.visual.step(depth, obs[HEAD_GROUP], self.hidden)
+    self.hidden = out.hidden
+    z = out.z
+    ball_pos, visible = head_estimate(out)
+    if self.out_of_view == "ground-truth":
+      shown = in_view.to(z.device).unsqueeze(-1)  # [B, 1]
+      substituted = privileged_estimate(out)
+      substituted[:, BALL_POS] = obs["privileged"][:, BALL_POS]
+      z = torch.where(shown, z, self.actor.encode(substituted))
+      ball_pos = torch.where(shown, ball_pos, substituted[:, BALL_POS])
+      visible = torch.ones_like(visible)
+    self.head.set_ball_estimate(ball_pos, visible)
+    self._estimates = Estimates(
+      out.aux["ball_pos"],
+      out.aux["ball_vel"],
+      out.aux["obstacle_pos"],
+      out.aux["obstacle_vel"],
+    )
+    return self.actor.action_mean(obs["actor"], z)
+
+  def estimates(self):
+    return self._estimates
+
+
+def deployable_eval_policy(data: dict[str, Any], env, path: Path, out_of_view: str):
+  head = env.action_manager.get_term("head")
+  if head.cfg.mode != "estimate":
+    raise DribbleError(
+      f"the deployable policy aims the head itself, but this env's head is in "
+      f"'{head.cfg.mode}' mode: build the env with vision=True."
+    )
+  actor = actor_from_checkpoint(data, env, path)
+  visual = load_visual(data, path, env.device)
+  return DeployableEvalPolicy(visual, actor, head, out_of_view)
+
+
 def infer_kind(data: dict[str, Any]) -> str:
   """A distilled checkpoint carries the visual module; a phase-1 one does not."""
   return "deployable" if "visual_state_dict" in data else "privileged"
@@ -142,11 +213,7 @@ def load_policy(
   assert data is not None
   path = Path(description["checkpoint"])
   if kind == "privileged":
-    from dribblelab.train.phase1 import actor_from_checkpoint
-
     return PrivilegedPolicy(actor_from_checkpoint(data, env, path))
-  from dribblelab.train.distill import deployable_eval_policy
-
   return deployable_eval_policy(data, env, path, out_of_view)
 
 

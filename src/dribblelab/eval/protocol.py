@@ -20,10 +20,12 @@ import torch
 from tqdm import tqdm
 
 from dribblelab.configs import EvalConfig
-from dribblelab.eval.metrics import CONDITIONS as ALL_CONDITIONS
+from dribblelab.errors import DribbleError
 from dribblelab.eval.policies import BaselinePolicy, EvalPolicy, load_policy
 from dribblelab.eval.records import append_record, read_records
 from dribblelab.sim import resolve_backend
+from dribblelab.spec import BALL_POS, BALL_VEL, OBSTACLE_POS, OBSTACLE_VEL, SEGMENTS
+from dribblelab.spec import CONDITIONS as ALL_CONDITIONS
 from dribblelab.tasks.dribble.mdp import geometry, metrics
 from dribblelab.tasks.dribble.mdp.scene_sampler import (
   SceneBatch,
@@ -31,11 +33,10 @@ from dribblelab.tasks.dribble.mdp.scene_sampler import (
   trial_seed,
 )
 from dribblelab.tasks.dribble.stages import CONDITIONS, EPISODE_LENGTH_S, SUCCESS_RADIUS
-from dribblelab.train.checkpoints import DribbleError, file_sha256
+from dribblelab.train.checkpoints import file_sha256
 
 MOVING_BALL_SPEED = 0.05
 """Below this ball speed (m/s) the angular error e_ang is undefined and skipped."""
-SEGMENTS = ("all", "unblocked", "blocked")
 
 
 def resolve_out(cfg: EvalConfig) -> Path:
@@ -229,15 +230,19 @@ def accumulate(acc: TrialAccumulator, s: StepSignals, i: int, estimates) -> None
     if estimates is not None:
       truth = s.truth[i]
       p["n_estimated"] += 1
-      p["e_ball_pos_sum"] += float((estimates.ball_pos[i].cpu() - truth[0:3]).norm())
-      p["e_ball_vel_sum"] += float((estimates.ball_vel[i].cpu() - truth[3:6]).norm())
+      p["e_ball_pos_sum"] += float(
+        (estimates.ball_pos[i].cpu() - truth[BALL_POS]).norm()
+      )
+      p["e_ball_vel_sum"] += float(
+        (estimates.ball_vel[i].cpu() - truth[BALL_VEL]).norm()
+      )
       if acc.obstacle_present:
         p["n_obs_estimated"] += 1
         p["e_obs_pos_sum"] += float(
-          (estimates.obstacle_pos[i].cpu() - truth[6:8]).norm()
+          (estimates.obstacle_pos[i].cpu() - truth[OBSTACLE_POS]).norm()
         )
         p["e_obs_vel_sum"] += float(
-          (estimates.obstacle_vel[i].cpu() - truth[8:10]).norm()
+          (estimates.obstacle_vel[i].cpu() - truth[OBSTACLE_VEL]).norm()
         )
   if acc.trajectory is not None:
     acc.trajectory.append(s.positions[i].tolist())
@@ -375,8 +380,8 @@ def run_condition(
 
 def evaluate(cfg: EvalConfig) -> Path:
   """Run the protocol; returns the output folder (records, protocol.json)."""
+  from dribblelab.device import resolve_device
   from dribblelab.eval.policies import describe_policy
-  from dribblelab.train.phase1 import resolve_device
 
   validate(cfg)
   device = resolve_device(cfg.device)
@@ -415,7 +420,7 @@ def evaluate(cfg: EvalConfig) -> Path:
       _write_protocol(out, cfg, identity, description)
       recorder = None
       if cfg.video > 0:
-        from dribblelab.eval.video import TrialVideoRecorder
+        from dribblelab.eval.frames import TrialVideoRecorder
 
         recorder = TrialVideoRecorder(out / "videos", condition, cfg.video, env)
       run_condition(

@@ -9,83 +9,24 @@ from __future__ import annotations
 from pathlib import Path
 
 import imageio.v2 as imageio
-import numpy as np
 import torch
 
-INSET_SCALE = 2
-"""The 108x192 depth image is shown at half size (54x96) in the top-right corner."""
+from dribblelab.eval.frames import (
+  INSET_SCALE,
+  TrialVideoRecorder,
+  chase_rgb,
+  compose,
+  depth_frames,
+)
 
-
-def depth_frames(env) -> torch.Tensor:
-  """Preprocessed head depth [B, 1, H, W] in [0, 1] (as the policy sees it)."""
-  from dribblelab.tasks.dribble import env_cfg
-  from dribblelab.tasks.dribble.mdp import observations
-
-  return observations.depth_image(
-    env, env_cfg.DEPTH_SENSOR, env_cfg.DEPTH_NEAR_M, env_cfg.DEPTH_FAR_M
-  )
-
-
-def compose(rgb: np.ndarray, depth: np.ndarray) -> np.ndarray:
-  """The chase frame [H, W, 3] uint8 with the depth image [1, h, w] inset."""
-  frame = rgb[..., :3].copy()
-  inset = ((1.0 - depth[0, ::INSET_SCALE, ::INSET_SCALE]) * 255).astype(np.uint8)
-  h, w = inset.shape
-  frame[2 : h + 4, -w - 4 : -2] = 255  # a white border
-  frame[3 : h + 3, -w - 3 : -3] = inset[..., None]
-  return frame
-
-
-def chase_rgb(env) -> np.ndarray:
-  from dribblelab.tasks.dribble import env_cfg
-
-  rgb = env.scene[env_cfg.CHASE_SENSOR].data.rgb
-  assert rgb is not None
-  return rgb.cpu().numpy()
-
-
-class TrialVideoRecorder:
-  """Streams the first ``count`` trials (seed 0) of a condition to MP4 files named
-  ``{condition}_s{seed}_t{trial}_{outcome}.mp4``."""
-
-  def __init__(self, directory: Path, condition: str, count: int, env) -> None:
-    self.directory = directory
-    self.condition = condition
-    self.count = count
-    self.fps = round(1.0 / env.step_dt)
-    self._writers: dict[int, tuple[object, Path]] = {}
-    directory.mkdir(parents=True, exist_ok=True)
-
-  def _wanted(self, acc) -> bool:
-    return acc is not None and acc.seed == 0 and acc.trial < self.count
-
-  def capture(self, env, obs, slots) -> None:
-    del obs
-    if not any(self._wanted(acc) for acc in slots):
-      return
-    rgb = chase_rgb(env)
-    depth = depth_frames(env).cpu().numpy()
-    for i, acc in enumerate(slots):
-      if not self._wanted(acc):
-        continue
-      if i not in self._writers:
-        partial = (
-          self.directory / f"{self.condition}_s{acc.seed}_t{acc.trial}.partial.mp4"
-        )
-        self._writers[i] = (
-          imageio.get_writer(partial, fps=self.fps, macro_block_size=8),
-          partial,
-        )
-      self._writers[i][0].append_data(compose(rgb[i], depth[i]))
-
-  def finish(self, env_index: int, acc, outcome: str) -> Path | None:
-    if env_index not in self._writers:
-      return None
-    writer, partial = self._writers.pop(env_index)
-    writer.close()
-    final = self.directory / f"{acc.condition}_s{acc.seed}_t{acc.trial}_{outcome}.mp4"
-    partial.replace(final)
-    return final
+__all__ = [
+  "INSET_SCALE",
+  "TrialVideoRecorder",
+  "chase_rgb",
+  "compose",
+  "depth_frames",
+  "render_trial",
+]
 
 
 def render_trial(
@@ -100,12 +41,12 @@ def render_trial(
   sim: str = "auto",
 ) -> Path:
   """One evaluation trial, rendered for at most ``seconds`` (or until it ends)."""
+  from dribblelab.errors import DribbleError
   from dribblelab.eval.policies import BaselinePolicy, describe_policy, load_policy
   from dribblelab.eval.protocol import EvalConfig, build_eval_env, outcome_of, validate
   from dribblelab.tasks.dribble.mdp import metrics
   from dribblelab.tasks.dribble.mdp.scene_sampler import trial_scene, trial_seed
   from dribblelab.tasks.dribble.stages import CONDITIONS
-  from dribblelab.train.checkpoints import DribbleError
 
   validate(EvalConfig(conditions=(condition,)))
   if seconds <= 0:

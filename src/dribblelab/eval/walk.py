@@ -69,7 +69,7 @@ def _command(env, speed: torch.Tensor, angle: torch.Tensor) -> dict:
 
 def _rollout(env, actor, obs, seconds: float, video: bool):
   """Run the actor; returns (fell [B], mean error [B], mean speed [B], frames)."""
-  from dribblelab.eval.video import chase_rgb
+  from dribblelab.eval.frames import chase_rgb
 
   term = env.command_manager.get_term("walk")
   steps = round(seconds / env.step_dt)
@@ -104,8 +104,9 @@ def check_walker(
 ) -> Path:
   """Write ``walk_check.json`` (and ``walk.mp4``, one env walking at the fastest
   speed: rendering every env would cost far more than the check) into ``out``."""
+  from dribblelab.device import resolve_device
   from dribblelab.train.checkpoints import load_checkpoint
-  from dribblelab.train.phase1 import actor_from_checkpoint, resolve_device
+  from dribblelab.train.models import actor_from_checkpoint
 
   if seconds <= SETTLE_S:
     raise DribbleError(f"--seconds must exceed the {SETTLE_S} s settling time.")

@@ -14,32 +14,21 @@ from rsl_rl.models import MLPModel
 from rsl_rl.modules import MLP, EmpiricalNormalization, HiddenState
 from tensordict import TensorDict
 
+from dribblelab.spec import OBSTACLE_TERMS, PRIVILEGED_LAYOUT, privileged_slice
+
+__all__ = [
+  "LATENT_DIM",
+  "OBSTACLE_TERMS",
+  "PRIVILEGED_GROUP",
+  "PRIVILEGED_LAYOUT",
+  "PROPRIO_GROUP",
+  "PrivilegedEncoderModel",
+  "privileged_slice",
+]
+
 PROPRIO_GROUP = "actor"
 PRIVILEGED_GROUP = "privileged"
 LATENT_DIM = 64
-PRIVILEGED_LAYOUT: dict[str, int] = {
-  "ball_pos": 3,
-  "ball_vel": 3,
-  "obstacle_pos": 2,
-  "obstacle_vel": 2,
-  "obstacle_present": 1,
-}
-"""Terms of the privileged group, in order, with their sizes (the task's
-``_privileged_terms``; a test holds the two together)."""
-OBSTACLE_TERMS = ("obstacle_pos", "obstacle_vel", "obstacle_present")
-"""The privileged terms that describe the obstacle; all read 0 when it is absent."""
-
-
-def privileged_slice(name: str) -> slice:
-  """Where term ``name`` lies in the privileged observation's last axis."""
-  start = 0
-  for term, dim in PRIVILEGED_LAYOUT.items():
-    if term == name:
-      return slice(start, start + dim)
-    start += dim
-  raise KeyError(
-    f"'{name}' is not a privileged term; the terms are {list(PRIVILEGED_LAYOUT)}."
-  )
 
 
 class PrivilegedEncoderModel(MLPModel):

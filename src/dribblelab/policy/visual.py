@@ -19,13 +19,14 @@ import torch
 import torch.nn as nn
 
 from dribblelab.robots.t1 import DEPTH_HEIGHT, DEPTH_WIDTH
+from dribblelab.spec import OBSTACLE_PRESENT, PRIVILEGED_LAYOUT, privileged_slice
 
 EMBED_DIM = 64
 HEAD_DIM = 2
 """Head joint angles (yaw, pitch) in rad, read beside each frame."""
 HIDDEN_DIM = 256
 LATENT_DIM = 64
-AUX_DIMS = {"ball_pos": 3, "ball_vel": 3, "obstacle_pos": 2, "obstacle_vel": 2}
+AUX_DIMS = {k: v for k, v in PRIVILEGED_LAYOUT.items() if k != "obstacle_present"}
 """Auxiliary targets, in the privileged observation's order and frames."""
 CONV_LAYERS = (
   (1, 16, 5, 2, 2),
@@ -174,9 +175,6 @@ def privileged_estimate(out: VisualOutput) -> torch.Tensor:
 def split_privileged(privileged: torch.Tensor) -> dict[str, torch.Tensor]:
   """The privileged observation [..., 11] cut into the auxiliary targets and the
   presence flag (key ``present``)."""
-  out, start = {}, 0
-  for name, dim in AUX_DIMS.items():
-    out[name] = privileged[..., start : start + dim]
-    start += dim
-  out["present"] = privileged[..., start]
+  out = {name: privileged[..., privileged_slice(name)] for name in AUX_DIMS}
+  out["present"] = privileged[..., OBSTACLE_PRESENT.start]
   return out

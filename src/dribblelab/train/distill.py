@@ -28,8 +28,10 @@ from typing import Any
 import torch
 
 from dribblelab.configs import DistillConfig
+from dribblelab.device import resolve_device
 from dribblelab.errors import require_positive
 from dribblelab.sim import resolve_backend
+from dribblelab.spec import BALL_POS, BALL_VEL
 from dribblelab.train.checkpoints import (
   DribbleError,
   atomic_save,
@@ -38,7 +40,8 @@ from dribblelab.train.checkpoints import (
   load_checkpoint,
   resume_point,
 )
-from dribblelab.train.phase1 import resolve_device, resolve_preset
+from dribblelab.train.models import actor_from_checkpoint, load_visual
+from dribblelab.train.phase1 import resolve_preset
 
 PHASE2_DIR = "phase2"
 
@@ -75,7 +78,7 @@ def distill(cfg: DistillConfig) -> Path:
 
   from dribblelab.policy.visual import VisualAdaptationModule
   from dribblelab.tasks.dribble.stages import DEPTH_TASK_ID
-  from dribblelab.train.phase1 import actor_from_checkpoint, build_vec_env
+  from dribblelab.train.phase1 import build_vec_env
 
   require_positive(
     num_envs=cfg.num_envs,
@@ -326,94 +329,19 @@ class _Trainer:
       for key, value in {**terms, "total": loss}.items():
         sums[key] = sums.get(key, 0.0) + value.item() / windows
       with torch.no_grad():
-        ball_pos_error = (out.aux["ball_pos"] - privileged[..., 0:3]).norm(dim=-1)
-        ball_vel_error = (out.aux["ball_vel"] - privileged[..., 3:6]).norm(dim=-1)
+        ball_pos_error = (out.aux["ball_pos"] - privileged[..., BALL_POS]).norm(dim=-1)
+        ball_vel_error = (out.aux["ball_vel"] - privileged[..., BALL_VEL]).norm(dim=-1)
       errors["ball_pos_error_m"] += ball_pos_error.mean().item() / windows
       errors["ball_vel_error_mps"] += ball_vel_error.mean().item() / windows
     teacher_share = self.use_teacher.float().mean().item()
     return {**sums, **errors, "teacher_mix": mix, "teacher_share": teacher_share}, obs
 
 
-class DeployableEvalPolicy:
-  """Evaluation adapter for a distilled checkpoint: the visual module and the
-  frozen actor, with the head aimed from the module's ball estimate.
+def __getattr__(name: str):
+  """The deployable evaluation adapter moved to :mod:`dribblelab.eval.policies`;
+  the old names still resolve here."""
+  if name in ("DeployableEvalPolicy", "deployable_eval_policy"):
+    from dribblelab.eval import policies
 
-  ``out_of_view == "none"``: depth only, at every step. ``"ground-truth"`` (the
-  paper): while the ball is out of the camera's view the true ball position
-  replaces the module's estimate of it, and only it. The substituted estimate
-  (true ball position; the module's ball velocity, obstacle and presence) is
-  mapped to the latent by the phase-1 encoder, the map the actor was trained
-  on, and the head aims at that same position.
-  """
-
-  kind = "deployable"
-
-  def __init__(self, visual, actor, head, out_of_view: str) -> None:
-    self.visual, self.actor, self.out_of_view = visual.eval(), actor.eval(), out_of_view
-    self.head = head
-    self.hidden: torch.Tensor | None = None
-    self._estimates = None
-
-  def reset(self, env_ids: torch.Tensor) -> None:
-    if self.hidden is not None:
-      self.hidden[env_ids] = 0.0
-
-  @torch.no_grad()
-  def act(self, obs, in_view: torch.Tensor) -> torch.Tensor:
-    from dribblelab.eval.policies import Estimates
-    from dribblelab.policy.visual import head_estimate, privileged_estimate
-    from dribblelab.tasks.dribble.env_cfg import HEAD_GROUP
-
-    depth = obs["depth"]
-    if self.hidden is None:
-      self.hidden = self.visual.initial_hidden(depth.shape[0], depth.device)
-    out = self.visual.step(depth, obs[HEAD_GROUP], self.hidden)
-    self.hidden = out.hidden
-    z = out.z
-    ball_pos, visible = head_estimate(out)
-    if self.out_of_view == "ground-truth":
-      shown = in_view.to(z.device).unsqueeze(-1)  # [B, 1]
-      substituted = privileged_estimate(out)
-      substituted[:, 0:3] = obs["privileged"][:, 0:3]
-      z = torch.where(shown, z, self.actor.encode(substituted))
-      ball_pos = torch.where(shown, ball_pos, substituted[:, 0:3])
-      visible = torch.ones_like(visible)
-    self.head.set_ball_estimate(ball_pos, visible)
-    self._estimates = Estimates(
-      out.aux["ball_pos"],
-      out.aux["ball_vel"],
-      out.aux["obstacle_pos"],
-      out.aux["obstacle_vel"],
-    )
-    return self.actor.action_mean(obs["actor"], z)
-
-  def estimates(self):
-    return self._estimates
-
-
-def load_visual(data: dict[str, Any], path: Path, device: str):
-  from dribblelab.policy.visual import VisualAdaptationModule
-
-  visual = VisualAdaptationModule()
-  try:
-    visual.load_state_dict(data["visual_state_dict"])
-  except (RuntimeError, KeyError) as exc:
-    raise DribbleError(
-      f"'{path}' holds a visual module of another architecture ({type(exc).__name__}); "
-      "retrain phase 2 with this version."
-    ) from exc
-  return visual.to(device)
-
-
-def deployable_eval_policy(data: dict[str, Any], env, path: Path, out_of_view: str):
-  from dribblelab.train.phase1 import actor_from_checkpoint
-
-  head = env.action_manager.get_term("head")
-  if head.cfg.mode != "estimate":
-    raise DribbleError(
-      f"the deployable policy aims the head itself, but this env's head is in "
-      f"'{head.cfg.mode}' mode: build the env with vision=True."
-    )
-  actor = actor_from_checkpoint(data, env, path)
-  visual = load_visual(data, path, env.device)
-  return DeployableEvalPolicy(visual, actor, head, out_of_view)
+    return getattr(policies, name)
+  raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -19,6 +19,7 @@ from typing import Any
 import torch
 
 from dribblelab.configs import TrainConfig
+from dribblelab.device import resolve_device
 from dribblelab.errors import require_positive
 from dribblelab.sim import resolve_backend
 from dribblelab.train.checkpoints import (
@@ -30,6 +31,9 @@ from dribblelab.train.checkpoints import (
   resume_point,
   stage_dir,
 )
+from dribblelab.train.models import actor_from_checkpoint as actor_from_checkpoint
+from dribblelab.train.models import build_actor as build_actor
+from dribblelab.train.models import check_matches
 
 UNSEEN_VAR = 1.0e-6
 """Running variance under which a normalised input counts as never seen varying."""
@@ -104,16 +108,6 @@ class ResolvedStage:
   teacher: Path | None
   resume_from: Path | None
   overwrite: bool
-
-
-def resolve_device(device: str) -> str:
-  if device == "auto":
-    return "cuda:0" if torch.cuda.is_available() else "cpu"
-  if device.startswith("cuda") and not torch.cuda.is_available():
-    raise DribbleError(
-      f"--device {device} asked for CUDA, but none is available: use --device cpu."
-    )
-  return device
 
 
 def resolve_preset(name: str, device: str) -> str:
@@ -230,25 +224,6 @@ def build_vec_env(
   env_cfg.scene.num_envs = num_envs
   env_cfg.seed = seed
   return RslRlVecEnvWrapper(make_env(env_cfg, device, sim))
-
-
-def check_matches(
-  data: dict[str, Any], model, path: Path, what: str, key_name: str = "actor_state_dict"
-) -> None:
-  """Refuse a checkpoint whose observation or action sizes differ from the task."""
-  if key_name not in data:
-    raise DribbleError(
-      f"{what} '{path}' has no '{key_name}': it is not a phase-1 stage checkpoint."
-    )
-  for key, tensor in model.state_dict().items():
-    got = data[key_name].get(key)
-    if got is None or tuple(got.shape) != tuple(tensor.shape):
-      found = "missing" if got is None else tuple(got.shape)
-      raise DribbleError(
-        f"{what} '{path}' does not fit this task: '{key}' is {found}, the task needs "
-        f"{tuple(tensor.shape)} (other observation or action sizes); use a checkpoint "
-        "of this project's phase-1 policy."
-      )
 
 
 def make_teacher(runner, data: dict[str, Any]):
@@ -433,37 +408,3 @@ def curriculum(cfg: TrainConfig) -> list[Path]:
     print(f"[dribble] stage {stage}: training into {stage_dir(run_dir, stage)}")
     finals.append(train_stage(stage_cfg))
   return finals
-
-
-def build_actor(obs, num_actions: int):
-  """A fresh phase-1 actor for observations ``obs`` (dict or TensorDict)."""
-  from tensordict import TensorDict
-
-  from dribblelab.policy.actor import PrivilegedEncoderModel
-  from dribblelab.tasks.dribble.rl_cfg import dribble_runner_cfg
-
-  cfg = dribble_runner_cfg()
-  kwargs = asdict(cfg.actor)
-  for unused in (
-    "class_name",
-    "cnn_cfg",
-    "rnn_type",
-    "rnn_hidden_dim",
-    "rnn_num_layers",
-  ):
-    kwargs.pop(unused)
-  batch = next(iter(obs.values())).shape[0]
-  obs_td = (
-    obs if isinstance(obs, TensorDict) else TensorDict(dict(obs), batch_size=[batch])
-  )
-  groups = {k: list(v) for k, v in cfg.obs_groups.items()}
-  return PrivilegedEncoderModel(obs_td, groups, "actor", num_actions, **kwargs)
-
-
-def actor_from_checkpoint(data: dict[str, Any], env, path: Path):
-  """The phase-1 actor of a checkpoint, for an unwrapped mjlab env."""
-  obs = env.observation_manager.compute()
-  actor = build_actor(obs, env.action_manager.total_action_dim)
-  check_matches(data, actor, path, "checkpoint")
-  actor.load_state_dict(data["actor_state_dict"])
-  return actor.to(env.device).eval()

@@ -10,10 +10,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
 
-ObstacleMode = Literal["absent", "static", "attacker"]
-OBSTACLE_MODE_IDS: dict[str, int] = {"absent": 0, "static": 1, "attacker": 2}
+from dribblelab.spec import CONDITIONS as CONDITION_NAMES
+from dribblelab.spec import (
+  HORIZON_S,
+  OBSTACLE_MODE_IDS,
+  SUCCESS_RADIUS_M,
+  ObstacleMode,
+)
+
+__all__ = ["OBSTACLE_MODE_IDS", "ObstacleMode"]
 
 
 @dataclass(frozen=True)
@@ -100,15 +106,16 @@ CONDITIONS: dict[str, SceneParams] = {
   "static": SceneParams(obstacle_mode="static", **_NEAR_BALL, **_TARGET),
   "attacker": SceneParams(obstacle_mode="attacker", **_NEAR_BALL, **_TARGET),
 }
+assert tuple(CONDITIONS) == CONDITION_NAMES, "one row per condition of dribblelab.spec"
 CONDITION_TASK_IDS: dict[str, str] = {
   "no_obstacle": "Dribble-T1-Eval-NoObstacle",
   "static": "Dribble-T1-Eval-Static",
   "attacker": "Dribble-T1-Eval-Attacker",
 }
 
-SUCCESS_RADIUS = 0.75
+SUCCESS_RADIUS = SUCCESS_RADIUS_M
 """Ball-target distance that counts as reaching the target (the paper)."""
-EPISODE_LENGTH_S = 30.0
+EPISODE_LENGTH_S = HORIZON_S
 """Trial timeout (the paper)."""
 FALL_HEIGHT = 0.35
 """Trunk height below which the robot counts as fallen."""

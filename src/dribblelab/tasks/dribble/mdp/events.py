@@ -6,13 +6,14 @@ from typing import TYPE_CHECKING
 
 import torch
 
+from dribblelab.spec import ATTACKER_MODE
 from dribblelab.tasks.dribble.mdp import geometry
 from dribblelab.tasks.dribble.mdp.commands import write_obstacle_pose
 
 if TYPE_CHECKING:
   from mjlab.envs.manager_based_rl_env import ManagerBasedRlEnv
 
-ATTACKER_MODE = 2
+__all__ = ["ATTACKER_MODE", "chase_ball"]
 
 
 def chase_ball(env: ManagerBasedRlEnv, env_ids: torch.Tensor | None) -> None:

@@ -1,0 +1,77 @@
+"""The trained models, built from checkpoints: the phase-1 actor and the phase-2
+visual module, checked against the task they are loaded for."""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+from dribblelab.errors import DribbleError
+
+
+def check_matches(
+  data: dict[str, Any], model, path: Path, what: str, key_name: str = "actor_state_dict"
+) -> None:
+  """Refuse a checkpoint whose observation or action sizes differ from the task."""
+  if key_name not in data:
+    raise DribbleError(
+      f"{what} '{path}' has no '{key_name}': it is not a phase-1 stage checkpoint."
+    )
+  for key, tensor in model.state_dict().items():
+    got = data[key_name].get(key)
+    if got is None or tuple(got.shape) != tuple(tensor.shape):
+      found = "missing" if got is None else tuple(got.shape)
+      raise DribbleError(
+        f"{what} '{path}' does not fit this task: '{key}' is {found}, the task needs "
+        f"{tuple(tensor.shape)} (other observation or action sizes); use a checkpoint "
+        "of this project's phase-1 policy."
+      )
+
+
+def build_actor(obs, num_actions: int):
+  """A fresh phase-1 actor for observations ``obs`` (dict or TensorDict)."""
+  from tensordict import TensorDict
+
+  from dribblelab.policy.actor import PrivilegedEncoderModel
+  from dribblelab.tasks.dribble.rl_cfg import dribble_runner_cfg
+
+  cfg = dribble_runner_cfg()
+  kwargs = asdict(cfg.actor)
+  for unused in (
+    "class_name",
+    "cnn_cfg",
+    "rnn_type",
+    "rnn_hidden_dim",
+    "rnn_num_layers",
+  ):
+    kwargs.pop(unused)
+  batch = next(iter(obs.values())).shape[0]
+  obs_td = (
+    obs if isinstance(obs, TensorDict) else TensorDict(dict(obs), batch_size=[batch])
+  )
+  groups = {k: list(v) for k, v in cfg.obs_groups.items()}
+  return PrivilegedEncoderModel(obs_td, groups, "actor", num_actions, **kwargs)
+
+
+def actor_from_checkpoint(data: dict[str, Any], env, path: Path):
+  """The phase-1 actor of a checkpoint, for an unwrapped mjlab env."""
+  obs = env.observation_manager.compute()
+  actor = build_actor(obs, env.action_manager.total_action_dim)
+  check_matches(data, actor, path, "checkpoint")
+  actor.load_state_dict(data["actor_state_dict"])
+  return actor.to(env.device).eval()
+
+
+def load_visual(data: dict[str, Any], path: Path, device: str):
+  from dribblelab.policy.visual import VisualAdaptationModule
+
+  visual = VisualAdaptationModule()
+  try:
+    visual.load_state_dict(data["visual_state_dict"])
+  except (RuntimeError, KeyError) as exc:
+    raise DribbleError(
+      f"'{path}' holds a visual module of another architecture ({type(exc).__name__}); "
+      "retrain phase 2 with this version."
+    ) from exc
+  return visual.to(device)

@@ -1,0 +1,136 @@
+"""The package's import graph: no cycles, and the lower layers never reach up.
+
+Read from the source with ``ast`` (nothing is imported), so module-level and
+function-level imports count alike.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+PACKAGE = "dribblelab"
+SRC = Path(__file__).resolve().parents[1] / "src"
+
+
+def _modules() -> dict[str, tuple[Path, bool]]:
+  """Every module of the package: dotted name -> (file, is a package)."""
+  found = {}
+  for path in sorted((SRC / PACKAGE).rglob("*.py")):
+    parts = list(path.relative_to(SRC).with_suffix("").parts)
+    is_package = parts[-1] == "__init__"
+    if is_package:
+      parts = parts[:-1]
+    found[".".join(parts)] = (path, is_package)
+  return found
+
+
+def _owner(name: str, modules: dict[str, tuple[Path, bool]]) -> str | None:
+  """The module that ``name`` (a module or a name inside one) lives in."""
+  while name and name not in modules:
+    name = name.rpartition(".")[0]
+  return name or None
+
+
+def _imports(
+  module: str, path: Path, is_package: bool, modules: dict[str, tuple[Path, bool]]
+) -> set[str]:
+  """The package's modules that ``module`` imports, anywhere in its file."""
+  package = module if is_package else module.rpartition(".")[0]
+  targets: set[str | None] = set()
+  for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+    if isinstance(node, ast.Import):
+      for alias in node.names:
+        if alias.name.split(".")[0] == PACKAGE:
+          targets.add(_owner(alias.name, modules))
+    elif isinstance(node, ast.ImportFrom):
+      if node.level:
+        base = package.split(".")[: len(package.split(".")) - (node.level - 1)]
+        source = ".".join(base + ([node.module] if node.module else []))
+      else:
+        source = node.module or ""
+      if source.split(".")[0] != PACKAGE:
+        continue
+      for alias in node.names:
+        submodule = f"{source}.{alias.name}"
+        targets.add(submodule if submodule in modules else _owner(source, modules))
+  targets.discard(None)
+  targets.discard(module)
+  return {t for t in targets if t is not None}
+
+
+def import_graph() -> dict[str, set[str]]:
+  modules = _modules()
+  return {m: _imports(m, path, pkg, modules) for m, (path, pkg) in modules.items()}
+
+
+def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+  """One import cycle (as a path that returns to its start), or None."""
+  state: dict[str, int] = {}  # 1: on the current path, 2: done
+  stack: list[str] = []
+
+  def visit(node: str) -> list[str] | None:
+    state[node] = 1
+    stack.append(node)
+    for dep in sorted(graph.get(node, ())):
+      if state.get(dep) == 1:
+        return stack[stack.index(dep) :] + [dep]
+      if dep not in state:
+        cycle = visit(dep)
+        if cycle:
+          return cycle
+    stack.pop()
+    state[node] = 2
+    return None
+
+  for node in sorted(graph):
+    if node not in state:
+      cycle = visit(node)
+      if cycle:
+        return cycle
+  return None
+
+
+def _within(module: str, room: str) -> bool:
+  name = f"{PACKAGE}.{room}"
+  return module == name or module.startswith(name + ".")
+
+
+def _reaching(graph: dict[str, set[str]], room: str, banned: tuple[str, ...]):
+  return sorted(
+    f"{m} -> {dep}"
+    for m, deps in graph.items()
+    if _within(m, room)
+    for dep in deps
+    if any(_within(dep, b) for b in banned)
+  )
+
+
+def test_the_graph_sees_the_package() -> None:
+  graph = import_graph()
+  assert f"{PACKAGE}.spec" in graph
+  assert f"{PACKAGE}.spec" in graph[f"{PACKAGE}.eval.metrics"]
+  # Function-level imports count too.
+  assert f"{PACKAGE}.tasks.dribble.rl_cfg" in graph[f"{PACKAGE}.train.models"]
+
+
+def test_find_cycle_reports_the_cycle() -> None:
+  assert find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+  assert find_cycle({"a": {"b"}, "b": set()}) is None
+
+
+def test_no_import_cycle() -> None:
+  cycle = find_cycle(import_graph())
+  assert cycle is None, "import cycle: " + " -> ".join(cycle or [])
+
+
+def test_tasks_import_neither_train_nor_eval() -> None:
+  assert _reaching(import_graph(), "tasks", ("train", "eval")) == []
+
+
+def test_policy_imports_neither_train_eval_nor_tasks() -> None:
+  assert _reaching(import_graph(), "policy", ("train", "eval", "tasks")) == []
+
+
+def test_spec_imports_nothing_of_the_package() -> None:
+  assert import_graph()[f"{PACKAGE}.spec"] == set()
