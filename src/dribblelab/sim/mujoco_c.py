@@ -132,9 +132,7 @@ class MujocoCSimulation(Simulation):
     for name in fields:
       warp_view = getattr(self.model, name)._tensor
       expanded = self._batch.expand(name)
-      pair = _FieldPair(name, warp_view, expanded)
-      pair.bound = torch.from_numpy(expanded).view(warp_view.shape)
-      self._model_inputs.append(pair)
+      self._model_inputs.append(_FieldPair(name, warp_view, expanded))
 
   def recompute_constants(self, level) -> None:
     self._push()

@@ -35,13 +35,18 @@ class DepthCamera:
   geom_groups: tuple[int, ...]
 
 
+def focal_px(height: int, fovy_deg: float) -> float:
+  """Focal length in pixels of an image ``height`` pixels tall under ``fovy_deg``."""
+  return 0.5 * height / math.tan(math.radians(fovy_deg) / 2.0)
+
+
 def pixel_rays(
   height: int, width: int, fovy_deg: float
 ) -> tuple[np.ndarray, np.ndarray]:
   """Unit ray directions through pixel centres in the camera frame ``[H*W, 3]``
   (MuJoCo cameras look along -z, image y up), and for each ray the factor that
   turns a distance along it into planar depth."""
-  focal = 0.5 * height / math.tan(math.radians(fovy_deg) / 2.0)
+  focal = focal_px(height, fovy_deg)
   u = (np.arange(width) + 0.5 - 0.5 * width) / focal
   v = -(np.arange(height) + 0.5 - 0.5 * height) / focal
   uu, vv = np.meshgrid(u, v)  # [H, W], row 0 at the top of the image
@@ -243,16 +248,11 @@ class RaycastDepthRenderer:
     key = (cam.height, cam.width, cam.cam_id)
     if key not in self._coarse:
       fovy = float(self._model.cam_fovy[cam.cam_id])
-      focal = 0.5 * cam.height / math.tan(math.radians(fovy) / 2.0)
-      cols = np.arange(cam.width // BLOCK) * BLOCK + 0.5 * BLOCK
-      rows = np.arange(cam.height // BLOCK) * BLOCK + 0.5 * BLOCK
-      uu, vv = np.meshgrid(
-        (cols - 0.5 * cam.width) / focal, -(rows - 0.5 * cam.height) / focal
-      )
-      rays = np.stack([uu, vv, -np.ones_like(uu)], axis=-1).reshape(-1, 3)
-      rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
+      # The pixel centres of an image BLOCK times coarser are the block centres.
+      rays, _ = pixel_rays(cam.height // BLOCK, cam.width // BLOCK, fovy)
       # A pixel centre lies at most (BLOCK - 1) / 2 pixels from the block's centre
       # along each axis, and one pixel subtends at most 1 / focal radians.
+      focal = focal_px(cam.height, fovy)
       widen = math.sqrt(2.0) * 0.5 * (BLOCK - 1) / focal * 1.01
       self._coarse[key] = (rays, widen)
     return self._coarse[key]

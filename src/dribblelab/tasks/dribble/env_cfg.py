@@ -545,14 +545,10 @@ def make_walk_env_cfg(play: bool = False, video: bool = False) -> ManagerBasedRl
       ang_vel_z=(0.0, 0.0),
     ),
   )
-  walk_command = ObservationTermCfg(
-    func=observations.command_xy, params={"command_name": "walk"}
-  )
-  actor_walk_command = ObservationTermCfg(
-    func=observations.command_xy, params={"command_name": "walk"}
-  )
-  cfg.observations["actor"].terms["ball_velocity_command"] = actor_walk_command
-  cfg.observations["critic"].terms["ball_velocity_command"] = walk_command
+  for group in ("actor", "critic"):
+    cfg.observations[group].terms["ball_velocity_command"] = ObservationTermCfg(
+      func=observations.command_xy, params={"command_name": "walk"}
+    )
   for group in ("privileged", "critic"):
     terms = cfg.observations[group].terms
     for name, dim in (
