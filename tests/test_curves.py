@@ -50,6 +50,32 @@ def test_a_resumed_stage_merges_into_one_curve(tmp_path):
   assert written[1].stat().st_size > 10_000  # a real plot
 
 
+def test_phase2_curve_reads_what_distillation_logs(tmp_path):
+  from torch.utils.tensorboard import SummaryWriter
+
+  folder = tmp_path / "run" / "phase2"
+  folder.mkdir(parents=True)
+  (folder / "distill_config.json").write_text(
+    json.dumps({"num_envs": 16, "num_steps_per_env": 32})
+  )
+  writer = SummaryWriter(log_dir=str(folder))
+  for it in range(3):
+    for key, value in (
+      ("latent", 1.0 / (it + 1)),
+      ("ball_pos_error_m", 0.5),
+      ("obs_pos", 0.2),
+      ("iteration_s", 6.0),
+    ):
+      writer.add_scalar(f"Distill/{key}", value, it)
+  writer.close()
+  written = write_curves(tmp_path / "run", tmp_path / "curves")
+  rows = list(csv.DictReader(written[0].open()))
+  assert [float(r["latent_loss"]) for r in rows] == pytest.approx([1.0, 0.5, 1 / 3])
+  assert float(rows[-1]["samples"]) == 3 * 16 * 32
+  assert float(rows[-1]["hours"]) == pytest.approx(18.0 / 3600)
+  assert float(rows[0]["obstacle_pos_loss_m2"]) == pytest.approx(0.2)
+
+
 def test_a_run_without_logs_is_refused(tmp_path):
   with pytest.raises(DribbleError, match="holds no training logs"):
     write_curves(tmp_path, tmp_path / "curves")

@@ -338,6 +338,12 @@ def test_distill_smoke_writes_a_deployable_checkpoint(distilled_run):
   for key, value in stage3["actor_state_dict"].items():
     assert torch.equal(data["actor_state_dict"][key], value)
   assert list((distilled_run / "phase2").glob("events.out.tfevents.*"))
+  # The curves read phase 2's training time and losses from these logs.
+  from dribblelab.eval.curves import stage_curve
+
+  rows = stage_curve(distilled_run / "phase2").rows
+  assert rows and rows[-1]["hours"] > 0.0
+  assert all(rows[-1][c] is not None for c in ("latent_loss", "obstacle_pos_loss_m2"))
 
 
 @pytest.mark.slow

@@ -32,7 +32,7 @@ PHASE2_COLUMNS = {
   "latent_loss": "Distill/latent",
   "ball_pos_error_m": "Distill/ball_pos_error_m",
   "ball_vel_error_mps": "Distill/ball_vel_error_mps",
-  "obstacle_pos_error_m": "Distill/obs_pos_error_m",
+  "obstacle_pos_loss_m2": "Distill/obs_pos",
   "teacher_mix": "Distill/teacher_mix",
 }
 STEP_DT_S = 0.02

@@ -160,7 +160,11 @@ def distill(cfg: DistillConfig) -> Path:
     obs = TensorDict(obs, batch_size=[env.num_envs])
     clock = time.time()
     for it in range(start, iterations):
+      began = time.time()
       logs, obs = trainer.iteration(obs, teacher_mix_at(cfg, it))
+      # Training time per iteration, so curves count hours without the pauses
+      # between sessions (rsl_rl logs its own for phase 1).
+      logs["iteration_s"] = time.time() - began
       for key, value in logs.items():
         writer.add_scalar(f"Distill/{key}", value, it)
       done_its = it - start + 1
