@@ -243,6 +243,11 @@ def _no_files(path: Path) -> bool:
     ({"stage": 0, "num_envs": -2}, "--num-envs must be positive"),
     ({"stage": 1}, "needs the frozen stage-0 teacher"),
     ({"stage": 0, "resume": True}, "no model_<it>.pt checkpoint"),
+    ({"stage": "walk", "init": Path("missing.pt")}, "--init 'missing.pt' does not"),
+    (
+      {"stage": 0, "init": Path("missing.pt"), "from_scratch": True},
+      "contradict each other",
+    ),
   ],
 )
 def test_bad_requests_fail_clearly_and_write_nothing(tmp_path, kwargs, message):

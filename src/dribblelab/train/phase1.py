@@ -143,15 +143,18 @@ def resolve_stage(cfg: TrainConfig) -> ResolvedStage:
   resume_from = resume_point(here, cfg.resume, cfg.overwrite, f"stage {cfg.stage}")
 
   init = teacher = None
-  if cfg.stage == 0 and not cfg.from_scratch:
+  if cfg.stage in (WALK, 0):
+    if cfg.from_scratch and cfg.init is not None:
+      raise DribbleError("--init and --from-scratch contradict each other: pick one.")
     walker = final_checkpoint(run_dir, WALK)
-    init = cfg.init if cfg.init is not None else (walker if walker.is_file() else None)
+    # Stage 0 starts from the run's walker unless told otherwise; the walk itself
+    # starts from --init only.
+    default = walker if cfg.stage == 0 and walker.is_file() else None
+    init = None if cfg.from_scratch else (cfg.init or default)
     if init is not None and resume_from is None and not init.is_file():
       raise DribbleError(
         f"--init '{init}' does not exist: check the path or drop --init."
       )
-  elif cfg.stage == 0 and cfg.init is not None:
-    raise DribbleError("--init and --from-scratch contradict each other: pick one.")
   if cfg.stage != WALK and cfg.stage > 0:
     init = (
       cfg.init if cfg.init is not None else final_checkpoint(run_dir, cfg.stage - 1)

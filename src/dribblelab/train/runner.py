@@ -48,8 +48,8 @@ def _with_all_threads(update: Callable[[], dict]) -> Callable[[], dict]:
   """Run PPO's update on every core, then give them back to the physics.
 
   On MuJoCo C, collection keeps torch at one thread so that mjbatch's pool owns
-  the cores; the update has the machine to itself, and with every core it runs
-  about twice as fast on two."""
+  the cores; the update has the machine to itself (measured once on two loaded
+  cores: 2.2 s per 6,144-sample update on one thread, 1.4-1.9 s on both)."""
 
   def update_on_all_cores() -> dict:
     torch.set_num_threads(physics_threads())
