@@ -239,8 +239,9 @@ class CurvesConfig:
 
 @dataclass
 class WalkCheckConfig:
-  """Check a walking-stage checkpoint: fixed velocity commands in 8 directions per
-  speed, fall rate and tracking error, and an MP4 of the fastest."""
+  """Check a walking-stage checkpoint: fixed heading-frame velocity commands in 5
+  directions near forward per speed, fall rate and tracking error, and an MP4 of the
+  fastest."""
 
   checkpoint: Annotated[Path, tyro.conf.Positional]
   """A checkpoint of the walking stage (RUN/walk/model_<it>.pt or final.pt)."""

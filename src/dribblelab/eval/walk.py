@@ -1,15 +1,15 @@
 """Does the walker walk? Fixed velocity commands, tracking error and falls, a video.
 
-Each env holds one command (a speed in a world direction, as in training) for the
-whole check; the robot has to turn to it and follow it. The error is the planar
-speed error in m/s averaged over the steps after a settling time, the fall rate the
-share of envs that fell.
+Each env holds one command for the whole check: a speed in a direction near
+forward, held in the heading frame as most training envs hold it (the check of a
+forward gait; turning is stage 0's job). The error is the planar speed error in m/s
+averaged over the steps after a settling time, the fall rate the share of envs that
+fell.
 """
 
 from __future__ import annotations
 
 import json
-import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -18,9 +18,10 @@ import torch
 from dribblelab.errors import DribbleError
 
 SETTLE_S = 2.0
-"""Seconds allowed to turn toward the command and get going before errors count."""
-DIRECTIONS = 8
-"""Commanded directions per speed, evenly around the robot's start heading."""
+"""Seconds allowed to get going before errors count."""
+DIRECTIONS_DEG = (-20.0, -10.0, 0.0, 10.0, 20.0)
+"""Commanded directions per speed from straight ahead: within the trained command
+box at 0.6 m/s (0.6 sin 20 deg = 0.2 m/s sideways, the box allows 0.25)."""
 
 
 @dataclass
@@ -45,6 +46,7 @@ def _walk_env(num_envs: int, seconds: float, device: str, sim: str, video: bool)
   command_cfg = cfg.commands["walk"]
   command_cfg.resampling_time_range = (1.0e9, 1.0e9)
   command_cfg.rel_standing_envs = 0.0
+  command_cfg.init_velocity_prob = 0.0
   cfg.scene.num_envs = num_envs
   cfg.episode_length_s = seconds + 1.0
   cfg.auto_reset = False
@@ -53,15 +55,14 @@ def _walk_env(num_envs: int, seconds: float, device: str, sim: str, video: bool)
 
 
 def _command(env, speed: torch.Tensor, angle: torch.Tensor) -> dict:
-  """Reset ``env`` and hold, per env, ``speed`` in the direction ``angle`` from its
-  start heading, fixed in the world; returns the first observation."""
+  """Reset ``env`` and hold, per env, ``speed`` in the direction ``angle`` from
+  straight ahead in the heading frame; returns the first observation."""
   env.reset()
   term = env.command_manager.get_term("walk")
-  direction = env.scene["robot"].data.heading_w + angle
-  term.vel_command_w[:, 0] = speed * torch.cos(direction)
-  term.vel_command_w[:, 1] = speed * torch.sin(direction)
-  term.vel_command_w[:, 2] = 0.0
-  term.is_world_env[:] = True
+  term.vel_command_b[:, 0] = speed * torch.cos(angle)
+  term.vel_command_b[:, 1] = speed * torch.sin(angle)
+  term.vel_command_b[:, 2] = 0.0
+  term.is_world_env[:] = False
   term.is_standing_env[:] = False
   term.compute(dt=0.0)
   return env.observation_manager.compute()
@@ -83,6 +84,10 @@ def _rollout(env, actor, obs, seconds: float, video: bool):
       action = actor.action_mean(obs["actor"], actor.encode(obs["privileged"]))
     obs, _, terminated, _, _ = env.step(action)
     fell |= terminated
+    if terminated.any():
+      # Without auto-reset mjlab refuses to step a finished env; a fallen env is
+      # reset to keep the batch stepping, and stays counted as fallen.
+      env.reset(env_ids=terminated.nonzero().flatten())
     if t >= settle:
       vel = env.scene["robot"].data.root_link_lin_vel_b[:, :2]
       error_sum += torch.norm(term.command[:, :2] - vel, dim=-1) * ~fell
@@ -114,24 +119,25 @@ def check_walker(
     raise DribbleError("--speeds must be one or more non-negative speeds in m/s.")
   data = load_checkpoint(checkpoint)
   device = resolve_device(device)
-  env = _walk_env(len(speeds) * DIRECTIONS, seconds, device, sim, video=False)
+  directions = len(DIRECTIONS_DEG)
+  env = _walk_env(len(speeds) * directions, seconds, device, sim, video=False)
   try:
     actor = actor_from_checkpoint(data, env, checkpoint)
-    angles = torch.arange(DIRECTIONS, device=env.device) * (2 * math.pi / DIRECTIONS)
-    speed = torch.tensor(speeds, device=env.device).repeat_interleave(DIRECTIONS)
+    angles = torch.deg2rad(torch.tensor(DIRECTIONS_DEG, device=env.device))
+    speed = torch.tensor(speeds, device=env.device).repeat_interleave(directions)
     obs = _command(env, speed, angles.repeat(len(speeds)))
     fell, error, achieved, _ = _rollout(env, actor, obs, seconds, video=False)
   finally:
     env.close()
   results = []
   for i, v in enumerate(speeds):
-    rows = slice(i * DIRECTIONS, (i + 1) * DIRECTIONS)
+    rows = slice(i * directions, (i + 1) * directions)
     up = (~fell[rows]).float()
     standing = max(float(up.sum()), 1.0)
     results.append(
       WalkCheck(
         speed_mps=v,
-        envs=DIRECTIONS,
+        envs=directions,
         fall_rate=float(fell[rows].float().mean()),
         velocity_error_mps=float((error[rows] * up).sum()) / standing,
         achieved_speed_mps=float((achieved[rows] * up).sum()) / standing,
@@ -145,7 +151,7 @@ def check_walker(
     try:
       actor = actor_from_checkpoint(data, env, checkpoint)
       top = torch.tensor([max(speeds)], device=env.device)
-      obs = _command(env, top, torch.tensor([math.pi / 2], device=env.device))
+      obs = _command(env, top, torch.zeros(1, device=env.device))
       *_, frames = _rollout(env, actor, obs, seconds, video=True)
       fps = round(1.0 / env.step_dt)
     finally:

@@ -500,8 +500,19 @@ def make_dribble_env_cfg(
 
 
 WALK_SPEED_MAX = 0.6
-"""Largest commanded walking speed per axis (m/s): above the 0.5-0.8 m/s ball speeds
-of the dribbling commands, so stage 0 starts from a gait that can keep up."""
+"""Largest commanded forward walking speed (m/s): above the 0.5-0.8 m/s ball speeds
+of the dribbling commands' lower half, so stage 0 starts from a gait that keeps up."""
+WALK_BACKWARD_MAX = 0.3
+WALK_LATERAL_MAX = 0.25
+"""Backward and sideways speeds are smaller: a dribbler mostly walks forward and
+turns, and each extra direction costs samples this CPU does not have."""
+WALK_WORLD_SHARE = 0.25
+"""Share of envs whose command is fixed in the world (the robot has to turn to it);
+the rest hold it in the heading frame, which teaches forward walking directly."""
+WALK_INIT_VELOCITY_PROB = 0.3
+"""Share of episodes that start already moving at the command (mjlab's option): a
+robot pushed forward has to step forward to stay up, which a stepping-in-place
+gait does not find by its own exploration."""
 BALL_TERMS = (
   "ball_velocity_tracking",
   "ball_speed_tracking",
@@ -522,11 +533,12 @@ def make_walk_env_cfg(play: bool = False, video: bool = False) -> ManagerBasedRl
   posture and regularisation terms, with a base-velocity command in place of the
   ball command and no ball to play.
 
-  The command is a planar velocity fixed in the world for a few seconds (mjlab's
-  world-frame velocity command) and observed in the heading frame, in the slot where
-  stage 0 observes the commanded ball velocity. mjlab's velocity-tracking term pays
-  for following it and ``face_command_direction`` for turning toward it, so the
-  walker learns to turn and walk forward, which is what approaching a ball needs.
+  The command is a planar velocity held for a few seconds (mjlab's velocity
+  command), mostly forward, observed in the heading frame in the slot where stage 0
+  observes the commanded ball velocity. Most envs hold it in the heading frame (walk
+  forward at this speed); a quarter hold it fixed in the world, so the robot has to
+  turn to it, as it turns toward a ball. mjlab's velocity-tracking term pays for
+  following it and ``face_command_direction`` for facing it.
   The privileged inputs read zero (no ball, no obstacle), so the weights of this
   task initialise stage 0 directly. ``video`` adds the chase camera.
   """
@@ -537,11 +549,12 @@ def make_walk_env_cfg(play: bool = False, video: bool = False) -> ManagerBasedRl
     entity_name="robot",
     resampling_time_range=(4.0, 8.0),
     rel_standing_envs=0.1,
-    rel_world_envs=1.0,
+    rel_world_envs=WALK_WORLD_SHARE,
+    init_velocity_prob=WALK_INIT_VELOCITY_PROB,
     heading_command=False,
     ranges=velocity_mdp.UniformVelocityCommandCfg.Ranges(
-      lin_vel_x=(-WALK_SPEED_MAX, WALK_SPEED_MAX),
-      lin_vel_y=(-WALK_SPEED_MAX, WALK_SPEED_MAX),
+      lin_vel_x=(-WALK_BACKWARD_MAX, WALK_SPEED_MAX),
+      lin_vel_y=(-WALK_LATERAL_MAX, WALK_LATERAL_MAX),
       ang_vel_z=(0.0, 0.0),
     ),
   )
