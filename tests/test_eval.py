@@ -9,8 +9,10 @@ import pytest
 import torch
 
 from dribblelab.cli import main
+from dribblelab.configs import EvalConfig
 from dribblelab.eval.metrics import summarize
-from dribblelab.eval.protocol import EvalConfig, evaluate, read_records
+from dribblelab.eval.protocol import evaluate
+from dribblelab.eval.records import read_records
 from dribblelab.train.checkpoints import DribbleError, final_checkpoint
 
 pytestmark = pytest.mark.slow
@@ -161,7 +163,7 @@ def test_deployable_head_ignores_a_ball_it_cannot_see():
   from scenes import reset_with, scene
 
   from dribblelab.eval.policies import DeployableEvalPolicy
-  from dribblelab.eval.protocol import build_eval_env
+  from dribblelab.eval.rollout import build_eval_env
   from dribblelab.policy.visual import VisualAdaptationModule
   from dribblelab.tasks.dribble.mdp import metrics
   from dribblelab.train.models import build_actor

@@ -63,7 +63,7 @@ def test_finishing_beats_holding_the_ball_short_under_ppo_targets(stage1_env):
   rsl_rl bootstraps. Finishing must earn more than that under the same targets."""
   from rsl_rl.storage import RolloutStorage
 
-  from dribblelab.eval.protocol import outcome_of
+  from dribblelab.eval.signals import outcome_of
   from dribblelab.tasks.dribble.rl_cfg import dribble_runner_cfg
   from dribblelab.train.dagger import DaggerPPO
   from dribblelab.train.models import build_actor

@@ -8,11 +8,12 @@ import numpy as np
 import pytest
 
 from dribblelab.eval.metrics import is_blocked, summarize
+from dribblelab.eval.records import VelocitySums
 
 
 def _segment(
   e_vec: float = 0.0, e_spd: float = 0.0, n: int = 0, e_ang: float = 0.0, n_ang: int = 0
-) -> dict[str, Any]:
+) -> VelocitySums:
   """One velocity segment's sums and counts."""
   return {
     "e_vec_sum": e_vec,
@@ -33,10 +34,11 @@ def _trial(
   robot_contacts: int = 0,
   ball_contacts: int = 0,
   clearance: float | None = 1.0,
-  velocity: dict[str, dict[str, Any]] | None = None,
+  velocity: dict[str, VelocitySums] | None = None,
   perception: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-  """A finished-trial record with neutral defaults."""
+  """A finished-trial record with neutral defaults: a :class:`TrialRecord` with
+  an extra key (readers ignore it) and without the optional perception counts."""
   return {
     "condition": condition,
     "seed": 0,

@@ -8,8 +8,8 @@ import pytest
 from test_report import _record
 
 from dribblelab import pipeline
+from dribblelab.configs import EvalConfig
 from dribblelab.errors import DribbleError
-from dribblelab.eval.protocol import EvalConfig
 
 
 def test_pipeline_reports_the_papers_protocol_with_a_strict_row(tmp_path, monkeypatch):

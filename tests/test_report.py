@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from dribblelab.eval.metrics import summarize
+from dribblelab.eval.records import Outcome, TrialRecord, VelocitySums
 from dribblelab.eval.report import (
   build_report,
   format_value,
@@ -21,16 +22,23 @@ from dribblelab.eval.report import (
   write_ablation_table,
   write_tables,
 )
+from dribblelab.spec import SEGMENTS
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
 def _record(
-  condition: str, outcome: str, time: float | None = None, trial: int = 0
-) -> dict[str, Any]:
+  condition: str, outcome: Outcome, time: float | None = None, trial: int = 0
+) -> TrialRecord:
   """A finished trial with small, easily checked sums."""
   present = condition != "no_obstacle"
-  segment = {"e_vec_sum": 3.0, "e_spd_sum": 1.5, "n": 10, "e_ang_sum": 50.0}
+  segment: VelocitySums = {
+    "e_vec_sum": 3.0,
+    "e_spd_sum": 1.5,
+    "n": 10,
+    "e_ang_sum": 50.0,
+    "n_ang": 5,
+  }
   return {
     "condition": condition,
     "seed": 0,
@@ -42,7 +50,7 @@ def _record(
     "robot_obstacle_contacts": 1 if present else 0,
     "ball_obstacle_contacts": 0,
     "min_ball_obstacle_clearance_m": 0.5 if present else None,
-    "velocity": {s: {**segment, "n_ang": 5} for s in ("all", "unblocked", "blocked")},
+    "velocity": {s: segment.copy() for s in SEGMENTS},
     "perception": {
       "e_ball_pos_sum": 0.7,
       "e_ball_vel_sum": 1.4,
@@ -55,7 +63,7 @@ def _record(
   }
 
 
-def _records() -> list[dict[str, Any]]:
+def _records() -> list[TrialRecord]:
   """Two no-obstacle successes and a static success, fall and timeout."""
   return [
     _record("no_obstacle", "success", time=9.0, trial=0),

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from dribblelab.configs import EvalConfig
 from dribblelab.device import resolve_device
 from dribblelab.errors import DribbleError
-from dribblelab.eval.protocol import EvalConfig, evaluate
+from dribblelab.eval.protocol import evaluate
 from dribblelab.eval.report import build_report
 from dribblelab.train.checkpoints import FINAL_NAME, interval_checkpoints
 from dribblelab.train.distill import DISTILL_PRESETS, PHASE2_DIR, DistillConfig, distill

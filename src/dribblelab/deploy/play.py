@@ -114,9 +114,10 @@ def play(
   from mjlab.rl import RslRlVecEnvWrapper
   from mjlab.viewer import NativeMujocoViewer, ViserPlayViewer
 
+  from dribblelab.configs import EvalConfig
   from dribblelab.device import resolve_device
   from dribblelab.eval.policies import describe_policy, load_policy
-  from dribblelab.eval.protocol import EvalConfig, validate
+  from dribblelab.eval.protocol import validate
   from dribblelab.tasks.dribble.env_cfg import make_dribble_env_cfg
   from dribblelab.tasks.dribble.stages import CONDITIONS
 

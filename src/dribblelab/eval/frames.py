@@ -7,7 +7,9 @@ or OpenGL needed.
 
 from __future__ import annotations
 
+from collections.abc import Collection
 from pathlib import Path
+from typing import Any
 
 import imageio.v2 as imageio
 import numpy as np
@@ -46,19 +48,24 @@ def chase_rgb(env) -> np.ndarray:
 
 
 class TrialVideoRecorder:
-  """Streams the first ``count`` trials (seed 0) of a condition to MP4 files named
-  ``{condition}_s{seed}_t{trial}_{outcome}.mp4``."""
+  """A rollout observer that streams the chosen (seed, trial) pairs of a
+  condition to MP4 files, ``{condition}_s{seed}_t{trial}.partial.mp4`` while they
+  run, renamed ``{condition}_s{seed}_t{trial}_{outcome}.mp4`` when they end."""
 
-  def __init__(self, directory: Path, condition: str, count: int, env) -> None:
+  def __init__(
+    self, directory: Path, condition: str, trials: Collection[tuple[int, int]], env
+  ) -> None:
     self.directory = directory
     self.condition = condition
-    self.count = count
+    self.trials = set(trials)
     self.fps = round(1.0 / env.step_dt)
-    self._writers: dict[int, tuple[object, Path]] = {}
+    self._writers: dict[int, tuple[Any, Path, str]] = {}
+    self.written: list[Path] = []
+    """The finished videos, in the order they were closed."""
     directory.mkdir(parents=True, exist_ok=True)
 
   def _wanted(self, acc) -> bool:
-    return acc is not None and acc.seed == 0 and acc.trial < self.count
+    return acc is not None and (acc.seed, acc.trial) in self.trials
 
   def capture(self, env, obs, slots) -> None:
     del obs
@@ -70,20 +77,30 @@ class TrialVideoRecorder:
       if not self._wanted(acc):
         continue
       if i not in self._writers:
-        partial = (
-          self.directory / f"{self.condition}_s{acc.seed}_t{acc.trial}.partial.mp4"
-        )
+        stem = f"{self.condition}_s{acc.seed}_t{acc.trial}"
+        partial = self.directory / f"{stem}.partial.mp4"
         self._writers[i] = (
           imageio.get_writer(partial, fps=self.fps, macro_block_size=8),
           partial,
+          stem,
         )
       self._writers[i][0].append_data(compose(rgb[i], depth[i]))
 
   def finish(self, env_index: int, acc, outcome: str) -> Path | None:
+    """Close env ``env_index``'s video, if it has one, and name it by ``outcome``."""
+    del acc  # the name was settled when its first frame was written
     if env_index not in self._writers:
       return None
-    writer, partial = self._writers.pop(env_index)
+    return self._close(env_index, outcome)
+
+  def close_unfinished(self) -> list[Path]:
+    """Close the videos of trials cut off before they ended, as ``unfinished``."""
+    return [self._close(i, "unfinished") for i in list(self._writers)]
+
+  def _close(self, env_index: int, outcome: str) -> Path:
+    writer, partial, stem = self._writers.pop(env_index)
     writer.close()
-    final = self.directory / f"{acc.condition}_s{acc.seed}_t{acc.trial}_{outcome}.mp4"
+    final = self.directory / f"{stem}_{outcome}.mp4"
     partial.replace(final)
+    self.written.append(final)
     return final

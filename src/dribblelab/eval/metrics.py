@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from dribblelab.eval.records import OUTCOMES, TrialRecord
 from dribblelab.spec import (
   BLOCK_FORWARD_M,
   BLOCK_LATERAL_M,
@@ -31,9 +32,6 @@ __all__ = [
   "summarize",
 ]
 
-OUTCOMES: tuple[str, ...] = ("success", "fall", "ball_lost", "timeout")
-"""Every way a trial can end."""
-
 
 def _mean(values: list[float]) -> float | None:
   """Plain mean, or None (the paper's "--") when there is nothing to average."""
@@ -50,7 +48,7 @@ def _percent(hits: int, total: int) -> float | None:
   return 100.0 * hits / total if total > 0 else None
 
 
-def _check_condition(records: list[dict[str, Any]]) -> str:
+def _check_condition(records: list[TrialRecord]) -> str:
   """The single condition shared by ``records``; raises on empty or mixed input."""
   if not records:
     raise ValueError("summarize() needs at least one trial record, got none")
@@ -69,7 +67,7 @@ def _check_condition(records: list[dict[str, Any]]) -> str:
   return conditions[0]
 
 
-def _success_time(record: dict[str, Any]) -> float:
+def _success_time(record: TrialRecord) -> float:
   """Time to target of a successful trial; a success without one is a bad record."""
   t = record.get("time_to_target_s")
   if t is None:
@@ -80,7 +78,7 @@ def _success_time(record: dict[str, Any]) -> float:
   return float(t)
 
 
-def _task_metrics(records: list[dict[str, Any]], horizon_s: float) -> dict[str, Any]:
+def _task_metrics(records: list[TrialRecord], horizon_s: float) -> dict[str, Any]:
   """Table 1's outcome and timing columns."""
   n = len(records)
   count = {o: sum(r["outcome"] == o for r in records) for o in OUTCOMES}
@@ -100,7 +98,7 @@ def _task_metrics(records: list[dict[str, Any]], horizon_s: float) -> dict[str, 
   }
 
 
-def _obstacle_metrics(records: list[dict[str, Any]]) -> dict[str, Any]:
+def _obstacle_metrics(records: list[TrialRecord]) -> dict[str, Any]:
   """Table 1's safety columns, over the trials that had an obstacle."""
   with_obstacle = [r for r in records if r.get("obstacle_present")]
   if not with_obstacle:
@@ -122,7 +120,7 @@ def _obstacle_metrics(records: list[dict[str, Any]]) -> dict[str, Any]:
   }
 
 
-def _velocity_metrics(records: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+def _velocity_metrics(records: list[TrialRecord]) -> dict[str, dict[str, Any]]:
   """Table 2, pooled over time steps so long trials weigh by their length."""
   out: dict[str, dict[str, Any]] = {}
   for segment in SEGMENTS:
@@ -138,7 +136,7 @@ def _velocity_metrics(records: list[dict[str, Any]]) -> dict[str, dict[str, Any]
   return out
 
 
-def _perception_metrics(records: list[dict[str, Any]]) -> dict[str, Any]:
+def _perception_metrics(records: list[TrialRecord]) -> dict[str, Any]:
   """Table 3, pooled over the steps with the ball in the camera's view (the
   paper's gating, for the obstacle errors too), and only over steps where the
   policy gave estimates."""
@@ -165,7 +163,7 @@ def _perception_metrics(records: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def summarize(
-  records: list[dict[str, Any]], horizon_s: float = HORIZON_S
+  records: list[TrialRecord], horizon_s: float = HORIZON_S
 ) -> dict[str, Any]:
   """The paper's Tables 1-3 metrics for the finished trials of one condition.
 

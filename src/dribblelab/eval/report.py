@@ -37,7 +37,7 @@ from dribblelab.eval.paper import (
   PAPER_VELOCITY,
   SEGMENT_LABELS,
 )
-from dribblelab.eval.records import read_records
+from dribblelab.eval.records import TrialRecord, read_records
 
 OUT_OF_VIEW_MODES: dict[str, str] = {
   "none": (
@@ -457,7 +457,7 @@ def _save(fig: Figure, path: Path) -> Path:
 
 
 def plot_outcomes(
-  records_by_condition: dict[str, list[dict[str, Any]]], path: Path
+  records_by_condition: dict[str, list[TrialRecord]], path: Path
 ) -> Path:
   """Stacked bars of each condition's outcome shares [% of trials]."""
   conditions = _ordered_conditions(list(records_by_condition))
@@ -594,16 +594,16 @@ def _require(path: Path) -> Path:
   return path
 
 
-def load_trials(path: Path) -> list[dict[str, Any]]:
+def load_trials(path: Path) -> list[TrialRecord]:
   """The records of a ``trials.jsonl`` (see :func:`records.read_records`)."""
   return read_records(Path(path))
 
 
 def group_by_condition(
-  records: list[dict[str, Any]],
-) -> dict[str, list[dict[str, Any]]]:
+  records: list[TrialRecord],
+) -> dict[str, list[TrialRecord]]:
   """Records grouped by their ``condition``, in the paper's condition order."""
-  groups: dict[str, list[dict[str, Any]]] = {}
+  groups: dict[str, list[TrialRecord]] = {}
   for record in records:
     groups.setdefault(str(record["condition"]), []).append(record)
   return {c: groups[c] for c in _ordered_conditions(list(groups))}
@@ -636,7 +636,7 @@ class _Evaluation:
   """One evaluation directory read back: its protocol, records and summaries."""
 
   protocol: dict[str, Any]
-  groups: dict[str, list[dict[str, Any]]]
+  groups: dict[str, list[TrialRecord]]
   summaries: dict[str, dict[str, Any]]
 
 

@@ -1,32 +1,14 @@
-"""MP4s of trials: the chase camera with the head depth image inset.
+"""MP4s of single trials: the chase camera with the head depth image inset.
 
-Rendered by MuJoCo Warp's own renderer, which runs on the CPU too: no GPU, display
-or OpenGL needed.
+A trial is rolled out by the evaluation's own routine
+(:func:`dribblelab.eval.rollout.run_trials`), so the video shows the scene, the
+noise and the policy that `dribble eval` gives that trial. Rendered by MuJoCo
+Warp's own renderer, which runs on the CPU too: no GPU, display or OpenGL needed.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-
-import imageio.v2 as imageio
-import torch
-
-from dribblelab.eval.frames import (
-  INSET_SCALE,
-  TrialVideoRecorder,
-  chase_rgb,
-  compose,
-  depth_frames,
-)
-
-__all__ = [
-  "INSET_SCALE",
-  "TrialVideoRecorder",
-  "chase_rgb",
-  "compose",
-  "depth_frames",
-  "render_trial",
-]
 
 
 def render_trial(
@@ -41,12 +23,12 @@ def render_trial(
   sim: str = "auto",
 ) -> Path:
   """One evaluation trial, rendered for at most ``seconds`` (or until it ends)."""
+  from dribblelab.configs import EvalConfig
   from dribblelab.errors import DribbleError
-  from dribblelab.eval.policies import BaselinePolicy, describe_policy, load_policy
-  from dribblelab.eval.protocol import EvalConfig, build_eval_env, outcome_of, validate
-  from dribblelab.tasks.dribble.mdp import metrics
-  from dribblelab.tasks.dribble.mdp.scene_sampler import trial_scene, trial_seed
-  from dribblelab.tasks.dribble.stages import CONDITIONS
+  from dribblelab.eval.frames import TrialVideoRecorder
+  from dribblelab.eval.policies import describe_policy, load_policy
+  from dribblelab.eval.protocol import validate
+  from dribblelab.eval.rollout import build_eval_env, run_trials
 
   validate(EvalConfig(conditions=(condition,)))
   if seconds <= 0:
@@ -55,32 +37,12 @@ def render_trial(
   env = build_eval_env(condition, 1, device, vision=True, video=True, sim=sim)
   try:
     policy = load_policy(data, description, env, "none")
-    term = env.command_manager.get_term("target")
-    env.reset()
-    term.set_next_scenes(
-      torch.tensor([0]), trial_scene(CONDITIONS[condition], condition, seed, trial)
-    )
-    if isinstance(policy, BaselinePolicy):  # the noise `dribble eval` gives it
-      policy.seed_trials([0], [trial_seed(f"{condition}/noise", seed, trial)])
-    ids = torch.tensor([0], device=env.device)
-    obs, _ = env.reset(env_ids=ids)
-    policy.reset(ids)
-    out.mkdir(parents=True, exist_ok=True)
-    partial = out / f"{condition}_s{seed}_t{trial}.partial.mp4"
-    fps = round(1.0 / env.step_dt)
-    outcome = "unfinished"
-    with imageio.get_writer(partial, fps=fps, macro_block_size=8) as writer:
-      for _ in range(round(seconds * fps)):
-        actions = policy.act(obs, metrics.ball_in_view(env) > 0)
-        obs, _, terminated, timed_out, _ = env.step(actions.to(env.device))
-        writer.append_data(
-          compose(chase_rgb(env)[0], depth_frames(env)[0].cpu().numpy())
-        )
-        if bool((terminated | timed_out)[0]):
-          outcome = outcome_of(env, 0)
-          break
-    final = out / f"{condition}_s{seed}_t{trial}_{outcome}.mp4"
-    partial.replace(final)
-    return final
+    recorder = TrialVideoRecorder(out, condition, [(seed, trial)], env)
+    # At least one frame, so that even the shortest request leaves a video.
+    max_steps = max(1, round(seconds * recorder.fps))
+    run_trials(env, policy, condition, [(seed, trial)], [recorder], max_steps=max_steps)
+    recorder.close_unfinished()  # a trial still running after ``seconds``
+    (path,) = recorder.written
+    return path
   finally:
     env.close()
