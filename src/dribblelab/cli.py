@@ -20,6 +20,7 @@ from dribblelab.configs import (
   EvalConfig,
   PipelineConfig,
   ReportConfig,
+  ShipConfig,
   TrainConfig,
   WalkCheckConfig,
 )
@@ -100,6 +101,15 @@ def _curriculum(cfg: CurriculumConfig) -> None:
     print(f"[dribble] {path}")
 
 
+def _ship(cfg: ShipConfig) -> None:
+  from dribblelab.shipped import ship
+
+  entry = ship(
+    cfg.checkpoint, cfg.name, cfg.command, notes=cfg.notes, overwrite=cfg.overwrite
+  )
+  print(f"[dribble] shipped {entry.name}: {entry.file}, sha256 {entry.sha256}")
+
+
 def _distill(cfg: DistillConfig) -> None:
   from dribblelab.train.distill import distill
 
@@ -118,6 +128,7 @@ def _commands() -> dict[str, tuple[type, Any]]:
     "report": (ReportConfig, _report),
     "curves": (CurvesConfig, _curves),
     "walk-check": (WalkCheckConfig, _walk_check),
+    "ship": (ShipConfig, _ship),
     "pipeline": (PipelineConfig, _pipeline),
     **deploy_commands(),
   }

@@ -12,6 +12,7 @@ from typing import Annotated, Literal
 
 import tyro
 
+from dribblelab.shipped import ShippedName
 from dribblelab.sim import SimBackend
 from dribblelab.spec import CONDITIONS, Condition
 
@@ -19,7 +20,17 @@ StageId = Literal["walk", 0, 1, 2, 3]
 PresetName = Literal["auto", "smoke", "cpu", "paper"]
 DistillPresetName = Literal["auto", "smoke", "paper"]
 """Phase 2 has no cpu preset: no CPU-scale budget for it has been measured."""
-PolicyKind = Literal["auto", "privileged", "deployable", "random", "zero"]
+PolicyKind = Literal[
+  "auto",
+  "privileged",
+  "deployable",
+  "random",
+  "zero",
+  "shipped-privileged",
+  "shipped-deployable",
+]
+"""shipped-*: a policy that ships with the package (models/manifest.json), no
+CHECKPOINT argument."""
 OutOfView = Literal["none", "ground-truth"]
 ViewerKind = Literal["auto", "native", "viser"]
 
@@ -199,7 +210,8 @@ class EvalConfig:
   trials: int = 10
   """Trials per seed (the paper: 10)."""
   policy: PolicyKind = "auto"
-  """auto (from the checkpoint), privileged, deployable, random or zero."""
+  """auto (from the checkpoint), privileged, deployable, random, zero, or a
+  shipped policy (shipped-privileged, shipped-deployable: no CHECKPOINT)."""
   out_of_view: OutOfView = "ground-truth"
   """ground-truth (the paper's protocol): while the ball is out of the camera's
   view, the true ball position replaces the deployable policy's estimate of it, and
@@ -316,7 +328,8 @@ class PlayConfig:
   checkpoint: Annotated[Path | None, tyro.conf.Positional] = None
   """A stage or distilled checkpoint; omit with --policy random or zero."""
   policy: PolicyKind = "auto"
-  """auto (from the checkpoint), privileged, deployable, random or zero."""
+  """auto (from the checkpoint), privileged, deployable, random, zero, or a
+  shipped policy (shipped-privileged, shipped-deployable: no CHECKPOINT)."""
   condition: Condition = "attacker"
   """no_obstacle, static or attacker."""
   num_envs: int = 1
@@ -345,7 +358,8 @@ class VideoConfig:
   checkpoint: Annotated[Path | None, tyro.conf.Positional] = None
   """A stage or distilled checkpoint; omit with --policy random or zero."""
   policy: PolicyKind = "auto"
-  """auto (from the checkpoint), privileged, deployable, random or zero."""
+  """auto (from the checkpoint), privileged, deployable, random, zero, or a
+  shipped policy (shipped-privileged, shipped-deployable: no CHECKPOINT)."""
   condition: Condition = "attacker"
   """no_obstacle, static or attacker."""
   seed: int = 0
@@ -391,3 +405,23 @@ class BenchConfig:
   """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
   out: Path | None = None
   """Markdown file to append the table to (default: print only)."""
+
+
+@dataclass
+class ShipConfig:
+  """Ship a trained policy with the package: its inference weights (no critic, no
+  optimizer state) under models/, listed in models/manifest.json with its stage,
+  iterations, samples, training time, backend, sha256 and the command that made
+  it, for `--policy shipped-...`."""
+
+  checkpoint: Annotated[Path, tyro.conf.Positional]
+  """A stage-3 checkpoint (shipped-privileged) or a distilled one
+  (shipped-deployable)."""
+  name: ShippedName
+  """The name it is loaded by."""
+  command: str
+  """The command that trained it, recorded in the manifest."""
+  notes: str = ""
+  """Anything a user should know about it."""
+  overwrite: bool = False
+  """Replace a policy already shipped under this name."""

@@ -11,8 +11,9 @@ import torch
 
 from dribblelab.configs import PolicyKind
 from dribblelab.errors import DribbleError
+from dribblelab.shipped import KIND_OF_NAME, SHIPPED_NAMES, shipped_checkpoint
 from dribblelab.spec import BALL_POS
-from dribblelab.train.checkpoints import checkpoint_meta, load_checkpoint
+from dribblelab.train.checkpoints import checkpoint_meta, infer_kind, load_checkpoint
 from dribblelab.train.models import actor_from_checkpoint, load_visual
 
 POLICY_KINDS: tuple[str, ...] = get_args(PolicyKind)
@@ -165,11 +166,6 @@ def deployable_eval_policy(data: dict[str, Any], env, path: Path, out_of_view: s
   return DeployableEvalPolicy(visual, actor, head, out_of_view)
 
 
-def infer_kind(data: dict[str, Any]) -> str:
-  """A distilled checkpoint carries the visual module; a phase-1 one does not."""
-  return "deployable" if "visual_state_dict" in data else "privileged"
-
-
 def describe_policy(
   checkpoint: Path | None, kind: str
 ) -> tuple[dict[str, Any] | None, dict[str, Any]]:
@@ -184,6 +180,14 @@ def describe_policy(
         f"--policy {kind} takes no CHECKPOINT: drop it or pick another --policy."
       )
     return None, {"policy": kind, "checkpoint": None}
+  if kind in SHIPPED_NAMES:
+    if checkpoint is not None:
+      raise DribbleError(
+        f"--policy {kind} is the policy shipped with dribblelab and takes no "
+        "CHECKPOINT: drop it, or pass --policy auto to evaluate your checkpoint."
+      )
+    checkpoint = shipped_checkpoint(kind)
+    kind = KIND_OF_NAME[kind]
   if checkpoint is None:
     raise DribbleError(f"--policy {kind} needs a CHECKPOINT argument.")
   data = load_checkpoint(checkpoint, "checkpoint")

@@ -156,6 +156,11 @@ def verify_sha256(path: Path, expected: str) -> None:
     )
 
 
+def infer_kind(data: dict[str, Any]) -> str:
+  """A distilled checkpoint carries the visual module; a phase-1 one does not."""
+  return "deployable" if "visual_state_dict" in data else "privileged"
+
+
 def checkpoint_meta(data: dict[str, Any]) -> dict[str, Any]:
   infos = data.get("infos") or {}
   return dict(infos.get(META_KEY) or {})

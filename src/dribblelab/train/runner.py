@@ -81,6 +81,11 @@ class DribbleRunner(MjlabOnPolicyRunner):
   ) -> None:
     super().__init__(env, train_cfg, log_dir, device)
     self.meta = dict(meta or {})
+    # Samples and seconds of the checkpoints this run resumed from, so that the
+    # totals a checkpoint records cover the whole stage, not just the last piece.
+    self._prior_samples = 0
+    self._prior_seconds = 0.0
+    self._timed_from: int | None = None
     if not verbose and log_dir is not None:
       self.logger.log = _quietly(self.logger, Path(log_dir) / LOG_NAME)
     if backend_of(env) == "mujoco":
@@ -93,7 +98,11 @@ class DribbleRunner(MjlabOnPolicyRunner):
       **self.meta,
       "iteration": self.current_learning_iteration,
       "finished": finished,
+      "samples": self._prior_samples + self.logger.tot_timesteps,
+      "train_seconds": round(self._prior_seconds + self.logger.tot_time, 1),
     }
+    if self._timed_from is not None:
+      meta["timed_from_iteration"] = self._timed_from
     saved["infos"] = {
       **(infos or {}),
       "env_state": {"common_step_counter": self.env.unwrapped.common_step_counter},
@@ -106,6 +115,22 @@ class DribbleRunner(MjlabOnPolicyRunner):
     at the iteration after the one it saved."""
     self.alg.load(data, load_cfg=None, strict=True)
     self.current_learning_iteration = int(data["iter"]) + 1
+    self._carry_totals(data)
     env_state = (data.get("infos") or {}).get("env_state")
     if env_state:
       self.env.unwrapped.common_step_counter = env_state["common_step_counter"]
+
+  def _carry_totals(self, data: dict[str, Any]) -> None:
+    """Take over the resumed checkpoint's sample and time totals. A checkpoint
+    written before these were recorded gives its samples from its iteration count
+    (a resume keeps the env count and rollout length) and no time: the seconds then
+    count from its iteration on, and the checkpoint says so."""
+    prior = (data.get("infos") or {}).get(META_KEY) or {}
+    if "samples" in prior:
+      self._prior_samples = int(prior["samples"])
+      self._prior_seconds = float(prior.get("train_seconds", 0.0))
+      self._timed_from = prior.get("timed_from_iteration")
+      return
+    per_iteration = self.env.num_envs * self.cfg["num_steps_per_env"]
+    self._prior_samples = self.current_learning_iteration * per_iteration
+    self._timed_from = self.current_learning_iteration

@@ -1,0 +1,162 @@
+"""Trained policies shipped inside the package, listed in ``models/manifest.json``.
+
+Each entry names one inference-only checkpoint (actor, and the visual module for
+a deployable policy; no critic, no optimizer state) with what a user needs to
+trust it: what it is, how long it trained and on what, the command that made it,
+and its SHA-256, checked before every load. Nothing is downloaded: the files ship
+in the package, so evaluation works offline.
+
+This module is light (no torch at import): the CLI reads the names from here.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any, Literal, get_args
+
+from dribblelab.errors import DribbleError, MissingInputError
+
+SHIPPED_DIR = Path(__file__).parent / "models"
+MANIFEST_NAME = "manifest.json"
+ShippedName = Literal["shipped-privileged", "shipped-deployable"]
+SHIPPED_NAMES: tuple[str, ...] = get_args(ShippedName)
+KIND_OF_NAME = {"shipped-privileged": "privileged", "shipped-deployable": "deployable"}
+"""The policy kind each shipped name must hold (checked when shipping)."""
+INFERENCE_KEYS = ("actor_state_dict", "visual_state_dict", "iter", "infos")
+"""What an inference checkpoint keeps; the critic and optimizer state are dropped."""
+
+
+@dataclass(frozen=True)
+class ShippedModel:
+  """One manifest entry."""
+
+  name: str
+  file: str
+  """File name inside the models folder."""
+  kind: str
+  """privileged (phase 1, needs the ball and obstacle state) or deployable."""
+  stage: str
+  """The stage (walk, 0-3) or phase2 it was trained in."""
+  iterations: int
+  samples: int | None
+  """Environment steps of training behind it (None where unrecorded)."""
+  train_hours: float | None
+  """Wall-clock training time in hours (None where unrecorded)."""
+  sim: str
+  """Physics backend it trained on."""
+  sha256: str
+  command: str
+  """The command that trained it."""
+  notes: str = ""
+
+
+def read_manifest(directory: Path | None = None) -> dict[str, ShippedModel]:
+  """The manifest's entries by name (default folder: the package's models/); empty
+  when nothing has been shipped."""
+  path = (directory or SHIPPED_DIR) / MANIFEST_NAME
+  if not path.is_file():
+    return {}
+  try:
+    raw = json.loads(path.read_text())
+    known = {f.name for f in fields(ShippedModel)}
+    entries = [ShippedModel(**{k: v for k, v in e.items() if k in known}) for e in raw]
+  except (ValueError, TypeError) as exc:
+    raise DribbleError(
+      f"'{path}' is not a valid model manifest ({exc}): restore it from git "
+      "(`git checkout -- <path>`) or reinstall dribblelab."
+    ) from exc
+  return {e.name: e for e in entries}
+
+
+def write_manifest(entries: dict[str, ShippedModel], directory: Path) -> Path:
+  directory.mkdir(parents=True, exist_ok=True)
+  path = directory / MANIFEST_NAME
+  rows = [asdict(e) for _, e in sorted(entries.items())]
+  path.write_text(json.dumps(rows, indent=2) + "\n")
+  return path
+
+
+def shipped_checkpoint(name: str, directory: Path | None = None) -> Path:
+  """The verified file of a shipped policy, or a :class:`DribbleError` saying why
+  it cannot be used (not shipped yet, missing, or not the file the manifest lists)."""
+  from dribblelab.train.checkpoints import verify_sha256
+
+  if name not in SHIPPED_NAMES:
+    raise DribbleError(
+      f"unknown shipped policy '{name}': choose one of {', '.join(SHIPPED_NAMES)}."
+    )
+  directory = directory or SHIPPED_DIR
+  entry = read_manifest(directory).get(name)
+  if entry is None:
+    raise MissingInputError(
+      f"no '{name}' policy has been shipped in '{directory}' yet: train one "
+      "(docs/training.md) and pass its checkpoint instead of --policy " + name + "."
+    )
+  path = directory / entry.file
+  verify_sha256(path, entry.sha256)
+  return path
+
+
+def _inference_only(data: dict[str, Any]) -> dict[str, Any]:
+  return {k: data[k] for k in INFERENCE_KEYS if k in data}
+
+
+def ship(
+  checkpoint: Path,
+  name: str,
+  command: str,
+  directory: Path | None = None,
+  notes: str = "",
+  overwrite: bool = False,
+) -> ShippedModel:
+  """Copy ``checkpoint``'s inference weights into ``directory`` as ``name`` and
+  list them in the manifest. Refuses a name already shipped unless ``overwrite``
+  (the old file would be lost), and a checkpoint of the wrong kind for the name."""
+  from dribblelab.train.checkpoints import (
+    atomic_save,
+    checkpoint_meta,
+    file_sha256,
+    infer_kind,
+    load_checkpoint,
+  )
+
+  if name not in SHIPPED_NAMES:
+    raise DribbleError(
+      f"--name {name} is not a shipped name: choose one of {', '.join(SHIPPED_NAMES)}."
+    )
+  directory = directory or SHIPPED_DIR
+  entries = read_manifest(directory)
+  if name in entries and not overwrite:
+    raise DribbleError(
+      f"'{name}' is already shipped ({entries[name].file}): pass --overwrite to "
+      "replace it."
+    )
+  data = load_checkpoint(checkpoint, "checkpoint")
+  kind = infer_kind(data)
+  if kind != KIND_OF_NAME[name]:
+    raise DribbleError(
+      f"'{checkpoint}' holds a {kind} policy, but {name} must be "
+      f"{KIND_OF_NAME[name]}: ship it under shipped-{kind}."
+    )
+  meta = checkpoint_meta(data)
+  target = directory / f"{name}.pt"
+  atomic_save(_inference_only(data), target)
+  seconds = meta.get("train_seconds")
+  entry = ShippedModel(
+    name=name,
+    file=target.name,
+    kind=kind,
+    stage=str(meta.get("stage", "unknown")),
+    iterations=int(meta.get("iteration", data.get("iter", 0))),
+    samples=meta.get("samples"),
+    train_hours=None if seconds is None else round(float(seconds) / 3600, 2),
+    sim=str(meta.get("sim", "unknown")),
+    sha256=file_sha256(target),
+    command=command,
+    notes=notes,
+  )
+  entries[name] = entry
+  write_manifest(entries, directory)
+  return entry
