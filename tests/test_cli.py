@@ -37,17 +37,22 @@ HELP: dict[str, tuple[str, ...]] = {
   "eval": (
     "--condition [{no_obstacle,static,attacker}",
     "--first-seed",
-    "--policy {auto,privileged,deployable,random,zero}",
+    "--policy {auto,privileged,deployable,random,zero,shipped-privileged,shipped-deployable}",
     "--out-of-view {none,ground-truth}",
   ),
   "ablate": ("--run-dir", "--seeds", "--trials", "--sim"),
   "report": ("--strict",),
   "curves": ("--run-dir", "--out"),
   "walk-check": ("--speeds", "--video"),
+  "ship": (
+    "--name {shipped-privileged,shipped-deployable}",
+    "--command",
+    "--overwrite",
+  ),
   "pipeline": ("--run-dir", "--preset", "--seeds"),
   "export": ("--run-dir", "--out"),
   "play": (
-    "--policy {auto,privileged,deployable,random,zero}",
+    "--policy {auto,privileged,deployable,random,zero,shipped-privileged,shipped-deployable}",
     "--condition {no_obstacle,static,attacker}",
     "--viewer {auto,native,viser}",
     "--host",
@@ -97,7 +102,7 @@ def test_every_config_field_has_a_docstring():
         if not documented:
           missing.append(f"{node.name}.{statement.target.id}")
   assert not missing, missing
-  assert len(configs) == 13
+  assert len(configs) == 14
 
 
 def test_the_run_directory_is_a_flag_everywhere():
