@@ -44,7 +44,8 @@ def smoke_run(tmp_path_factory):
 @pytest.fixture(scope="session")
 def distilled_run(smoke_run):
   """The smoke run with phase 2 (three iterations) distilled into RUN/phase2."""
-  from dribblelab.train.distill import DistillConfig, distill
+  from dribblelab.configs import DistillConfig
+  from dribblelab.train.distill import distill
 
   distill(DistillConfig(run_dir=smoke_run, preset="smoke", device="cpu"))
   return smoke_run

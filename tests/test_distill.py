@@ -11,6 +11,7 @@ import pytest
 import torch
 from test_phase1 import make_models
 
+from dribblelab.configs import DistillConfig
 from dribblelab.policy.deployable import DeployablePolicy
 from dribblelab.policy.visual import (
   HIDDEN_DIM,
@@ -20,7 +21,8 @@ from dribblelab.policy.visual import (
   cnn_cost,
 )
 from dribblelab.train.checkpoints import DribbleError, load_checkpoint
-from dribblelab.train.distill import DistillConfig, _Trainer, distill
+from dribblelab.train.distill import _Trainer, distill
+from dribblelab.train.distill_algorithm import LatentDistillation
 
 H, W = 108, 192
 
@@ -188,6 +190,36 @@ def test_phase2_update_leaves_the_policy_bit_identical():
   assert logs["ball_visible"] > 0 and logs["obs_present"] > 0
   for key, value in actor.state_dict().items():
     assert torch.equal(value, before_actor[key]), key
+  assert any(
+    not torch.equal(v, before_visual[k]) for k, v in visual.state_dict().items()
+  )
+
+
+def test_the_update_rule_learns_from_frames_alone():
+  """The algorithm needs no env: a rollout's frames and window states suffice,
+  and it moves the visual module only."""
+  obs, actor, _ = make_models()
+  for p in actor.parameters():
+    p.requires_grad_(False)
+  env = FakeDepthEnv(obs)
+  visual = VisualAdaptationModule()
+  alg = LatentDistillation(
+    DistillConfig(), actor.eval(), visual, torch.optim.Adam(visual.parameters()), 2
+  )
+  steps = [env._obs() for _ in range(4)]
+  frames = {
+    "depth": torch.stack([o["depth"] for o in steps]),
+    "head": torch.stack([o["head"] for o in steps]),
+    "privileged": torch.stack([o["privileged"] for o in steps]),
+    "visible": torch.stack([o["ball_visible"] for o in steps]),
+    "starts": torch.zeros(4, 2, dtype=torch.bool),
+  }
+  before_actor = copy.deepcopy(actor.state_dict())
+  before_visual = copy.deepcopy(visual.state_dict())
+  hidden = [visual.initial_hidden(2), visual.initial_hidden(2)]
+  logs = alg.update(frames, hidden)
+  assert logs["total"] > logs["latent"] > 0 and logs["ball_pos_error_m"] > 0
+  assert all(torch.equal(v, before_actor[k]) for k, v in actor.state_dict().items())
   assert any(
     not torch.equal(v, before_visual[k]) for k, v in visual.state_dict().items()
   )

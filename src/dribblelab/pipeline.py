@@ -4,13 +4,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from dribblelab.configs import EvalConfig
+from dribblelab.configs import DistillConfig, EvalConfig
 from dribblelab.device import resolve_device
 from dribblelab.errors import DribbleError
 from dribblelab.eval.protocol import evaluate
 from dribblelab.eval.report import build_report
 from dribblelab.train.checkpoints import FINAL_NAME, interval_checkpoints
-from dribblelab.train.distill import DISTILL_PRESETS, PHASE2_DIR, DistillConfig, distill
+from dribblelab.train.distill import DISTILL_PRESETS, PHASE2_DIR, distill
 from dribblelab.train.phase1 import (
   TrainConfig,
   curriculum,

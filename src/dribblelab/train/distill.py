@@ -1,4 +1,5 @@
-"""Phase 2: train the visual adaptation module to reproduce the privileged latent.
+"""Phase 2's runner: train the visual adaptation module to reproduce the
+privileged latent (the update rule is :mod:`dribblelab.train.distill_algorithm`).
 
 The stage-3 actor and its privileged encoder are loaded and frozen. Rollouts run
 the actor on the student's latent (on-policy for the student, as RMA does), with
@@ -8,12 +9,8 @@ drawn when the episode starts, so the latent an episode acts on never switches
 source. The head is aimed as in deployment, from the student's own ball estimate
 (a search sweep while it does not see the ball), whichever latent the actor acts
 on. The scenes mix no obstacle, a static blocker and an attacker
-(:data:`~dribblelab.tasks.dribble.stages.DEPTH_SCENE`). The module learns by
-truncated backpropagation through time over ``seq_len`` frames, from the GRU state
-the rollout had at the window's start.
-
-L_adapt = ||z_adapt - z_priv||^2 + sum_k lambda_k ||aux_k - truth_k||^2
-          + lambda_present BCE(present) + lambda_visible BCE(ball in view)
+(:data:`~dribblelab.tasks.dribble.stages.DEPTH_SCENE`). This module steps the
+env, keeps the rollout, logs and saves checkpoints.
 """
 
 from __future__ import annotations
@@ -31,7 +28,6 @@ from dribblelab.configs import DistillConfig
 from dribblelab.device import resolve_device
 from dribblelab.errors import require_positive
 from dribblelab.sim import resolve_backend
-from dribblelab.spec import BALL_POS, BALL_VEL
 from dribblelab.train.checkpoints import (
   DribbleError,
   atomic_save,
@@ -40,6 +36,7 @@ from dribblelab.train.checkpoints import (
   load_checkpoint,
   resume_point,
 )
+from dribblelab.train.distill_algorithm import Frames, LatentDistillation
 from dribblelab.train.models import actor_from_checkpoint, load_visual
 from dribblelab.train.phase1 import resolve_preset
 
@@ -72,10 +69,54 @@ def teacher_mix_at(cfg: DistillConfig, iteration: int) -> float:
   return max(0.0, cfg.teacher_mix * (1.0 - iteration / cfg.teacher_mix_iterations))
 
 
+def _budget(cfg: DistillConfig, device: str) -> DistillPreset:
+  """The preset for ``device`` with the config's own numbers put over it."""
+  preset_name = resolve_preset(cfg.preset, device)
+  if preset_name not in DISTILL_PRESETS:
+    raise DribbleError(
+      f"phase 2 has no --preset {preset_name}: choose "
+      f"{' or '.join(DISTILL_PRESETS)} (and --num-envs, --iterations to scale it)."
+    )
+  preset = DISTILL_PRESETS[preset_name]
+  steps = cfg.num_steps_per_env or preset.num_steps_per_env
+  seq_len = cfg.seq_len or min(preset.seq_len, steps)
+  if steps % seq_len:
+    raise DribbleError(f"--seq-len {seq_len} must divide --num-steps-per-env {steps}.")
+  return DistillPreset(
+    num_envs=cfg.num_envs or preset.num_envs,
+    iterations=cfg.iterations or preset.iterations,
+    num_steps_per_env=steps,
+    seq_len=seq_len,
+    save_interval=cfg.save_interval or preset.save_interval,
+  )
+
+
+def _teacher(cfg: DistillConfig) -> tuple[Path, dict[str, Any]]:
+  """The stage-3 checkpoint to distil and its contents."""
+  source = cfg.checkpoint or final_checkpoint(cfg.run_dir, 3)  # type: ignore[arg-type]
+  teacher_data = load_checkpoint(source, "stage-3 checkpoint")
+  if "visual_state_dict" in teacher_data:
+    raise DribbleError(
+      f"'{source}' is already a distilled policy; pass the stage-3 checkpoint."
+    )
+  return source, teacher_data
+
+
+def _resume(
+  cfg: DistillConfig, out_dir: Path
+) -> tuple[Path | None, dict[str, Any] | None]:
+  """The phase-2 checkpoint to resume from and its contents, if any."""
+  resume_from = resume_point(out_dir, cfg.resume, cfg.overwrite, "phase 2")
+  if resume_from is None:
+    return None, None
+  resume_data = load_checkpoint(resume_from, "phase-2 checkpoint")
+  if "visual_state_dict" not in resume_data:
+    raise DribbleError(f"'{resume_from}' is not a phase-2 checkpoint; use --overwrite.")
+  return resume_from, resume_data
+
+
 def distill(cfg: DistillConfig) -> Path:
   """Train phase 2 to its budget; returns RUN/phase2/final.pt."""
-  from tensordict import TensorDict
-
   from dribblelab.policy.visual import VisualAdaptationModule
   from dribblelab.tasks.dribble.stages import DEPTH_TASK_ID
   from dribblelab.train.phase1 import build_vec_env
@@ -92,38 +133,13 @@ def distill(cfg: DistillConfig) -> Path:
     raise DribbleError("give --run-dir RUN (phase 1's run) or --checkpoint STAGE3.pt.")
   device = resolve_device(cfg.device)
   sim = resolve_backend(cfg.sim, device)
-  preset_name = resolve_preset(cfg.preset, device)
-  if preset_name not in DISTILL_PRESETS:
-    raise DribbleError(
-      f"phase 2 has no --preset {preset_name}: choose "
-      f"{' or '.join(DISTILL_PRESETS)} (and --num-envs, --iterations to scale it)."
-    )
-  preset = DISTILL_PRESETS[preset_name]
-  num_envs = cfg.num_envs or preset.num_envs
-  iterations = cfg.iterations or preset.iterations
-  steps = cfg.num_steps_per_env or preset.num_steps_per_env
-  seq_len = cfg.seq_len or min(preset.seq_len, steps)
-  save_interval = cfg.save_interval or preset.save_interval
-  if steps % seq_len:
-    raise DribbleError(f"--seq-len {seq_len} must divide --num-steps-per-env {steps}.")
-  source = cfg.checkpoint or final_checkpoint(cfg.run_dir, 3)  # type: ignore[arg-type]
+  budget = _budget(cfg, device)
+  source, teacher_data = _teacher(cfg)
   out_dir = (cfg.run_dir or source.parent.parent) / PHASE2_DIR
-  teacher_data = load_checkpoint(source, "stage-3 checkpoint")
-  if "visual_state_dict" in teacher_data:
-    raise DribbleError(
-      f"'{source}' is already a distilled policy; pass the stage-3 checkpoint."
-    )
-  resume_from = resume_point(out_dir, cfg.resume, cfg.overwrite, "phase 2")
-  resume_data = None
-  if resume_from is not None:
-    resume_data = load_checkpoint(resume_from, "phase-2 checkpoint")
-    if "visual_state_dict" not in resume_data:
-      raise DribbleError(
-        f"'{resume_from}' is not a phase-2 checkpoint; use --overwrite."
-      )
+  resume_from, resume_data = _resume(cfg, out_dir)
 
   torch.manual_seed(cfg.seed)
-  vec = build_vec_env(DEPTH_TASK_ID, num_envs, device, cfg.seed, sim=sim)
+  vec = build_vec_env(DEPTH_TASK_ID, budget.num_envs, device, cfg.seed, sim=sim)
   env = vec.unwrapped
   try:
     actor = actor_from_checkpoint(teacher_data, env, source)
@@ -140,104 +156,128 @@ def distill(cfg: DistillConfig) -> Path:
     if cfg.overwrite and out_dir.exists():
       shutil.rmtree(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    config = {k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()}
-    config.update(
-      num_envs=num_envs,
-      iterations=iterations,
-      num_steps_per_env=steps,
-      seq_len=seq_len,
-      source=str(source),
-      device=device,
-      sim=sim,
-    )
+    config = _run_config(cfg, budget, source, device, sim)
     (out_dir / "distill_config.json").write_text(json.dumps(config, indent=2) + "\n")
-
-    from torch.utils.tensorboard import SummaryWriter
-
-    writer = SummaryWriter(log_dir=str(out_dir), flush_secs=10)
-    trainer = _Trainer(cfg, env, actor, visual, optimizer, steps, seq_len)
-    obs, _ = env.reset()
-    obs = TensorDict(obs, batch_size=[env.num_envs])
-    clock = time.time()
-    for it in range(start, iterations):
-      began = time.time()
-      logs, obs = trainer.iteration(obs, teacher_mix_at(cfg, it))
-      # Training time per iteration, so curves count hours without the pauses
-      # between sessions (rsl_rl logs its own for phase 1).
-      logs["iteration_s"] = time.time() - began
-      for key, value in logs.items():
-        writer.add_scalar(f"Distill/{key}", value, it)
-      done_its = it - start + 1
-      eta = (time.time() - clock) / done_its * (iterations - it - 1)
-      rate = steps * env.num_envs * done_its / (time.time() - clock)
-      print(
-        f"[distill] it {it + 1}/{iterations}  latent {logs['latent']:.4f}  "
-        f"ball_pos_err {logs['ball_pos_error_m']:.3f} m  {rate:.0f} steps/s  ETA {eta:.0f} s",
-        flush=True,
-      )
-      meta = {
-        "phase": 2,
-        "sim": sim,
-        "iteration": it,
-        "max_iterations": iterations,
-        "config": config,
-      }
-      if it % save_interval == 0:
-        _save(
-          out_dir / f"model_{it}.pt", visual, optimizer, teacher_data, it, meta, False
-        )
-    writer.close()
-    final = out_dir / "final.pt"
-    _save(
-      final,
-      visual,
-      optimizer,
-      teacher_data,
-      iterations - 1,
-      {"phase": 2, "sim": sim, "config": config},
-      True,
+    trainer = _Trainer(
+      cfg, env, actor, visual, optimizer, budget.num_steps_per_env, budget.seq_len
     )
+    save = _Saver(visual, optimizer, teacher_data, sim, config)
+    _learn(cfg, trainer, out_dir, start, budget, save)
+    final = out_dir / "final.pt"
+    save(final, budget.iterations - 1, {}, finished=True)
     return final
   finally:
     env.close()
 
 
-def _save(
-  path: Path, visual, optimizer, teacher_data, it: int, meta: dict, finished: bool
-) -> None:
-  atomic_save(
-    {
-      "visual_state_dict": visual.state_dict(),
-      "optimizer_state_dict": optimizer.state_dict(),
-      "actor_state_dict": teacher_data["actor_state_dict"],
-      "iter": it,
-      "infos": {
-        "dribblelab": {
-          **meta,
-          "finished": finished,
-          "stage3": checkpoint_meta(teacher_data),
-        }
-      },
-    },
-    path,
+def _run_config(
+  cfg: DistillConfig, budget: DistillPreset, source: Path, device: str, sim: str
+) -> dict[str, Any]:
+  """The config as run (paths as strings, the budget resolved), for
+  ``distill_config.json`` and each checkpoint's metadata."""
+  config = {k: str(v) if isinstance(v, Path) else v for k, v in asdict(cfg).items()}
+  config.update(
+    num_envs=budget.num_envs,
+    iterations=budget.iterations,
+    num_steps_per_env=budget.num_steps_per_env,
+    seq_len=budget.seq_len,
+    source=str(source),
+    device=device,
+    sim=sim,
   )
+  return config
+
+
+def _learn(
+  cfg: DistillConfig,
+  trainer: _Trainer,
+  out_dir: Path,
+  start: int,
+  budget: DistillPreset,
+  save: _Saver,
+) -> None:
+  """Iterations ``start`` to the budget's end: each logged to tensorboard and the
+  console, every ``save_interval``-th saved."""
+  from tensordict import TensorDict
+  from torch.utils.tensorboard import SummaryWriter
+
+  env, iterations = trainer.env, budget.iterations
+  writer = SummaryWriter(log_dir=str(out_dir), flush_secs=10)
+  obs, _ = env.reset()
+  obs = TensorDict(obs, batch_size=[env.num_envs])
+  clock = time.time()
+  for it in range(start, iterations):
+    began = time.time()
+    logs, obs = trainer.iteration(obs, teacher_mix_at(cfg, it))
+    # Training time per iteration, so curves count hours without the pauses
+    # between sessions (rsl_rl logs its own for phase 1).
+    logs["iteration_s"] = time.time() - began
+    for key, value in logs.items():
+      writer.add_scalar(f"Distill/{key}", value, it)
+    done_its = it - start + 1
+    eta = (time.time() - clock) / done_its * (iterations - it - 1)
+    rate = budget.num_steps_per_env * env.num_envs * done_its / (time.time() - clock)
+    print(
+      f"[distill] it {it + 1}/{iterations}  latent {logs['latent']:.4f}  "
+      f"ball_pos_err {logs['ball_pos_error_m']:.3f} m  {rate:.0f} steps/s  ETA {eta:.0f} s",
+      flush=True,
+    )
+    if it % budget.save_interval == 0:
+      progress = {"iteration": it, "max_iterations": iterations}
+      save(out_dir / f"model_{it}.pt", it, progress, finished=False)
+  writer.close()
+
+
+class _Saver:
+  """Writes phase-2 checkpoints: the visual module and its optimizer beside the
+  frozen stage-3 actor, so one file holds the whole deployable policy."""
+
+  def __init__(
+    self, visual, optimizer, teacher_data: dict[str, Any], sim: str, config: dict
+  ) -> None:
+    self.visual, self.optimizer, self.teacher_data = visual, optimizer, teacher_data
+    self.sim, self.config = sim, config
+
+  def __call__(self, path: Path, it: int, progress: dict, finished: bool) -> None:
+    """Save iteration ``it``; ``progress`` (iteration, budget) goes into the
+    metadata of the interval checkpoints."""
+    meta = {"phase": 2, "sim": self.sim, **progress, "config": self.config}
+    atomic_save(
+      {
+        "visual_state_dict": self.visual.state_dict(),
+        "optimizer_state_dict": self.optimizer.state_dict(),
+        "actor_state_dict": self.teacher_data["actor_state_dict"],
+        "iter": it,
+        "infos": {
+          "dribblelab": {
+            **meta,
+            "finished": finished,
+            "stage3": checkpoint_meta(self.teacher_data),
+          }
+        },
+      },
+      path,
+    )
 
 
 class _Trainer:
-  """One iteration: an on-policy rollout, then TBPTT updates over its windows."""
+  """One iteration: an on-policy rollout through the env, then the algorithm's
+  TBPTT updates over its windows."""
 
   def __init__(
     self, cfg: DistillConfig, env, actor, visual, optimizer, steps: int, seq_len: int
   ):
-    self.cfg, self.env, self.actor, self.visual = cfg, env, actor, visual
-    self.optimizer, self.steps, self.seq_len = optimizer, steps, seq_len
+    self.alg = LatentDistillation(cfg, actor, visual, optimizer, seq_len)
+    self.env, self.steps, self.seq_len = env, steps, seq_len
     self.head = env.action_manager.get_term("head")
     self.hidden = visual.initial_hidden(env.num_envs, env.device)
     self.episode_start = torch.ones(env.num_envs, dtype=torch.bool, device=env.device)
     self.use_teacher = torch.zeros(env.num_envs, 1, dtype=torch.bool, device=env.device)
 
   @torch.no_grad()
-  def rollout(self, obs, mix: float):
+  def rollout(self, obs, mix: float) -> tuple[Any, list[torch.Tensor], Frames]:
+    """``steps`` env steps; returns the last observation, the GRU state at each
+    window's start and the frames the update learns from."""
     from dribblelab.policy.visual import head_estimate
     from dribblelab.tasks.dribble.env_cfg import HEAD_GROUP, VISIBILITY_GROUP
 
@@ -254,98 +294,21 @@ class _Trainer:
       draw = torch.rand(self.env.num_envs, 1, device=self.env.device) < mix
       start = self.episode_start.unsqueeze(-1)
       self.use_teacher = torch.where(start, draw, self.use_teacher)
-      out = self.visual.step(obs["depth"], obs[HEAD_GROUP], self.hidden)
+      action, out = self.alg.act(obs, self.hidden, self.use_teacher)
       self.hidden = out.hidden
       self.head.set_ball_estimate(*head_estimate(out))
-      z_priv = self.actor.encode(obs["privileged"])
-      z = torch.where(self.use_teacher, z_priv, out.z)
       frames["depth"].append(obs["depth"])
       frames["head"].append(obs[HEAD_GROUP])
       frames["privileged"].append(obs["privileged"])
       frames["visible"].append(obs[VISIBILITY_GROUP])
       frames["starts"].append(self.episode_start.clone())
-      action = self.actor.action_mean(obs["actor"], z)
       next_obs, _, terminated, timed_out, _ = self.env.step(action)
       self.episode_start = terminated | timed_out
       obs = type(obs)(next_obs, batch_size=obs.batch_size)
     return obs, window_starts, {k: torch.stack(v) for k, v in frames.items()}
 
-  def losses(
-    self, out, privileged: torch.Tensor, visible: torch.Tensor
-  ) -> dict[str, torch.Tensor]:
-    from torch.nn.functional import binary_cross_entropy_with_logits as bce
-
-    from dribblelab.policy.visual import split_privileged
-
-    with torch.no_grad():
-      z_priv = self.actor.encode(privileged)
-    truth = split_privileged(privileged)
-    present = truth["present"]
-
-    def sq(name: str) -> torch.Tensor:
-      return torch.sum((out.aux[name] - truth[name]) ** 2, dim=-1)
-
-    def masked(values: torch.Tensor) -> torch.Tensor:
-      return (values * present).sum() / present.sum().clamp(min=1.0)
-
-    return {
-      "latent": torch.sum((out.z - z_priv) ** 2, dim=-1).mean(),
-      "ball_pos": sq("ball_pos").mean(),
-      "ball_vel": sq("ball_vel").mean(),
-      "obs_pos": masked(sq("obstacle_pos")),
-      "obs_vel": masked(sq("obstacle_vel")),
-      "obs_present": bce(out.obstacle_present[..., 0], present),
-      "ball_visible": bce(out.ball_visible, visible),
-    }
-
-  def total(self, terms: dict[str, torch.Tensor]) -> torch.Tensor:
-    c = self.cfg
-    return (
-      terms["latent"]
-      + c.lambda_ball_pos * terms["ball_pos"]
-      + c.lambda_ball_vel * terms["ball_vel"]
-      + c.lambda_obs_pos * terms["obs_pos"]
-      + c.lambda_obs_vel * terms["obs_vel"]
-      + c.lambda_obs_present * terms["obs_present"]
-      + c.lambda_ball_visible * terms["ball_visible"]
-    )
-
   def iteration(self, obs, mix: float) -> tuple[dict[str, float], Any]:
     obs, window_starts, frames = self.rollout(obs, mix)
-    sums: dict[str, float] = {}
-    errors = {"ball_pos_error_m": 0.0, "ball_vel_error_mps": 0.0}
-    windows = self.steps // self.seq_len
-    for w in range(windows):
-      window = slice(w * self.seq_len, (w + 1) * self.seq_len)
-      out = self.visual.sequence(
-        frames["depth"][window],
-        frames["head"][window],
-        window_starts[w],
-        frames["starts"][window],
-      )
-      privileged = frames["privileged"][window]
-      terms = self.losses(out, privileged, frames["visible"][window])
-      loss = self.total(terms)
-      self.optimizer.zero_grad()
-      loss.backward()
-      torch.nn.utils.clip_grad_norm_(self.visual.parameters(), 1.0)
-      self.optimizer.step()
-      for key, value in {**terms, "total": loss}.items():
-        sums[key] = sums.get(key, 0.0) + value.item() / windows
-      with torch.no_grad():
-        ball_pos_error = (out.aux["ball_pos"] - privileged[..., BALL_POS]).norm(dim=-1)
-        ball_vel_error = (out.aux["ball_vel"] - privileged[..., BALL_VEL]).norm(dim=-1)
-      errors["ball_pos_error_m"] += ball_pos_error.mean().item() / windows
-      errors["ball_vel_error_mps"] += ball_vel_error.mean().item() / windows
+    logs = self.alg.update(frames, window_starts)
     teacher_share = self.use_teacher.float().mean().item()
-    return {**sums, **errors, "teacher_mix": mix, "teacher_share": teacher_share}, obs
-
-
-def __getattr__(name: str):
-  """The deployable evaluation adapter moved to :mod:`dribblelab.eval.policies`;
-  the old names still resolve here."""
-  if name in ("DeployableEvalPolicy", "deployable_eval_policy"):
-    from dribblelab.eval import policies
-
-    return getattr(policies, name)
-  raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    return {**logs, "teacher_mix": mix, "teacher_share": teacher_share}, obs

@@ -1,0 +1,136 @@
+"""Phase 2's update rule: the visual adaptation module learns to reproduce the
+frozen actor's privileged latent.
+
+L_adapt = ||z_adapt - z_priv||^2 + sum_k lambda_k ||aux_k - truth_k||^2
+          + lambda_present BCE(present) + lambda_visible BCE(ball in view)
+
+The module learns by truncated backpropagation through time over ``seq_len``
+frames, from the GRU state the rollout had at the window's start. As in rsl_rl,
+the algorithm acts on one frame and updates on a finished rollout; the runner
+(:mod:`dribblelab.train.distill`) steps the env, keeps the rollout, logs and
+saves.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+import torch
+from torch.nn.functional import binary_cross_entropy_with_logits as bce
+
+from dribblelab.configs import DistillConfig
+from dribblelab.spec import BALL_POS, BALL_VEL
+
+if TYPE_CHECKING:
+  # The visual module's file imports the robot, hence mjlab: kept out of this
+  # module's import so that the pipeline's import stays light.
+  from dribblelab.policy.visual import VisualOutput
+
+Frames = dict[str, torch.Tensor]
+"""A rollout's frames [T, B, ...] by name: ``depth``, ``head``, ``privileged``,
+``visible`` (ball in view) and ``starts`` (an episode begins at this frame)."""
+
+
+class LatentDistillation:
+  """The loss on a window of frames and the optimizer step, for a frozen actor
+  (its encoder gives the target z_priv) and the visual module being trained."""
+
+  def __init__(
+    self,
+    cfg: DistillConfig,
+    actor,
+    visual,
+    optimizer: torch.optim.Optimizer,
+    seq_len: int,
+  ) -> None:
+    self.cfg, self.actor, self.visual, self.optimizer = cfg, actor, visual, optimizer
+    self.seq_len = seq_len
+    """Frames per TBPTT window; the rollout's length is a multiple of it."""
+
+  @torch.no_grad()
+  def act(
+    self, obs, hidden: torch.Tensor, use_teacher: torch.Tensor
+  ) -> tuple[torch.Tensor, VisualOutput]:
+    """The actor's action on the student's latent, or on the teacher's where
+    ``use_teacher`` [B, 1] holds, and the student's output (its next GRU state
+    and its estimates, from which the runner aims the head)."""
+    from dribblelab.tasks.dribble.env_cfg import HEAD_GROUP
+
+    out = self.visual.step(obs["depth"], obs[HEAD_GROUP], hidden)
+    z_priv = self.actor.encode(obs["privileged"])
+    z = torch.where(use_teacher, z_priv, out.z)
+    return self.actor.action_mean(obs["actor"], z), out
+
+  def losses(
+    self, out: VisualOutput, privileged: torch.Tensor, visible: torch.Tensor
+  ) -> dict[str, torch.Tensor]:
+    """Each term of L_adapt, unweighted; the obstacle terms only where one is."""
+    from dribblelab.policy.visual import split_privileged
+
+    with torch.no_grad():
+      z_priv = self.actor.encode(privileged)
+    truth = split_privileged(privileged)
+    present = truth["present"]
+
+    def sq(name: str) -> torch.Tensor:
+      return torch.sum((out.aux[name] - truth[name]) ** 2, dim=-1)
+
+    def masked(values: torch.Tensor) -> torch.Tensor:
+      return (values * present).sum() / present.sum().clamp(min=1.0)
+
+    return {
+      "latent": torch.sum((out.z - z_priv) ** 2, dim=-1).mean(),
+      "ball_pos": sq("ball_pos").mean(),
+      "ball_vel": sq("ball_vel").mean(),
+      "obs_pos": masked(sq("obstacle_pos")),
+      "obs_vel": masked(sq("obstacle_vel")),
+      "obs_present": bce(out.obstacle_present[..., 0], present),
+      "ball_visible": bce(out.ball_visible, visible),
+    }
+
+  def total(self, terms: dict[str, torch.Tensor]) -> torch.Tensor:
+    """L_adapt: the terms weighted by the config's lambdas."""
+    c = self.cfg
+    return (
+      terms["latent"]
+      + c.lambda_ball_pos * terms["ball_pos"]
+      + c.lambda_ball_vel * terms["ball_vel"]
+      + c.lambda_obs_pos * terms["obs_pos"]
+      + c.lambda_obs_vel * terms["obs_vel"]
+      + c.lambda_obs_present * terms["obs_present"]
+      + c.lambda_ball_visible * terms["ball_visible"]
+    )
+
+  def update(
+    self, frames: Frames, window_starts: list[torch.Tensor]
+  ) -> dict[str, float]:
+    """One optimizer step per window of the rollout, each window run from the
+    GRU state the rollout had at its start; returns the losses and the ball's
+    estimation errors, averaged over the windows."""
+    seq_len = self.seq_len
+    windows = frames["depth"].shape[0] // seq_len
+    sums: dict[str, float] = {}
+    errors = {"ball_pos_error_m": 0.0, "ball_vel_error_mps": 0.0}
+    for w in range(windows):
+      window = slice(w * seq_len, (w + 1) * seq_len)
+      out = self.visual.sequence(
+        frames["depth"][window],
+        frames["head"][window],
+        window_starts[w],
+        frames["starts"][window],
+      )
+      privileged = frames["privileged"][window]
+      terms = self.losses(out, privileged, frames["visible"][window])
+      loss = self.total(terms)
+      self.optimizer.zero_grad()
+      loss.backward()
+      torch.nn.utils.clip_grad_norm_(self.visual.parameters(), 1.0)
+      self.optimizer.step()
+      for key, value in {**terms, "total": loss}.items():
+        sums[key] = sums.get(key, 0.0) + value.item() / windows
+      with torch.no_grad():
+        ball_pos_error = (out.aux["ball_pos"] - privileged[..., BALL_POS]).norm(dim=-1)
+        ball_vel_error = (out.aux["ball_vel"] - privileged[..., BALL_VEL]).norm(dim=-1)
+      errors["ball_pos_error_m"] += ball_pos_error.mean().item() / windows
+      errors["ball_vel_error_mps"] += ball_vel_error.mean().item() / windows
+    return {**sums, **errors}
