@@ -513,6 +513,13 @@ WALK_INIT_VELOCITY_PROB = 0.3
 """Share of episodes that start already moving at the command (mjlab's option): a
 robot pushed forward has to step forward to stay up, which a stepping-in-place
 gait does not find by its own exploration."""
+WALK_TRACKING_STD = 0.3
+"""Width of the velocity-tracking kernel exp(-err^2 / std^2), m/s. mjlab's 0.5 pays
+a robot marking time 70% of the full reward at a 0.3 m/s command (exp(-0.36)); at
+0.3 it pays 37%, and walking is what earns the rest."""
+WALK_TRACKING_WEIGHT = 4.0
+"""Above the gait terms' 3 and 2: following the command must pay more than the
+gait alone, or marking time is the optimum (as the run up to iteration 825 found)."""
 BALL_TERMS = (
   "ball_velocity_tracking",
   "ball_speed_tracking",
@@ -579,8 +586,8 @@ def make_walk_env_cfg(play: bool = False, video: bool = False) -> ManagerBasedRl
     del cfg.rewards[name]
   cfg.rewards["track_linear_velocity"] = RewardTermCfg(
     func=velocity_mdp.track_linear_velocity,
-    weight=3.0,
-    params={"std": 0.5, "command_name": "walk"},
+    weight=WALK_TRACKING_WEIGHT,
+    params={"std": WALK_TRACKING_STD, "command_name": "walk"},
   )
   cfg.rewards["face_command_direction"] = RewardTermCfg(
     func=rewards.face_command_direction,
