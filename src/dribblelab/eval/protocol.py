@@ -150,15 +150,15 @@ def evaluate(cfg: EvalConfig) -> Path:
 def _observers(
   cfg: EvalConfig, out: Path, condition: str, env, progress: tqdm
 ) -> list[TrialObserver]:
-  """Records and trajectories, the first ``cfg.video`` trials of seed 0 as MP4s,
-  then the progress bar."""
+  """Records and trajectories, the first ``cfg.video`` trials of the first seed as
+  MP4s, then the progress bar."""
   observers: list[TrialObserver] = [
     RecordWriter(out / "trials.jsonl", out / "trajectories", env.step_dt)
   ]
   if cfg.video > 0:
     from dribblelab.eval.frames import TrialVideoRecorder
 
-    trials = [(0, t) for t in range(cfg.video)]
+    trials = [(cfg.first_seed, t) for t in range(cfg.video)]
     observers.append(TrialVideoRecorder(out / "videos", condition, trials, env))
   observers.append(_Progress(progress))
   return observers
