@@ -30,7 +30,7 @@ def exported(distilled_run, tmp_path_factory):
 def _torch_deployable(distilled_run):
   from conftest import build_env
 
-  from dribblelab.train.models import actor_from_checkpoint, load_visual
+  from dribblelab.policy.build import actor_from_checkpoint, load_visual
 
   path = distilled_run / "phase2" / "final.pt"
   data = load_checkpoint(path)
@@ -71,7 +71,7 @@ def test_onnx_matches_pytorch_over_a_recurrent_rollout(distilled_run, exported):
 def test_privileged_onnx_matches_the_actor(distilled_run, exported):
   from conftest import build_env
 
-  from dribblelab.train.models import actor_from_checkpoint
+  from dribblelab.policy.build import actor_from_checkpoint
 
   path = distilled_run / "stage3" / "final.pt"
   env = build_env("Dribble-T1-Eval-Static", num_envs=1)

@@ -341,8 +341,8 @@ def test_distillation_rollout_meets_all_three_scene_kinds():
   from conftest import build_env
   from tensordict import TensorDict
 
+  from dribblelab.policy.build import build_actor
   from dribblelab.tasks.dribble.stages import DEPTH_TASK_ID
-  from dribblelab.train.models import build_actor
 
   env = build_env(DEPTH_TASK_ID, num_envs=6, play=False, sim="mujoco")
   try:
@@ -413,7 +413,7 @@ def test_distill_bad_inputs(tmp_path):
 
 @pytest.mark.slow
 def test_visual_module_of_another_architecture_is_refused(distilled_run, tmp_path):
-  from dribblelab.train.models import load_visual
+  from dribblelab.policy.build import load_visual
 
   data = load_checkpoint(distilled_run / "phase2" / "final.pt")
   data["visual_state_dict"]["cnn.conv.0.weight"] = torch.zeros(8, 1, 5, 5)

@@ -164,9 +164,9 @@ def test_deployable_head_ignores_a_ball_it_cannot_see():
 
   from dribblelab.eval.policies import DeployableEvalPolicy
   from dribblelab.eval.rollout import build_eval_env
+  from dribblelab.policy.build import build_actor
   from dribblelab.policy.visual import VisualAdaptationModule
   from dribblelab.tasks.dribble.mdp import metrics
-  from dribblelab.train.models import build_actor
 
   env = build_eval_env("no_obstacle", 2, "cpu", vision=True, sim="mujoco")
   try:

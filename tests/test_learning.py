@@ -64,9 +64,9 @@ def test_finishing_beats_holding_the_ball_short_under_ppo_targets(stage1_env):
   from rsl_rl.storage import RolloutStorage
 
   from dribblelab.eval.signals import outcome_of
+  from dribblelab.policy.build import build_actor
   from dribblelab.tasks.dribble.rl_cfg import dribble_runner_cfg
   from dribblelab.train.dagger import DaggerPPO
-  from dribblelab.train.models import build_actor
 
   env = stage1_env
   target = (4.0, 0.0)

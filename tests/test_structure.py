@@ -111,7 +111,7 @@ def test_the_graph_sees_the_package() -> None:
   assert f"{PACKAGE}.spec" in graph
   assert f"{PACKAGE}.spec" in graph[f"{PACKAGE}.eval.metrics"]
   # Function-level imports count too.
-  assert f"{PACKAGE}.tasks.dribble.rl_cfg" in graph[f"{PACKAGE}.train.models"]
+  assert f"{PACKAGE}.policy.visual" in graph[f"{PACKAGE}.policy.build"]
 
 
 def test_find_cycle_reports_the_cycle() -> None:

@@ -188,9 +188,9 @@ def policy_latency(repeats: int) -> dict[str, tuple[float, float]]:
     DEPLOYABLE_OUTPUTS,
     _onnx_export,
   )
+  from dribblelab.policy.build import build_actor
   from dribblelab.policy.deployable import DeployablePolicy
   from dribblelab.policy.visual import VisualAdaptationModule
-  from dribblelab.train.models import build_actor
 
   torch.set_num_threads(1)
   obs = {"actor": torch.zeros(1, 73), "privileged": torch.zeros(1, 11)}

@@ -192,9 +192,9 @@ def sidecar(env, kind: str) -> dict[str, Any]:
 def export_checkpoint(path: Path, out: Path) -> list[Path]:
   """Export one checkpoint (phase-1 or distilled) into ``out``."""
   from dribblelab.eval.rollout import build_eval_env
+  from dribblelab.policy.build import actor_from_checkpoint, load_visual
   from dribblelab.policy.deployable import DeployablePolicy
   from dribblelab.train.checkpoints import infer_kind
-  from dribblelab.train.models import actor_from_checkpoint, load_visual
 
   data = load_checkpoint(path, "checkpoint")
   kind = infer_kind(data)

@@ -11,10 +11,10 @@ import torch
 
 from dribblelab.configs import PolicyKind
 from dribblelab.errors import DribbleError
+from dribblelab.policy.build import actor_from_checkpoint, load_visual
 from dribblelab.shipped import KIND_OF_NAME, SHIPPED_NAMES, shipped_checkpoint
 from dribblelab.spec import BALL_POS
 from dribblelab.train.checkpoints import checkpoint_meta, infer_kind, load_checkpoint
-from dribblelab.train.models import actor_from_checkpoint, load_visual
 
 POLICY_KINDS: tuple[str, ...] = get_args(PolicyKind)
 

@@ -14,6 +14,7 @@ from rsl_rl.models import MLPModel
 from rsl_rl.modules import MLP, EmpiricalNormalization, HiddenState
 from tensordict import TensorDict
 
+from dribblelab.configs import ACTION_INIT_STD
 from dribblelab.spec import OBSTACLE_TERMS, PRIVILEGED_LAYOUT, privileged_slice
 
 __all__ = [
@@ -29,6 +30,22 @@ __all__ = [
 PROPRIO_GROUP = "actor"
 PRIVILEGED_GROUP = "privileged"
 LATENT_DIM = 64
+HIDDEN_DIMS = (512, 256, 128)
+"""Hidden layers of the actor MLP (and of the critic, which rl_cfg builds alike)."""
+ACTIVATION = "elu"
+ENCODER_HIDDEN_DIMS = (128,)
+"""Hidden layers of the privileged encoder MLP."""
+ACTOR_OBS_GROUPS = {"actor": (PROPRIO_GROUP, PRIVILEGED_GROUP)}
+"""The actor reads proprioception and the privileged group, in this order."""
+
+
+def action_distribution_cfg() -> dict:
+  """rsl_rl's Gaussian over the joint targets, one learned std for all joints."""
+  return {
+    "class_name": "GaussianDistribution",
+    "init_std": ACTION_INIT_STD,
+    "std_type": "scalar",
+  }
 
 
 class PrivilegedEncoderModel(MLPModel):
@@ -46,12 +63,12 @@ class PrivilegedEncoderModel(MLPModel):
     obs_groups: dict[str, list[str]],
     obs_set: str,
     output_dim: int,
-    hidden_dims: tuple[int, ...] | list[int] = (512, 256, 128),
-    activation: str = "elu",
+    hidden_dims: tuple[int, ...] | list[int] = HIDDEN_DIMS,
+    activation: str = ACTIVATION,
     obs_normalization: bool = True,
     distribution_cfg: dict | None = None,
     latent_dim: int = LATENT_DIM,
-    encoder_hidden_dims: tuple[int, ...] | list[int] = (128,),
+    encoder_hidden_dims: tuple[int, ...] | list[int] = ENCODER_HIDDEN_DIMS,
   ) -> None:
     groups = list(obs_groups[obs_set])
     if groups != [PROPRIO_GROUP, PRIVILEGED_GROUP]:

@@ -27,6 +27,7 @@ import torch
 from dribblelab.configs import DistillConfig
 from dribblelab.device import resolve_device
 from dribblelab.errors import require_positive
+from dribblelab.policy.build import actor_from_checkpoint, load_visual
 from dribblelab.sim import resolve_backend
 from dribblelab.train.checkpoints import (
   DribbleError,
@@ -37,7 +38,6 @@ from dribblelab.train.checkpoints import (
   resume_point,
 )
 from dribblelab.train.distill_algorithm import Frames, LatentDistillation
-from dribblelab.train.models import actor_from_checkpoint, load_visual
 from dribblelab.train.phase1 import resolve_preset
 
 PHASE2_DIR = "phase2"

@@ -21,6 +21,7 @@ import torch
 from dribblelab.configs import TrainConfig
 from dribblelab.device import resolve_device
 from dribblelab.errors import require_positive
+from dribblelab.policy.build import check_matches
 from dribblelab.sim import resolve_backend
 from dribblelab.train.checkpoints import (
   DribbleError,
@@ -31,9 +32,6 @@ from dribblelab.train.checkpoints import (
   resume_point,
   stage_dir,
 )
-from dribblelab.train.models import actor_from_checkpoint as actor_from_checkpoint
-from dribblelab.train.models import build_actor as build_actor
-from dribblelab.train.models import check_matches
 
 UNSEEN_VAR = 1.0e-6
 """Running variance under which a normalised input counts as never seen varying."""

@@ -6,16 +6,23 @@ from dataclasses import dataclass
 from mjlab.rl import RslRlModelCfg, RslRlOnPolicyRunnerCfg, RslRlPpoAlgorithmCfg
 from mjlab.rl.runner import MjlabOnPolicyRunner
 
-from dribblelab.configs import ACTION_INIT_STD, IMITATION_COEF_DEFAULT
+from dribblelab.configs import IMITATION_COEF_DEFAULT
 from dribblelab.errors import DribbleError
-from dribblelab.policy.actor import LATENT_DIM
+from dribblelab.policy.actor import (
+  ACTIVATION,
+  ACTOR_OBS_GROUPS,
+  ENCODER_HIDDEN_DIMS,
+  HIDDEN_DIMS,
+  LATENT_DIM,
+  action_distribution_cfg,
+)
 
 
 @dataclass
 class PrivilegedActorCfg(RslRlModelCfg):
   latent_dim: int = LATENT_DIM
   """Size of the privileged latent z (the paper: 64)."""
-  encoder_hidden_dims: tuple[int, ...] = (128,)
+  encoder_hidden_dims: tuple[int, ...] = ENCODER_HIDDEN_DIMS
   """Hidden layers of the privileged encoder MLP."""
   class_name: str = "dribblelab.policy.actor:PrivilegedEncoderModel"
 
@@ -30,20 +37,16 @@ class DaggerPpoCfg(RslRlPpoAlgorithmCfg):
 def dribble_runner_cfg() -> RslRlOnPolicyRunnerCfg:
   return RslRlOnPolicyRunnerCfg(
     actor=PrivilegedActorCfg(
-      hidden_dims=(512, 256, 128),
-      activation="elu",
+      hidden_dims=HIDDEN_DIMS,
+      activation=ACTIVATION,
       obs_normalization=True,
-      distribution_cfg={
-        "class_name": "GaussianDistribution",
-        "init_std": ACTION_INIT_STD,
-        "std_type": "scalar",
-      },
+      distribution_cfg=action_distribution_cfg(),
     ),
     critic=RslRlModelCfg(
-      hidden_dims=(512, 256, 128), activation="elu", obs_normalization=True
+      hidden_dims=HIDDEN_DIMS, activation=ACTIVATION, obs_normalization=True
     ),
     algorithm=DaggerPpoCfg(entropy_coef=0.01, learning_rate=1.0e-3),
-    obs_groups={"actor": ("actor", "privileged"), "critic": ("critic",)},
+    obs_groups={**ACTOR_OBS_GROUPS, "critic": ("critic",)},
     experiment_name="dribble_t1",
     logger="tensorboard",
     save_interval=50,

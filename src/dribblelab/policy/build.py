@@ -3,7 +3,6 @@ visual module, checked against the task they are loaded for."""
 
 from __future__ import annotations
 
-from dataclasses import asdict
 from pathlib import Path
 from typing import Any
 
@@ -30,28 +29,24 @@ def check_matches(
 
 
 def build_actor(obs, num_actions: int):
-  """A fresh phase-1 actor for observations ``obs`` (dict or TensorDict)."""
+  """A fresh phase-1 actor for observations ``obs`` (dict or TensorDict), of the
+  architecture the runner trains (the same constants configure both)."""
   from tensordict import TensorDict
 
-  from dribblelab.policy.actor import PrivilegedEncoderModel
-  from dribblelab.tasks.dribble.rl_cfg import dribble_runner_cfg
+  from dribblelab.policy.actor import (
+    ACTOR_OBS_GROUPS,
+    PrivilegedEncoderModel,
+    action_distribution_cfg,
+  )
 
-  cfg = dribble_runner_cfg()
-  kwargs = asdict(cfg.actor)
-  for unused in (
-    "class_name",
-    "cnn_cfg",
-    "rnn_type",
-    "rnn_hidden_dim",
-    "rnn_num_layers",
-  ):
-    kwargs.pop(unused)
   batch = next(iter(obs.values())).shape[0]
   obs_td = (
     obs if isinstance(obs, TensorDict) else TensorDict(dict(obs), batch_size=[batch])
   )
-  groups = {k: list(v) for k, v in cfg.obs_groups.items()}
-  return PrivilegedEncoderModel(obs_td, groups, "actor", num_actions, **kwargs)
+  groups = {k: list(v) for k, v in ACTOR_OBS_GROUPS.items()}
+  return PrivilegedEncoderModel(
+    obs_td, groups, "actor", num_actions, distribution_cfg=action_distribution_cfg()
+  )
 
 
 def actor_from_checkpoint(data: dict[str, Any], env, path: Path):
