@@ -24,7 +24,7 @@ def run_eval(out, **kwargs):
   return evaluate(EvalConfig(**cfg))
 
 
-def test_random_policy_eval_writes_every_file(tmp_path):
+def test_random_policy_eval_writes_every_file(tmp_path, capsys):
   out = tmp_path / "eval"
   argv = [
     "eval",
@@ -38,6 +38,10 @@ def test_random_policy_eval_writes_every_file(tmp_path):
     "2",
   ]
   assert main(argv + ["--device", "cpu"]) == 0
+  # Quiet by default: mjlab's manager tables (one set per condition's env) go to
+  # the folder's env.log, not to the console.
+  assert "Active Reward Terms" not in capsys.readouterr().out
+  assert (out / "env.log").read_text().count("Active Reward Terms") == 3
   records = read_records(out / "trials.jsonl")
   assert len(records) == 6
   assert {r["condition"] for r in records} == {"no_obstacle", "static", "attacker"}

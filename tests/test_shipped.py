@@ -26,7 +26,8 @@ def _checkpoint(path: Path, deployable: bool) -> Path:
     "iter": 120,
     "infos": {
       META_KEY: {
-        "stage": "phase2" if deployable else 3,
+        # As the runners write it: phase 1 names its stage, phase 2 its phase.
+        **({"phase": 2} if deployable else {"stage": 3}),
         "iteration": 120,
         "sim": "mujoco",
         "samples": 737_280,

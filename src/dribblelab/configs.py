@@ -186,6 +186,9 @@ class DistillConfig:
   """Seed of the environments and of the visual module's initialisation."""
   save_interval: int | None = None
   """Iterations between checkpoints (default: the preset's)."""
+  verbose: bool = False
+  """Print a line every iteration and the env's manager tables; by default one
+  line every 10 iterations, the tables into RUN/phase2/train.log."""
 
 
 @dataclass
@@ -226,6 +229,8 @@ class EvalConfig:
   """Trials per condition whose top-down trajectories are saved for plots."""
   video: int = 0
   """Write an MP4 of the first N trials per condition."""
+  verbose: bool = False
+  """Print the env's manager tables; by default they go to OUT/env.log."""
 
 
 @dataclass

@@ -148,7 +148,7 @@ def ship(
     name=name,
     file=target.name,
     kind=kind,
-    stage=str(meta.get("stage", "unknown")),
+    stage="phase2" if meta.get("phase") == 2 else str(meta.get("stage", "unknown")),
     iterations=int(meta.get("iteration", data.get("iter", 0))),
     samples=meta.get("samples"),
     train_hours=None if seconds is None else round(float(seconds) / 3600, 2),

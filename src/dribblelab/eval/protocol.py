@@ -17,6 +17,7 @@ from typing import Any
 from tqdm import tqdm
 
 from dribblelab.configs import EvalConfig
+from dribblelab.console import EVAL_LOG_NAME, append_log, captured_stdout
 from dribblelab.errors import DribbleError
 from dribblelab.eval.policies import load_policy
 from dribblelab.eval.records import Outcome, read_records
@@ -120,17 +121,19 @@ def evaluate(cfg: EvalConfig) -> Path:
       )
       continue
     vision = description["policy"] == "deployable"
-    env = build_eval_env(
-      condition,
-      min(cfg.num_envs, len(pending)),
-      device,
-      vision,
-      video=cfg.video > 0,
-      sim=sim,
-    )
+    with captured_stdout(cfg.verbose) as tables:
+      env = build_eval_env(
+        condition,
+        min(cfg.num_envs, len(pending)),
+        device,
+        vision,
+        video=cfg.video > 0,
+        sim=sim,
+      )
     try:
       policy = load_policy(data, description, env, cfg.out_of_view)
       out.mkdir(parents=True, exist_ok=True)
+      append_log(out / EVAL_LOG_NAME, tables.getvalue())
       write_protocol(out, cfg, identity, description)
       progress = tqdm(total=len(pending), desc=condition, unit="trial")
       run_trials(

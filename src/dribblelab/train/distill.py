@@ -15,6 +15,7 @@ env, keeps the rollout, logs and saves checkpoints.
 
 from __future__ import annotations
 
+import datetime
 import json
 import shutil
 import time
@@ -25,6 +26,7 @@ from typing import Any
 import torch
 
 from dribblelab.configs import DistillConfig
+from dribblelab.console import LOG_NAME, PROGRESS_EVERY, append_log, captured_stdout
 from dribblelab.device import resolve_device
 from dribblelab.errors import require_positive
 from dribblelab.policy.build import actor_from_checkpoint, load_visual
@@ -139,7 +141,8 @@ def distill(cfg: DistillConfig) -> Path:
   resume_from, resume_data = _resume(cfg, out_dir)
 
   torch.manual_seed(cfg.seed)
-  vec = build_vec_env(DEPTH_TASK_ID, budget.num_envs, device, cfg.seed, sim=sim)
+  with captured_stdout(cfg.verbose) as tables:
+    vec = build_vec_env(DEPTH_TASK_ID, budget.num_envs, device, cfg.seed, sim=sim)
   env = vec.unwrapped
   try:
     actor = actor_from_checkpoint(teacher_data, env, source)
@@ -156,15 +159,19 @@ def distill(cfg: DistillConfig) -> Path:
     if cfg.overwrite and out_dir.exists():
       shutil.rmtree(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    append_log(out_dir / LOG_NAME, tables.getvalue())
     config = _run_config(cfg, budget, source, device, sim)
     (out_dir / "distill_config.json").write_text(json.dumps(config, indent=2) + "\n")
     trainer = _Trainer(
       cfg, env, actor, visual, optimizer, budget.num_steps_per_env, budget.seq_len
     )
     save = _Saver(visual, optimizer, teacher_data, sim, config)
-    _learn(cfg, trainer, out_dir, start, budget, save)
+    totals = _Totals.resumed(
+      resume_data, start, budget.num_steps_per_env * env.num_envs
+    )
+    _learn(cfg, trainer, out_dir, start, budget, save, totals)
     final = out_dir / "final.pt"
-    save(final, budget.iterations - 1, {}, finished=True)
+    save(final, budget.iterations - 1, totals.as_meta(), finished=True)
     return final
   finally:
     env.close()
@@ -188,6 +195,45 @@ def _run_config(
   return config
 
 
+@dataclass
+class _Totals:
+  """Samples and training seconds of phase 2 so far, across resumes."""
+
+  samples: int
+  seconds: float
+  per_iteration: int
+  timed_from: int | None = None
+  """First iteration the seconds count from, where an older checkpoint resumed
+  from did not record its time."""
+
+  @classmethod
+  def resumed(
+    cls, data: dict[str, Any] | None, start: int, per_iteration: int
+  ) -> _Totals:
+    prior = checkpoint_meta(data) if data is not None else {}
+    if "samples" in prior or data is None:
+      return cls(
+        int(prior.get("samples", 0)),
+        float(prior.get("train_seconds", 0.0)),
+        per_iteration,
+        prior.get("timed_from_iteration"),
+      )
+    return cls(start * per_iteration, 0.0, per_iteration, start)
+
+  def add(self, seconds: float) -> None:
+    self.samples += self.per_iteration
+    self.seconds += seconds
+
+  def as_meta(self) -> dict[str, Any]:
+    meta: dict[str, Any] = {
+      "samples": self.samples,
+      "train_seconds": round(self.seconds, 1),
+    }
+    if self.timed_from is not None:
+      meta["timed_from_iteration"] = self.timed_from
+    return meta
+
+
 def _learn(
   cfg: DistillConfig,
   trainer: _Trainer,
@@ -195,9 +241,11 @@ def _learn(
   start: int,
   budget: DistillPreset,
   save: _Saver,
+  totals: _Totals,
 ) -> None:
-  """Iterations ``start`` to the budget's end: each logged to tensorboard and the
-  console, every ``save_interval``-th saved."""
+  """Iterations ``start`` to the budget's end: each logged to tensorboard, one
+  console line every PROGRESS_EVERY iterations (every one with ``verbose``),
+  every ``save_interval``-th saved."""
   from tensordict import TensorDict
   from torch.utils.tensorboard import SummaryWriter
 
@@ -212,18 +260,21 @@ def _learn(
     # Training time per iteration, so curves count hours without the pauses
     # between sessions (rsl_rl logs its own for phase 1).
     logs["iteration_s"] = time.time() - began
+    totals.add(logs["iteration_s"])
     for key, value in logs.items():
       writer.add_scalar(f"Distill/{key}", value, it)
     done_its = it - start + 1
-    eta = (time.time() - clock) / done_its * (iterations - it - 1)
-    rate = budget.num_steps_per_env * env.num_envs * done_its / (time.time() - clock)
-    print(
-      f"[distill] it {it + 1}/{iterations}  latent {logs['latent']:.4f}  "
-      f"ball_pos_err {logs['ball_pos_error_m']:.3f} m  {rate:.0f} steps/s  ETA {eta:.0f} s",
-      flush=True,
-    )
+    if cfg.verbose or done_its == 1 or (it + 1) % PROGRESS_EVERY == 0:
+      eta = (time.time() - clock) / done_its * (iterations - it - 1)
+      rate = budget.num_steps_per_env * env.num_envs * done_its / (time.time() - clock)
+      print(
+        f"[distill] it {it + 1}/{iterations}  latent {logs['latent']:.4f}  "
+        f"ball_pos_err {logs['ball_pos_error_m']:.3f} m  {rate:.0f} steps/s  "
+        f"ETA {datetime.timedelta(seconds=int(eta))}",
+        flush=True,
+      )
     if it % budget.save_interval == 0:
-      progress = {"iteration": it, "max_iterations": iterations}
+      progress = {"iteration": it, "max_iterations": iterations, **totals.as_meta()}
       save(out_dir / f"model_{it}.pt", it, progress, finished=False)
   writer.close()
 

@@ -7,8 +7,6 @@ stage's budget is spent, ``final.pt``. A stage with ``final.pt`` is finished.
 
 from __future__ import annotations
 
-import contextlib
-import io
 import json
 import shutil
 from dataclasses import asdict, dataclass, replace
@@ -19,6 +17,7 @@ from typing import Any
 import torch
 
 from dribblelab.configs import TrainConfig
+from dribblelab.console import LOG_NAME, append_log, captured_stdout
 from dribblelab.device import resolve_device
 from dribblelab.errors import require_positive
 from dribblelab.policy.build import check_matches
@@ -265,7 +264,7 @@ def widen_unseen_inputs(model: torch.nn.Module) -> int:
 
 def train_stage(cfg: TrainConfig) -> Path:
   """Train one stage to its budget; returns its final checkpoint."""
-  from dribblelab.train.runner import LOG_NAME, DribbleRunner
+  from dribblelab.train.runner import DribbleRunner
 
   stage = resolve_stage(cfg)
   task_id = task_of(stage.stage)
@@ -286,14 +285,7 @@ def train_stage(cfg: TrainConfig) -> Path:
   here = stage_dir(stage.run_dir, stage.stage)
   # Quiet, the env's manager tables and the runner's model printout are kept for
   # train.log, written once the stage's folder exists.
-  tables = io.StringIO()
-
-  def quiet():
-    return (
-      contextlib.nullcontext() if cfg.verbose else contextlib.redirect_stdout(tables)
-    )
-
-  with quiet():
+  with captured_stdout(cfg.verbose) as env_tables:
     env = build_vec_env(
       task_id, stage.num_envs, stage.device, stage.seed, sim=stage.sim
     )
@@ -306,7 +298,7 @@ def train_stage(cfg: TrainConfig) -> Path:
       k: str(v) if isinstance(v, Path) else v for k, v in asdict(stage).items()
     },
   }
-  with quiet():
+  with captured_stdout(cfg.verbose) as runner_tables:
     runner = DribbleRunner(
       env,
       runner_cfg_dict(stage),
@@ -335,9 +327,7 @@ def train_stage(cfg: TrainConfig) -> Path:
       shutil.rmtree(here)
     here.mkdir(parents=True, exist_ok=True)
     (here / "train_config.json").write_text(json.dumps(meta["config"], indent=2) + "\n")
-    if tables.getvalue():
-      with (here / LOG_NAME).open("a") as log:
-        log.write(tables.getvalue())
+    append_log(here / LOG_NAME, env_tables.getvalue() + runner_tables.getvalue())
 
     if teacher_data is not None:
       runner.alg.set_teacher(make_teacher(runner, teacher_data))

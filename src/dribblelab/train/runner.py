@@ -12,14 +12,10 @@ from typing import Any
 import torch
 from mjlab.rl.runner import MjlabOnPolicyRunner
 
+from dribblelab.console import LOG_NAME, PROGRESS_EVERY
 from dribblelab.sim.env import backend_of
 from dribblelab.sim.mujoco_c import physics_threads
 from dribblelab.train.checkpoints import META_KEY, atomic_save
-
-LOG_NAME = "train.log"
-"""Within a stage's folder: the manager tables and rsl_rl's full iteration blocks."""
-PROGRESS_EVERY = 10
-"""Iterations between the one-line progress reports of a quiet run."""
 
 
 def _quietly(logger, log_path: Path) -> Callable[..., None]:
