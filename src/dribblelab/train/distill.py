@@ -264,7 +264,8 @@ def _learn(
     for key, value in logs.items():
       writer.add_scalar(f"Distill/{key}", value, it)
     done_its = it - start + 1
-    if cfg.verbose or done_its == 1 or (it + 1) % PROGRESS_EVERY == 0:
+    last = it + 1 == iterations
+    if cfg.verbose or done_its == 1 or last or (it + 1) % PROGRESS_EVERY == 0:
       eta = (time.time() - clock) / done_its * (iterations - it - 1)
       rate = budget.num_steps_per_env * env.num_envs * done_its / (time.time() - clock)
       print(
