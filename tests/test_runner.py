@@ -32,3 +32,11 @@ def test_an_older_checkpoint_gives_samples_by_iteration_and_no_time() -> None:
   runner._carry_totals({"infos": {META_KEY: {"iteration": 625}}})
   assert runner._prior_samples == 626 * 256 * 24
   assert (runner._prior_seconds, runner._timed_from) == (0.0, 626)
+
+
+def test_an_older_checkpoint_counts_samples_at_its_own_env_count() -> None:
+  runner = _runner()  # resumed at 256 envs
+  runner.current_learning_iteration = 1201
+  meta = {"iteration": 1200, "config": {"num_envs": 64, "num_steps_per_env": 48}}
+  runner._carry_totals({"infos": {META_KEY: meta}})
+  assert runner._prior_samples == 1201 * 64 * 48

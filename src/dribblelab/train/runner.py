@@ -119,14 +119,16 @@ class DribbleRunner(MjlabOnPolicyRunner):
   def _carry_totals(self, data: dict[str, Any]) -> None:
     """Take over the resumed checkpoint's sample and time totals. A checkpoint
     written before these were recorded gives its samples from its iteration count
-    (a resume keeps the env count and rollout length) and no time: the seconds then
-    count from its iteration on, and the checkpoint says so."""
+    and the env count and rollout length it was trained with, and no time: the
+    seconds then count from its iteration on, and the checkpoint says so."""
     prior = (data.get("infos") or {}).get(META_KEY) or {}
     if "samples" in prior:
       self._prior_samples = int(prior["samples"])
       self._prior_seconds = float(prior.get("train_seconds", 0.0))
       self._timed_from = prior.get("timed_from_iteration")
       return
-    per_iteration = self.env.num_envs * self.cfg["num_steps_per_env"]
-    self._prior_samples = self.current_learning_iteration * per_iteration
+    trained = prior.get("config") or {}
+    num_envs = trained.get("num_envs", self.env.num_envs)
+    steps = trained.get("num_steps_per_env", self.cfg["num_steps_per_env"])
+    self._prior_samples = self.current_learning_iteration * num_envs * steps
     self._timed_from = self.current_learning_iteration
