@@ -227,8 +227,10 @@ def test_bench_runs_at_its_smallest_size(tmp_path):
   cells = [c.strip() for c in row.strip("|").split("|")]
   warp, c = float(cells[2]), float(cells[3])
   assert warp > 0 and c > 0
-  # The rates are printed rounded to whole steps/s, the ratio from the exact ones.
-  assert float(cells[4].rstrip("x")) == pytest.approx(c / warp, rel=0.1)
+  # The rates are printed rounded to whole steps/s and the ratio, from the exact
+  # ones, to 0.1: at this size (a few steps/s) rounding alone moves c / warp a lot.
+  low, high = (c - 0.5) / (warp + 0.5), (c + 0.5) / max(warp - 0.5, 1e-9)
+  assert low - 0.05 <= float(cells[4].rstrip("x")) <= high + 0.05
   assert "physics" in cells[5] and "managers" in cells[5]
   assert "| mujoco | 2 |" in text and "| warp | 2 |" in text
   assert "onnxruntime" in text and "pytorch" in text
