@@ -81,3 +81,15 @@ def test_a_run_without_logs_is_refused(tmp_path):
     write_curves(tmp_path, tmp_path / "curves")
   with pytest.raises(DribbleError, match="does not exist"):
     write_curves(tmp_path / "missing", tmp_path / "curves")
+
+
+def test_samples_follow_the_logged_rate_across_an_env_count_change():
+  from dribblelab.eval.curves import logged_collection_size
+
+  # rsl_rl logs int(samples / seconds): 6,144 samples in 5.8 s log 1059.
+  assert logged_collection_size(1059.0, 5.8, 24) == 6144
+  # After a resume at 1,024 envs: 24,576 samples in 23.3 s log 1054.
+  assert logged_collection_size(1054.0, 23.3, 24, previous=6144) == 24576
+  # A slow iteration (30 s, more than one env count fits) keeps the previous size.
+  assert logged_collection_size(819.0, 30.0, 24, previous=24576) == 24576
+  assert logged_collection_size(0.0, 5.0, 24) is None

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -62,13 +63,37 @@ def _scalars(folder: Path) -> dict[str, dict[int, float]]:
   return {tag: {s: v for s, (_, v) in series.items()} for tag, series in merged.items()}
 
 
-def _samples_per_iteration(folder: Path) -> int | None:
+def _run_config(folder: Path) -> dict | None:
   for name in ("train_config.json", "distill_config.json"):
     path = folder / name
     if path.is_file():
-      config = json.loads(path.read_text())
-      return int(config["num_envs"]) * int(config["num_steps_per_env"])
+      return json.loads(path.read_text())
   return None
+
+
+def _samples_per_iteration(folder: Path) -> int | None:
+  config = _run_config(folder)
+  if config is None:
+    return None
+  return int(config["num_envs"]) * int(config["num_steps_per_env"])
+
+
+def logged_collection_size(
+  fps: float, seconds: float, steps_per_env: int, previous: int | None = None
+) -> int | None:
+  """The samples of one iteration from rsl_rl's logged rate: it logs
+  ``int(samples / seconds)``, so the samples lie in [fps t, fps t + t), and they are
+  a whole number of envs x steps: the previous iteration's size where it fits,
+  else the smallest that does. None without a usable rate.
+
+  A run resumed at another env count (`--num-envs`) keeps one config file, of the
+  last piece; the log knows what each iteration collected."""
+  if fps <= 0 or seconds <= 0:
+    return None
+  low, high = fps * seconds, fps * seconds + seconds
+  if previous is not None and low <= previous < high:
+    return previous
+  return math.ceil(low / steps_per_env) * steps_per_env
 
 
 def stage_curve(folder: Path) -> Curve:
@@ -79,15 +104,24 @@ def stage_curve(folder: Path) -> Curve:
   anchor = "Distill/latent" if phase2 else "Train/mean_reward"
   iterations = sorted(scalars.get(anchor, {}))
   per_iteration = _samples_per_iteration(folder) or 0
+  steps_per_env = int((_run_config(folder) or {}).get("num_steps_per_env", 0))
+  fps_log = scalars.get("Perf/total_fps", {})
   seconds = 0.0
+  samples = 0
+  size: int | None = None
   rows = []
   for it in iterations:
     row: dict[str, float | None] = {"iteration": it}
-    row["samples"] = (it + 1) * per_iteration
     step_s = sum(
       scalars.get(tag, {}).get(it, 0.0)
       for tag in ("Perf/collection_time", "Perf/learning_time", "Distill/iteration_s")
     )
+    logged = None
+    if it in fps_log and steps_per_env:
+      logged = logged_collection_size(fps_log[it], step_s, steps_per_env, size)
+    size = logged or size or per_iteration  # phase 2 logs no rate: its config's
+    samples += size
+    row["samples"] = samples
     seconds += step_s
     row["hours"] = seconds / 3600.0
     for column, tag in columns.items():
