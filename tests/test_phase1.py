@@ -19,7 +19,13 @@ from dribblelab.train.dagger import (
   imitation_loss,
   without_obstacle,
 )
-from dribblelab.train.phase1 import TrainConfig, train_stage
+from dribblelab.train.phase1 import (
+  PRESETS,
+  TrainConfig,
+  resolve_stage,
+  runner_cfg_dict,
+  train_stage,
+)
 
 NUM_ENVS, STEPS, PROPRIO, PRIV, ACTIONS = 8, 6, 10, 11, 4
 
@@ -241,6 +247,7 @@ def _no_files(path: Path) -> bool:
     ({"stage": 5}, "unknown stage 5"),
     ({"stage": 0, "iterations": 0}, "--iterations must be positive"),
     ({"stage": 0, "num_envs": -2}, "--num-envs must be positive"),
+    ({"stage": 0, "entropy_coef": -0.1}, "--entropy-coef must be >= 0"),
     ({"stage": 1}, "needs the frozen stage-0 teacher"),
     ({"stage": 0, "resume": True}, "no model_<it>.pt checkpoint"),
     ({"stage": "walk", "init": Path("missing.pt")}, "--init 'missing.pt' does not"),
@@ -255,6 +262,16 @@ def test_bad_requests_fail_clearly_and_write_nothing(tmp_path, kwargs, message):
   with pytest.raises(DribbleError, match=message):
     train_stage(TrainConfig(run_dir=run, device="cpu", **kwargs))
   assert _no_files(run)
+
+
+def test_the_entropy_bonus_comes_from_the_preset_unless_given(tmp_path):
+  def bonus(**kwargs) -> float:
+    stage = resolve_stage(TrainConfig(run_dir=tmp_path, device="cpu", **kwargs))
+    return runner_cfg_dict(stage)["algorithm"]["entropy_coef"]
+
+  assert bonus(stage="walk", preset="cpu") == PRESETS["cpu"].entropy_coef == 0.001
+  assert bonus(stage=0, preset="paper") == PRESETS["paper"].entropy_coef == 0.01
+  assert bonus(stage=0, preset="cpu", entropy_coef=0.02) == 0.02
 
 
 def test_corrupted_and_foreign_checkpoints_are_refused(tmp_path):

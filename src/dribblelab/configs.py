@@ -76,6 +76,8 @@ class TrainConfig:
   init_std: float = ACTION_INIT_STD
   """Initial std of the Gaussian over actions (a fresh stage 0 only; later stages
   inherit the std they are initialised from)."""
+  entropy_coef: float | None = None
+  """PPO's entropy bonus (default: the preset's; 0.01, or 0.001 on cpu)."""
   imitation_coef: float = IMITATION_COEF_DEFAULT
   """lambda_imit of the DAgger term in stages 1-3 (ignored in stage 0)."""
   init: Path | None = None
@@ -118,6 +120,9 @@ class CurriculumConfig:
   """Parallel environments (default: the preset's)."""
   learning_rate: float = 1.0e-3
   """Initial Adam learning rate of every stage."""
+  entropy_coef: float | None = None
+  """PPO's entropy bonus of every stage (default: the preset's; 0.01, or 0.001 on
+  cpu)."""
   imitation_coef: float = IMITATION_COEF_DEFAULT
   """lambda_imit of the DAgger term in stages 1-3."""
   from_scratch: bool = False

@@ -48,6 +48,8 @@ class Preset:
   save_interval: int
   walk_iterations: int
   """Iteration budget of the walking stage."""
+  entropy_coef: float = 0.01
+  """PPO's entropy bonus (rsl_rl's and mjlab's 0.01 by default)."""
 
   def budget(self, stage: int | str) -> int:
     return self.walk_iterations if stage == WALK else self.iterations[int(stage)]
@@ -62,15 +64,19 @@ PRESETS: dict[str, Preset] = {
     save_interval=1,
     walk_iterations=2,
   ),
-  # Two CPU cores on MuJoCo C: 256 envs x 24 steps = 6,144 samples per iteration,
-  # 6-12 s each; a checkpoint every 25 iterations, so an abrupt stop loses at
-  # most a few minutes. See docs/training.md for the measurements behind it.
+  # Two CPU cores on MuJoCo C: 1,024 envs x 24 steps = 24,576 samples per
+  # iteration, about 8 s each; a checkpoint every 25 iterations, so an abrupt stop
+  # loses a few minutes. A tenth of the usual entropy bonus: at 0.01 the bonus was
+  # the one steady gradient on the action std, which rose from 0.51 to 0.65 over
+  # the walk's first 1,350 iterations while half the episodes ended in a fall.
+  # See docs/training.md for the measurements behind both.
   "cpu": Preset(
-    num_envs=256,
+    num_envs=1024,
     iterations=(3000, 1000, 1000, 1500),
     num_steps_per_env=24,
     save_interval=25,
     walk_iterations=3000,
+    entropy_coef=0.001,
   ),
   # One GPU: 4096 envs x 24 steps = 98k samples per iteration (see docs/training.md
   # for why these budgets).
@@ -98,6 +104,7 @@ class ResolvedStage:
   save_interval: int
   learning_rate: float
   init_std: float
+  entropy_coef: float
   imitation_coef: float
   device: str
   seed: int
@@ -133,6 +140,8 @@ def resolve_stage(cfg: TrainConfig) -> ResolvedStage:
     learning_rate=cfg.learning_rate,
     init_std=cfg.init_std,
   )
+  if cfg.entropy_coef is not None and cfg.entropy_coef < 0:
+    raise DribbleError(f"--entropy-coef must be >= 0, got {cfg.entropy_coef}.")
   if cfg.imitation_coef < 0:
     raise DribbleError(f"--imitation-coef must be >= 0, got {cfg.imitation_coef}.")
   run_dir = cfg.run_dir if cfg.run_dir is not None else default_run_dir()
@@ -178,6 +187,9 @@ def resolve_stage(cfg: TrainConfig) -> ResolvedStage:
     save_interval=cfg.save_interval or preset.save_interval,
     learning_rate=cfg.learning_rate,
     init_std=cfg.init_std,
+    entropy_coef=(
+      preset.entropy_coef if cfg.entropy_coef is None else cfg.entropy_coef
+    ),
     imitation_coef=cfg.imitation_coef,
     device=device,
     seed=cfg.seed,
@@ -198,6 +210,7 @@ def runner_cfg_dict(stage: ResolvedStage) -> dict[str, Any]:
   cfg.max_iterations = stage.iterations
   cfg.save_interval = stage.save_interval
   cfg.algorithm.learning_rate = stage.learning_rate
+  cfg.algorithm.entropy_coef = stage.entropy_coef
   assert cfg.actor.distribution_cfg is not None
   cfg.actor.distribution_cfg["init_std"] = stage.init_std
   cfg.algorithm.imitation_coef = stage.imitation_coef
