@@ -20,7 +20,7 @@ from mjlab.sim import MujocoCfg, SimulationCfg
 from mjlab.tasks.velocity import mdp as velocity_mdp
 from mjlab.terrains import TerrainEntityCfg
 from mjlab.utils.noise import UniformNoiseCfg as Unoise
-from mjlab.utils.spec_config import MaterialCfg
+from mjlab.utils.spec_config import MaterialCfg, TextureCfg
 from mjlab.viewer import ViewerConfig
 
 from dribblelab.robots import t1
@@ -49,15 +49,29 @@ DEPTH_NEAR_M = 0.1
 DEPTH_FAR_M = 6.0
 """Depth is clipped to [0.1, 6] m and divided by 6: beyond 6 m a D455-class
 camera's depth error grows past the size of the ball."""
+GRASS_CHECKER = TextureCfg(
+  name="grass",
+  type="2d",
+  builtin="checker",
+  mark="edge",
+  rgb1=(1.0, 1.0, 1.0),
+  rgb2=(0.8, 0.8, 0.8),
+  markrgb=(1.0, 1.0, 1.0),
+  width=300,
+  height=300,
+)
+"""Half-metre squares (a 2 x 2 checker per metre) with light edges: in a video from
+a camera that follows the robot they are what shows it moving."""
 GRASS = MaterialCfg(
   name="groundplane",
   rgba=(0.35, 0.55, 0.3, 1.0),
   texuniform=True,
-  texrepeat=(4.0, 4.0),
-  texture="groundplane",
+  texrepeat=(1.0, 1.0),
+  texture="grass",
   geom_names_expr=("terrain$",),
 )
-"""mjlab's ground plane, tinted grass green so the white ball stands out in videos."""
+"""The ground plane, grass green (the checker tints it, and untextured renders show
+the tint alone) so the white ball stands out in videos."""
 SWING_HEIGHT_M = 0.08
 """Peak sole height of a step: the swing reward's arc and the landing penalty's
 target (clears grass and a rolling ball's contact patch without a high march)."""
@@ -410,8 +424,10 @@ def make_dribble_env_cfg(
   if head_mode is None:
     head_mode = "estimate" if vision else "track_ball"
   # Everything physical is in geom group 0; primitives render fast. mjlab needs
-  # the same render settings on every camera of a scene.
-  render = dict(enabled_geom_groups=(0,), use_shadows=False, use_textures=False)
+  # the same render settings on every camera of a scene. Videos draw the ground's
+  # checker texture: on a uniform ground a camera that follows the robot shows no
+  # motion at all (depth ignores textures).
+  render = dict(enabled_geom_groups=(0,), use_shadows=False, use_textures=video)
   sensors: tuple = _contact_sensors()
   if vision or video:
     sensors += (
@@ -437,7 +453,9 @@ def make_dribble_env_cfg(
     )
   cfg = ManagerBasedRlEnvCfg(
     scene=SceneCfg(
-      terrain=TerrainEntityCfg(terrain_type="plane", materials=(GRASS,)),
+      terrain=TerrainEntityCfg(
+        terrain_type="plane", textures=(GRASS_CHECKER,), materials=(GRASS,)
+      ),
       entities={
         "robot": t1.get_t1_robot_cfg(),
         "ball": get_ball_cfg(),
