@@ -68,7 +68,14 @@ def _walk_check(cfg: WalkCheckConfig) -> None:
   sim = resolve_backend(cfg.sim, resolve_device(cfg.device))
   out = cfg.out or cfg.checkpoint.parent / "walk_check"
   path = check_walker(
-    cfg.checkpoint, cfg.speeds, cfg.seconds, out, cfg.device, sim, cfg.video
+    cfg.checkpoint,
+    cfg.speeds,
+    cfg.seconds,
+    out,
+    cfg.device,
+    sim,
+    cfg.video,
+    cfg.verbose,
   )
   print(f"[dribble] wrote {path}")
 

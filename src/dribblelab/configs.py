@@ -279,6 +279,8 @@ class WalkCheckConfig:
   """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
   sim: SimBackend = "auto"
   """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
+  verbose: bool = False
+  """Print the env's manager tables; by default they go to OUT/env.log."""
 
 
 @dataclass

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import torch
 
+from dribblelab.console import EVAL_LOG_NAME, append_log, captured_stdout
 from dribblelab.errors import DribbleError
 
 SETTLE_S = 2.0
@@ -30,10 +31,21 @@ class WalkCheck:
   envs: int
   fall_rate: float
   """Share of envs that fell during the check."""
-  velocity_error_mps: float
-  """Mean |v_cmd - v_base| after SETTLE_S, over envs that stayed up."""
-  achieved_speed_mps: float
-  """Mean planar base speed after SETTLE_S, over envs that stayed up."""
+  velocity_error_mps: float | None
+  """Mean |v_cmd - v_base| after SETTLE_S, over envs that stayed up; None when
+  every env fell (a robot that fell tracked nothing, it did not track perfectly)."""
+  achieved_speed_mps: float | None
+  """Mean planar base speed after SETTLE_S, over envs that stayed up; None when
+  every env fell."""
+
+  def summary(self) -> str:
+    def mps(value: float | None) -> str:
+      return "n/a (all fell)" if value is None else f"{value:.2f} m/s"
+
+    return (
+      f"{self.speed_mps:.2f} m/s: falls {100 * self.fall_rate:.0f}%, error "
+      f"{mps(self.velocity_error_mps)}, achieved {mps(self.achieved_speed_mps)}"
+    )
 
 
 def _walk_env(num_envs: int, seconds: float, device: str, sim: str, video: bool):
@@ -106,9 +118,11 @@ def check_walker(
   device: str,
   sim: str,
   video: bool,
+  verbose: bool = False,
 ) -> Path:
   """Write ``walk_check.json`` (and ``walk.mp4``, one env walking at the fastest
-  speed: rendering every env would cost far more than the check) into ``out``."""
+  speed: rendering every env would cost far more than the check) into ``out``;
+  the env's manager tables go to ``out/env.log`` unless ``verbose``."""
   from dribblelab.device import resolve_device
   from dribblelab.policy.build import actor_from_checkpoint
   from dribblelab.train.checkpoints import load_checkpoint
@@ -120,7 +134,8 @@ def check_walker(
   data = load_checkpoint(checkpoint)
   device = resolve_device(device)
   directions = len(DIRECTIONS_DEG)
-  env = _walk_env(len(speeds) * directions, seconds, device, sim, video=False)
+  with captured_stdout(verbose) as tables:
+    env = _walk_env(len(speeds) * directions, seconds, device, sim, video=False)
   try:
     actor = actor_from_checkpoint(data, env, checkpoint)
     angles = torch.deg2rad(torch.tensor(DIRECTIONS_DEG, device=env.device))
@@ -132,22 +147,25 @@ def check_walker(
   results = []
   for i, v in enumerate(speeds):
     rows = slice(i * directions, (i + 1) * directions)
-    up = (~fell[rows]).float()
-    standing = max(float(up.sum()), 1.0)
+    up = ~fell[rows]
+    any_up = bool(up.any())
     results.append(
       WalkCheck(
         speed_mps=v,
         envs=directions,
         fall_rate=float(fell[rows].float().mean()),
-        velocity_error_mps=float((error[rows] * up).sum()) / standing,
-        achieved_speed_mps=float((achieved[rows] * up).sum()) / standing,
+        velocity_error_mps=float(error[rows][up].mean()) if any_up else None,
+        achieved_speed_mps=float(achieved[rows][up].mean()) if any_up else None,
       )
     )
   out.mkdir(parents=True, exist_ok=True)
+  append_log(out / EVAL_LOG_NAME, tables.getvalue())
   if video:
     import imageio.v2 as imageio
 
-    env = _walk_env(1, seconds, device, sim, video=True)
+    with captured_stdout(verbose) as tables:
+      env = _walk_env(1, seconds, device, sim, video=True)
+    append_log(out / EVAL_LOG_NAME, tables.getvalue())
     try:
       actor = actor_from_checkpoint(data, env, checkpoint)
       top = torch.tensor([max(speeds)], device=env.device)
@@ -167,8 +185,5 @@ def check_walker(
   }
   path.write_text(json.dumps(report, indent=2) + "\n")
   for r in results:
-    print(
-      f"[walk] {r.speed_mps:.2f} m/s: falls {100 * r.fall_rate:.0f}%, error "
-      f"{r.velocity_error_mps:.2f} m/s, achieved {r.achieved_speed_mps:.2f} m/s"
-    )
+    print(f"[walk] {r.summary()}")
   return path
