@@ -23,6 +23,10 @@ def _log(folder, iterations, reward_of, wall_offset: float) -> None:
     writer.add_scalar("Perf/learning_time", 1.0, it, walltime=walltime)
     writer.add_scalar("Episode_Termination/fall", 0.3, it, walltime=walltime)
     writer.add_scalar("Episode_Termination/time_out", 0.1, it, walltime=walltime)
+    writer.add_scalar(
+      "Episode_Metrics/robot_ball_distance", 3.0 - 0.1 * it, it, walltime=walltime
+    )
+    writer.add_scalar("Episode_Metrics/ball_progress", 0.05 * it, it, walltime=walltime)
   writer.close()
 
 
@@ -47,6 +51,9 @@ def test_a_resumed_stage_merges_into_one_curve(tmp_path):
   assert float(rows[3]["episode_length_s"]) == pytest.approx(103 * 0.02)
   assert float(rows[0]["fall_share"]) == pytest.approx(0.75)
   assert float(rows[0]["time_out_share"]) == pytest.approx(0.25)
+  # Stage 0's own signals: how near the robot keeps to the ball, how far it moves it.
+  assert float(rows[12]["robot_ball_distance_m"]) == pytest.approx(1.8)
+  assert float(rows[12]["ball_progress_m"]) == pytest.approx(0.6)
   assert written[1].stat().st_size > 10_000  # a real plot
 
 

@@ -18,7 +18,7 @@ from mjlab.managers.reward_manager import RewardTermCfg
 from mjlab.managers.scene_entity_config import SceneEntityCfg
 from mjlab.utils.lab_api.math import quat_from_euler_xyz
 
-from dribblelab.tasks.dribble.mdp import rewards
+from dribblelab.tasks.dribble.mdp import metrics, rewards
 from dribblelab.tasks.dribble.mdp.commands import GaitCommand
 from dribblelab.tasks.dribble.stages import SUCCESS_RADIUS
 
@@ -486,3 +486,24 @@ def test_every_reward_term_has_a_test_here():
   }
   assert defined - TESTED == set(), "add a hand-computed test for the new term"
   assert TESTED - defined == set(), "a tested term was renamed or removed"
+
+
+# Training metrics (mdp/metrics.py) on the same mock.
+
+
+def test_ball_progress_is_the_distance_closed_toward_the_target():
+  env = _MockEnv(3)
+  env.target.target_w = torch.tensor([[3.0, 0.0], [3.0, 0.0], [0.0, 4.0]])
+  env.ball.data.root_link_pos_w = _xyz([(1.0, 0.0), (1.0, 0.0), (3.0, 0.0)])
+  env.ball.data.root_link_lin_vel_w = _xyz([(0.5, 0.0), (0.0, 0.5), (-0.6, 0.8)])
+  # env 0: straight at the target at 0.5 m/s -> 0.5 x 0.02 = 0.01 m closed.
+  # env 1: sideways -> nothing closed.
+  # env 2: target direction (-3, 4) / 5 = (-0.6, 0.8), the velocity along it: 1 m/s.
+  _close(metrics.ball_progress(env), [0.01, 0.0, 0.02])
+
+
+def test_robot_ball_distance_is_planar():
+  env = _MockEnv(2)
+  env.robot.data.root_link_pos_w = _xyz([(0.0, 0.0, 0.7), (1.0, 1.0, 0.7)])
+  env.ball.data.root_link_pos_w = _xyz([(3.0, 4.0, 0.11), (1.0, 1.0, 0.11)])
+  _close(metrics.robot_ball_distance(env), [5.0, 0.0])

@@ -26,6 +26,8 @@ PHASE1_COLUMNS = {
   "walk_velocity_error_mps": "Episode_Metrics/velocity_error",
   "walk_commanded_speed_mps": "Episode_Metrics/commanded_speed",
   "ball_target_distance_m": "Metrics/target/ball_target_distance",
+  "robot_ball_distance_m": "Episode_Metrics/robot_ball_distance",
+  "ball_progress_m": "Episode_Metrics/ball_progress",
   "action_std": "Policy/mean_std",
 }
 """CSV column -> tensorboard tag, for phase-1 stages (absent tags are left empty)."""
@@ -183,7 +185,10 @@ def plot(curve: Curve, path: Path) -> None:
       if curve.stage == "walk"
       else ("imitation loss", ["imitation"])
       if curve.stage in ("stage1", "stage2", "stage3")
-      else ("ball-target distance [m]", ["ball_target_distance_m"])
+      else (
+        "ball [m]: robot-ball (episode mean), progress, target (end)",
+        ["robot_ball_distance_m", "ball_progress_m", "ball_target_distance_m"],
+      )
     )
     panels = [
       ("mean episode return", ["return"]),

@@ -402,6 +402,8 @@ def _metrics() -> dict[str, MetricsTermCfg]:
     ),
     "blocked": MetricsTermCfg(func=metrics.blocked),
     "ball_in_view": MetricsTermCfg(func=metrics.ball_in_view),
+    "robot_ball_distance": MetricsTermCfg(func=metrics.robot_ball_distance),
+    "ball_progress": MetricsTermCfg(func=metrics.ball_progress, reduce="sum"),
   }
 
 
@@ -551,6 +553,8 @@ BALL_TERMS = (
   "ball_obstacle_collision",
 )
 """Reward terms that need a ball or an obstacle: the walking task drops them."""
+BALL_METRICS = ("robot_ball_distance", "ball_progress")
+"""Training metrics of the ball: the walking task, whose ball is parked, drops them."""
 
 
 def make_walk_env_cfg(play: bool = False, video: bool = False) -> ManagerBasedRlEnvCfg:
@@ -614,6 +618,8 @@ def make_walk_env_cfg(play: bool = False, video: bool = False) -> ManagerBasedRl
   )
   del cfg.terminations["success"]
   del cfg.terminations["ball_lost"]
+  for name in BALL_METRICS:
+    del cfg.metrics[name]
   for name, func in (
     ("velocity_error", metrics.velocity_tracking_error),
     ("commanded_speed", metrics.commanded_speed),

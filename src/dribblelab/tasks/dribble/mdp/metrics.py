@@ -68,3 +68,20 @@ def velocity_tracking_error(env: ManagerBasedRlEnv, command_name: str) -> torch.
 def commanded_speed(env: ManagerBasedRlEnv, command_name: str) -> torch.Tensor:
   """|v_cmd| in m/s (to read tracking errors against the speeds asked for)."""
   return torch.norm(env.command_manager.get_command(command_name)[:, :2], dim=-1)
+
+
+def robot_ball_distance(env: ManagerBasedRlEnv) -> torch.Tensor:
+  """Planar robot-ball distance, m: averaged over an episode, how near the robot
+  keeps to the ball (stage 0 has to walk up to it first)."""
+  return geometry.robot_ball_distance_xy(env)
+
+
+def ball_progress(env: ManagerBasedRlEnv) -> torch.Tensor:
+  """Ball-target distance closed in this step, m, from the ball's velocity (the
+  rate at which |target - ball| shrinks, times the step): summed over an episode,
+  how far the ball was moved toward the target."""
+  ball = geometry.ball(env).data
+  to_target = geometry.target_term(env).target_w - ball.root_link_pos_w[:, :2]
+  direction = to_target / torch.norm(to_target, dim=-1, keepdim=True).clamp(min=1e-6)
+  closing_speed = torch.sum(ball.root_link_lin_vel_w[:, :2] * direction, dim=-1)
+  return closing_speed * env.step_dt
