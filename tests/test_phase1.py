@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import json
 from pathlib import Path
 
 import pytest
@@ -20,8 +21,10 @@ from dribblelab.train.dagger import (
   without_obstacle,
 )
 from dribblelab.train.phase1 import (
+  FRESH_LEARNING_RATE,
   PRESETS,
   TrainConfig,
+  inherited_learning_rate,
   resolve_stage,
   runner_cfg_dict,
   train_stage,
@@ -272,6 +275,18 @@ def test_the_entropy_bonus_comes_from_the_preset_unless_given(tmp_path):
   assert bonus(stage="walk", preset="cpu") == PRESETS["cpu"].entropy_coef == 0.001
   assert bonus(stage=0, preset="paper") == PRESETS["paper"].entropy_coef == 0.01
   assert bonus(stage=0, preset="cpu", entropy_coef=0.02) == 0.02
+
+
+def test_a_stage_from_a_checkpoint_starts_at_the_step_size_it_reached(smoke_run):
+  def config(stage: str) -> dict:
+    return json.loads((smoke_run / stage / "train_config.json").read_text())
+
+  assert config("stage0")["learning_rate"] == FRESH_LEARNING_RATE
+  reached = load_checkpoint(smoke_run / "stage0" / "final.pt")
+  rate = reached["optimizer_state_dict"]["param_groups"][0]["lr"]
+  assert rate != FRESH_LEARNING_RATE  # the adaptive schedule moved it
+  assert config("stage1")["learning_rate"] == pytest.approx(rate)
+  assert inherited_learning_rate({"actor_state_dict": {}}) is None
 
 
 def test_corrupted_and_foreign_checkpoints_are_refused(tmp_path):

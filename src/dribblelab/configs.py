@@ -71,8 +71,10 @@ class TrainConfig:
   """Parallel environments (default: the preset's)."""
   iterations: int | None = None
   """PPO iterations for this stage (default: the preset's budget for the stage)."""
-  learning_rate: float = 1.0e-3
-  """Initial Adam learning rate (PPO's adaptive KL schedule adjusts it)."""
+  learning_rate: float | None = None
+  """Initial Adam learning rate (PPO's adaptive KL schedule adjusts it); default:
+  1e-3 from random weights, and from --init (the walker, the previous stage) the
+  rate that checkpoint's schedule had reached."""
   init_std: float = ACTION_INIT_STD
   """Initial std of the Gaussian over actions (a fresh stage 0 only; later stages
   inherit the std they are initialised from)."""
@@ -118,8 +120,9 @@ class CurriculumConfig:
   """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
   num_envs: int | None = None
   """Parallel environments (default: the preset's)."""
-  learning_rate: float = 1.0e-3
-  """Initial Adam learning rate of every stage."""
+  learning_rate: float | None = None
+  """Initial Adam learning rate of every stage; default: 1e-3 from random weights,
+  and for a stage started from the one before, the rate that one ended at."""
   entropy_coef: float | None = None
   """PPO's entropy bonus of every stage (default: the preset's; 0.01, or 0.001 on
   cpu)."""

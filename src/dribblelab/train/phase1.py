@@ -32,6 +32,8 @@ from dribblelab.train.checkpoints import (
   stage_dir,
 )
 
+FRESH_LEARNING_RATE = 1.0e-3
+"""PPO's initial step size for a policy from random weights (rsl_rl's default)."""
 UNSEEN_VAR = 1.0e-6
 """Running variance under which a normalised input counts as never seen varying."""
 STAGE_IDS = (0, 1, 2, 3)
@@ -185,7 +187,9 @@ def resolve_stage(cfg: TrainConfig) -> ResolvedStage:
     iterations=cfg.iterations or preset.budget(cfg.stage),
     num_steps_per_env=cfg.num_steps_per_env or preset.num_steps_per_env,
     save_interval=cfg.save_interval or preset.save_interval,
-    learning_rate=cfg.learning_rate,
+    learning_rate=(
+      FRESH_LEARNING_RATE if cfg.learning_rate is None else cfg.learning_rate
+    ),
     init_std=cfg.init_std,
     entropy_coef=(
       preset.entropy_coef if cfg.entropy_coef is None else cfg.entropy_coef
@@ -198,6 +202,18 @@ def resolve_stage(cfg: TrainConfig) -> ResolvedStage:
     resume_from=resume_from,
     overwrite=cfg.overwrite,
   )
+
+
+def inherited_learning_rate(init: dict[str, Any]) -> float | None:
+  """The step size the schedule of ``init`` had reached when it was saved, or None
+  when it holds no optimizer state.
+
+  A fresh Adam at 1e-3 on a trained policy moves it far: stage 0's first update
+  from the walker (whose schedule had settled at 1.1e-4) felled a third of the
+  envs within the next two iterations, and 45 iterations went to recovering."""
+  groups = (init.get("optimizer_state_dict") or {}).get("param_groups") or []
+  rate = groups[0].get("lr") if groups else None
+  return float(rate) if isinstance(rate, (int, float)) and rate > 0 else None
 
 
 def runner_cfg_dict(stage: ResolvedStage) -> dict[str, Any]:
@@ -286,6 +302,9 @@ def train_stage(cfg: TrainConfig) -> Path:
   init_data = None
   if stage.init and not stage.resume_from:
     init_data = load_checkpoint(stage.init, "--init checkpoint")
+    inherited = inherited_learning_rate(init_data)
+    if cfg.learning_rate is None and inherited is not None:
+      stage = replace(stage, learning_rate=inherited)
   teacher_data = (
     load_checkpoint(stage.teacher, "--teacher checkpoint") if stage.teacher else None
   )
