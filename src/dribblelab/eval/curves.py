@@ -186,7 +186,7 @@ def plot(curve: Curve, path: Path) -> None:
       else ("imitation loss", ["imitation"])
       if curve.stage in ("stage1", "stage2", "stage3")
       else (
-        "ball [m]: robot-ball (episode mean), progress, target (end)",
+        "ball [m]: robot-ball mean, progress, target at end",
         ["robot_ball_distance_m", "ball_progress_m", "ball_target_distance_m"],
       )
     )
