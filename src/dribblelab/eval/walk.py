@@ -48,7 +48,17 @@ class WalkCheck:
     )
 
 
-def _walk_env(num_envs: int, seconds: float, device: str, sim: str, video: bool):
+def _walk_env(
+  num_envs: int,
+  seconds: float,
+  device: str,
+  sim: str,
+  video: bool,
+  log: Path,
+  verbose: bool,
+):
+  """The walking env for the check; its manager tables go to ``log`` unless
+  ``verbose``."""
   import mjlab.tasks  # noqa: F401
 
   from dribblelab.sim.env import make_env
@@ -63,7 +73,10 @@ def _walk_env(num_envs: int, seconds: float, device: str, sim: str, video: bool)
   cfg.episode_length_s = seconds + 1.0
   cfg.auto_reset = False
   cfg.seed = 0
-  return make_env(cfg, device, sim)
+  with captured_stdout(verbose) as tables:
+    env = make_env(cfg, device, sim)
+  append_log(log, tables.getvalue())
+  return env
 
 
 def _command(env, speed: torch.Tensor, angle: torch.Tensor) -> dict:
@@ -134,8 +147,8 @@ def check_walker(
   data = load_checkpoint(checkpoint)
   device = resolve_device(device)
   directions = len(DIRECTIONS_DEG)
-  with captured_stdout(verbose) as tables:
-    env = _walk_env(len(speeds) * directions, seconds, device, sim, video=False)
+  log = out / EVAL_LOG_NAME
+  env = _walk_env(len(speeds) * directions, seconds, device, sim, False, log, verbose)
   try:
     actor = actor_from_checkpoint(data, env, checkpoint)
     angles = torch.deg2rad(torch.tensor(DIRECTIONS_DEG, device=env.device))
@@ -159,13 +172,10 @@ def check_walker(
       )
     )
   out.mkdir(parents=True, exist_ok=True)
-  append_log(out / EVAL_LOG_NAME, tables.getvalue())
   if video:
     import imageio.v2 as imageio
 
-    with captured_stdout(verbose) as tables:
-      env = _walk_env(1, seconds, device, sim, video=True)
-    append_log(out / EVAL_LOG_NAME, tables.getvalue())
+    env = _walk_env(1, seconds, device, sim, True, log, verbose)
     try:
       actor = actor_from_checkpoint(data, env, checkpoint)
       top = torch.tensor([max(speeds)], device=env.device)

@@ -208,9 +208,10 @@ def inherited_learning_rate(init: dict[str, Any]) -> float | None:
   """The step size the schedule of ``init`` had reached when it was saved, or None
   when it holds no optimizer state.
 
-  A fresh Adam at 1e-3 on a trained policy moves it far: stage 0's first update
-  from the walker (whose schedule had settled at 1.1e-4) felled a third of the
-  envs within the next two iterations, and 45 iterations went to recovering."""
+  A fresh Adam at 1e-3 on a trained policy moves it far: after stage 0's first
+  update from the walker (whose schedule had settled at 1.1e-4) the falls per step
+  of the 1,024 envs rose from 2 to 32 in the next iteration, about 15 on average
+  over the first 25 (docs/training.md)."""
   groups = (init.get("optimizer_state_dict") or {}).get("param_groups") or []
   rate = groups[0].get("lr") if groups else None
   return float(rate) if isinstance(rate, (int, float)) and rate > 0 else None
