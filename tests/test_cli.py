@@ -42,7 +42,7 @@ HELP: dict[str, tuple[str, ...]] = {
   ),
   "ablate": ("--run-dir", "--seeds", "--trials", "--sim"),
   "report": ("--strict",),
-  "curves": ("--run-dir", "--out"),
+  "curves": ("--run-dir", "--out", "--compare"),
   "walk-check": ("--speeds", "--video"),
   "ship": (
     "--name {shipped-privileged,shipped-deployable}",

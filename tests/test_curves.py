@@ -100,3 +100,60 @@ def test_samples_follow_the_logged_rate_across_an_env_count_change():
   # A slow iteration (30 s, more than one env count fits) keeps the previous size.
   assert logged_collection_size(819.0, 30.0, 24, previous=24576) == 24576
   assert logged_collection_size(0.0, 5.0, 24) is None
+
+
+def _log_stage0(folder, iterations: int, success: float, distance: float) -> None:
+  from torch.utils.tensorboard import SummaryWriter
+
+  folder.mkdir(parents=True)
+  (folder / "train_config.json").write_text(
+    json.dumps({"num_envs": 8, "num_steps_per_env": 24})
+  )
+  writer = SummaryWriter(log_dir=str(folder))
+  for it in range(iterations):
+    writer.add_scalar("Train/mean_reward", float(it), it)
+    writer.add_scalar("Episode_Termination/success", success, it)
+    writer.add_scalar("Episode_Termination/time_out", 1.0 - success, it)
+    # Alternating values: the block mean must average them, not pick one.
+    wobble = 0.5 if it % 2 else -0.5
+    writer.add_scalar("Episode_Metrics/robot_ball_distance", distance + wobble, it)
+  writer.close()
+
+
+def test_two_runs_are_compared_block_by_block(tmp_path):
+  from dribblelab.eval.curves import write_comparison
+
+  _log_stage0(tmp_path / "walker" / "stage0", 120, success=0.25, distance=1.0)
+  _log_stage0(tmp_path / "scratch" / "stage0", 100, success=0.0, distance=2.5)
+  # A stage only one run has is not compared.
+  _log_stage0(tmp_path / "walker" / "stage1", 10, success=0.5, distance=0.5)
+  written = write_comparison(
+    [tmp_path / "walker", tmp_path / "scratch"], tmp_path / "cmp"
+  )
+  assert [p.name for p in written] == ["compare_stage0.png", "compare_stage0.md"]
+  assert written[0].stat().st_size > 10_000
+  rows = [line.split("|")[1:-1] for line in written[1].read_text().splitlines()[2:]]
+  # Whole 50-iteration blocks both runs reached: 0-49 and 50-99, not 100-149.
+  assert [(r[0].strip(), r[1].strip()) for r in rows] == [
+    ("0-49", "walker"),
+    ("0-49", "scratch"),
+    ("50-99", "walker"),
+    ("50-99", "scratch"),
+  ]
+  header = [h.strip() for h in written[1].read_text().splitlines()[0].split("|")[1:-1]]
+  col = {name: i for i, name in enumerate(header)}
+  assert rows[0][col["success_share"]].strip() == "25.0%"
+  assert rows[1][col["success_share"]].strip() == "0.0%"
+  assert float(rows[3][col["robot_ball_distance_m"]]) == pytest.approx(2.5)
+  assert float(rows[2][col["return"]]) == pytest.approx(74.5)  # mean of 50..99
+
+
+def test_a_comparison_needs_a_shared_stage(tmp_path):
+  from dribblelab.eval.curves import write_comparison
+
+  _log_stage0(tmp_path / "a" / "stage0", 5, success=0.0, distance=1.0)
+  (tmp_path / "b").mkdir()
+  with pytest.raises(DribbleError, match="no stage was logged by two"):
+    write_comparison([tmp_path / "a", tmp_path / "b"], tmp_path / "cmp")
+  with pytest.raises(DribbleError, match="check --compare"):
+    write_comparison([tmp_path / "a", tmp_path / "missing"], tmp_path / "cmp")

@@ -54,9 +54,13 @@ def _report(cfg: ReportConfig) -> None:
 
 
 def _curves(cfg: CurvesConfig) -> None:
-  from dribblelab.eval.curves import write_curves
+  from dribblelab.eval.curves import write_comparison, write_curves
 
-  for path in write_curves(cfg.run_dir, cfg.out or cfg.run_dir / "curves"):
+  out = cfg.out or cfg.run_dir / "curves"
+  written = write_curves(cfg.run_dir, out)
+  if cfg.compare:
+    written += write_comparison([cfg.run_dir, *cfg.compare], out)
+  for path in written:
     print(f"[dribble] wrote {path}")
 
 

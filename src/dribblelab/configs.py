@@ -260,6 +260,10 @@ class CurvesConfig:
   """Run directory (walk/, stage0-3/, phase2/ with tensorboard event files)."""
   out: Path | None = None
   """Output folder; default: RUN/curves."""
+  compare: tuple[Path, ...] = ()
+  """Other run directories to set beside --run-dir, stage by stage: smoothed curves
+  (compare_<stage>.png) and 50-iteration means (compare_<stage>.md) in the output
+  folder."""
 
 
 @dataclass

@@ -241,3 +241,157 @@ def write_curves(run_dir: Path, out: Path) -> list[Path]:
       "tensorboard event files): train something first."
     )
   return written
+
+
+COMPARE_WINDOW = 50
+"""Iterations per row of a comparison table, and the smoothing window of its plot."""
+COMPARE_COLUMNS = {
+  "walk": ("return", "fall_share", "walk_velocity_error_mps", "action_std"),
+  "stage0": (
+    "return",
+    "success_share",
+    "fall_share",
+    "robot_ball_distance_m",
+    "ball_progress_m",
+    "action_std",
+  ),
+  "phase2": ("latent_loss", "ball_pos_error_m", "ball_vel_error_mps", "teacher_mix"),
+}
+"""What a comparison of two runs of a stage puts side by side; stages 1-3 as stage 0
+plus the imitation loss."""
+
+
+def compare_columns(stage: str) -> tuple[str, ...]:
+  if stage in ("stage1", "stage2", "stage3"):
+    return (*COMPARE_COLUMNS["stage0"][:-1], "imitation")
+  return COMPARE_COLUMNS[stage]
+
+
+def window_means(curve: Curve, column: str, window: int) -> dict[int, float | None]:
+  """First iteration of each ``window``-iteration block -> the mean of ``column``
+  over the block's logged values (None where it logged none)."""
+  blocks: dict[int, list[float]] = {}
+  for row in curve.rows:
+    start = int(row["iteration"] or 0) // window * window
+    value = row.get(column)
+    blocks.setdefault(start, [])
+    if value is not None:
+      blocks[start].append(float(value))
+  return {s: (sum(v) / len(v) if v else None) for s, v in sorted(blocks.items())}
+
+
+def comparison_table(curves: dict[str, Curve], window: int = COMPARE_WINDOW) -> str:
+  """A Markdown table: one row per run and block of ``window`` iterations, over
+  the whole blocks every run reached (blocks count from iteration 0 in each run)."""
+  stage = next(iter(curves.values())).stage
+  columns = compare_columns(stage)
+  means = {
+    label: {c: window_means(curve, c, window) for c in columns}
+    for label, curve in curves.items()
+  }
+  reached = min(int(curve.rows[-1]["iteration"] or 0) for curve in curves.values())
+  shared = [
+    start
+    for start in sorted(set.intersection(*(set(m[columns[0]]) for m in means.values())))
+    if start + window - 1 <= reached
+  ]
+  lines = [
+    f"| iterations | run | {' | '.join(columns)} |",
+    "|:--|:--|" + "--:|" * len(columns),
+  ]
+  for start in shared:
+    for label in curves:
+      cells = [
+        "" if (v := means[label][c].get(start)) is None else _cell(c, v)
+        for c in columns
+      ]
+      lines.append(f"| {start}-{start + window - 1} | {label} | {' | '.join(cells)} |")
+  return "\n".join(lines) + "\n"
+
+
+def _cell(column: str, value: float) -> str:
+  return f"{100 * value:.1f}%" if column.endswith("_share") else f"{value:.3g}"
+
+
+def _smoothed(y: list[float], window: int) -> list[float]:
+  """Trailing mean over up to ``window`` points: per-iteration values are noisy."""
+  out, total = [], 0.0
+  for i, value in enumerate(y):
+    total += value
+    if i >= window:
+      total -= y[i - window]
+    out.append(total / min(i + 1, window))
+  return out
+
+
+def plot_comparison(
+  curves: dict[str, Curve], path: Path, window: int = COMPARE_WINDOW
+) -> None:
+  """One panel per compared column, one line per run, against samples."""
+  import matplotlib
+
+  matplotlib.use("Agg")
+  import matplotlib.pyplot as plt
+
+  stage = next(iter(curves.values())).stage
+  columns = compare_columns(stage)
+  ncols = 3 if len(columns) > 4 else 2
+  nrows = math.ceil(len(columns) / ncols)
+  fig, axes = plt.subplots(
+    nrows, ncols, figsize=(4.6 * ncols, 3.3 * nrows), constrained_layout=True
+  )
+  for ax in axes.flat[len(columns) :]:
+    ax.set_visible(False)
+  for ax, column in zip(axes.flat, columns, strict=False):
+    for label, curve in curves.items():
+      x, y = _series(curve, column)
+      if y:
+        ax.plot(x, _smoothed(y, window), label=label)
+    ax.set_title(
+      column.removesuffix("_share") + (" share" if "_share" in column else "")
+    )
+    ax.set_xlabel("samples")
+    ax.grid(alpha=0.3)
+    if ax.lines:
+      ax.legend(fontsize=8)
+  fig.suptitle(f"{stage}: runs compared (trailing mean over {window} iterations)")
+  fig.savefig(path, dpi=110)
+  plt.close(fig)
+
+
+def run_labels(run_dirs: list[Path]) -> list[str]:
+  """Each run's folder name, or its whole path where two names collide."""
+  names = [p.name for p in run_dirs]
+  return [
+    n if names.count(n) == 1 else str(p) for n, p in zip(names, run_dirs, strict=True)
+  ]
+
+
+def write_comparison(run_dirs: list[Path], out: Path) -> list[Path]:
+  """For each stage that two or more of ``run_dirs`` logged: compare_<stage>.png
+  (smoothed curves, one line per run) and compare_<stage>.md (block means)."""
+  for run_dir in run_dirs:
+    if not run_dir.is_dir():
+      raise DribbleError(f"run directory '{run_dir}' does not exist: check --compare.")
+  written = []
+  for name in STAGE_FOLDERS:
+    curves = {}
+    for label, run_dir in zip(run_labels(run_dirs), run_dirs, strict=True):
+      folder = run_dir / name
+      if folder.is_dir() and any(folder.glob("events.out.tfevents.*")):
+        curve = stage_curve(folder)
+        if curve.rows:
+          curves[label] = curve
+    if len(curves) < 2:
+      continue
+    out.mkdir(parents=True, exist_ok=True)
+    png_path, md_path = out / f"compare_{name}.png", out / f"compare_{name}.md"
+    plot_comparison(curves, png_path)
+    md_path.write_text(comparison_table(curves))
+    written += [png_path, md_path]
+  if not written:
+    raise DribbleError(
+      "no stage was logged by two of the compared runs: --compare needs a run "
+      "with the same stage folder (walk/, stage0-3/, phase2/) as --run-dir."
+    )
+  return written
