@@ -102,7 +102,8 @@ def test_samples_follow_the_logged_rate_across_an_env_count_change():
   assert logged_collection_size(0.0, 5.0, 24) is None
 
 
-def _log_stage0(folder, iterations: int, success: float, distance: float) -> None:
+def _log_stage0(folder, iterations: int, ends_of, distance: float) -> None:
+  """``ends_of(it)``: the (success, time-out) episode ends logged at ``it``."""
   from torch.utils.tensorboard import SummaryWriter
 
   folder.mkdir(parents=True)
@@ -112,8 +113,9 @@ def _log_stage0(folder, iterations: int, success: float, distance: float) -> Non
   writer = SummaryWriter(log_dir=str(folder))
   for it in range(iterations):
     writer.add_scalar("Train/mean_reward", float(it), it)
+    success, time_out = ends_of(it)
     writer.add_scalar("Episode_Termination/success", success, it)
-    writer.add_scalar("Episode_Termination/time_out", 1.0 - success, it)
+    writer.add_scalar("Episode_Termination/time_out", time_out, it)
     # Alternating values: the block mean must average them, not pick one.
     wobble = 0.5 if it % 2 else -0.5
     writer.add_scalar("Episode_Metrics/robot_ball_distance", distance + wobble, it)
@@ -123,10 +125,17 @@ def _log_stage0(folder, iterations: int, success: float, distance: float) -> Non
 def test_two_runs_are_compared_block_by_block(tmp_path):
   from dribblelab.eval.curves import write_comparison
 
-  _log_stage0(tmp_path / "walker" / "stage0", 120, success=0.25, distance=1.0)
-  _log_stage0(tmp_path / "scratch" / "stage0", 100, success=0.0, distance=2.5)
+  # One success in even iterations, three time-outs in odd ones: a quarter of the
+  # episode ends are successes (the mean of the per-iteration shares is a half).
+  _log_stage0(
+    tmp_path / "walker" / "stage0",
+    120,
+    lambda it: (1.0, 0.0) if it % 2 == 0 else (0.0, 3.0),
+    distance=1.0,
+  )
+  _log_stage0(tmp_path / "scratch" / "stage0", 100, lambda it: (0.0, 1.0), 2.5)
   # A stage only one run has is not compared.
-  _log_stage0(tmp_path / "walker" / "stage1", 10, success=0.5, distance=0.5)
+  _log_stage0(tmp_path / "walker" / "stage1", 10, lambda it: (1.0, 0.0), 0.5)
   written = write_comparison(
     [tmp_path / "walker", tmp_path / "scratch"], tmp_path / "cmp"
   )
@@ -151,7 +160,7 @@ def test_two_runs_are_compared_block_by_block(tmp_path):
 def test_a_comparison_needs_a_shared_stage(tmp_path):
   from dribblelab.eval.curves import write_comparison
 
-  _log_stage0(tmp_path / "a" / "stage0", 5, success=0.0, distance=1.0)
+  _log_stage0(tmp_path / "a" / "stage0", 5, lambda it: (0.0, 1.0), distance=1.0)
   (tmp_path / "b").mkdir()
   with pytest.raises(DribbleError, match="no stage was logged by two"):
     write_comparison([tmp_path / "a", tmp_path / "b"], tmp_path / "cmp")

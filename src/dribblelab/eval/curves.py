@@ -138,6 +138,8 @@ def stage_curve(folder: Path) -> Curve:
       total = sum(v for v in counts.values() if v is not None)
       for name, count in counts.items():
         row[f"{name}_share"] = None if count is None or total <= 0 else count / total
+        # Kept out of the CSV; a block's share pools its iterations' counts.
+        row[f"{name}_ends"] = count
     rows.append(row)
   names = ["iteration", "samples", "hours", *columns]
   if not phase2:
@@ -269,15 +271,23 @@ def compare_columns(stage: str) -> tuple[str, ...]:
 
 def window_means(curve: Curve, column: str, window: int) -> dict[int, float | None]:
   """First iteration of each ``window``-iteration block -> the mean of ``column``
-  over the block's logged values (None where it logged none)."""
-  blocks: dict[int, list[float]] = {}
+  over the block's logged values (None where it logged none). A termination's
+  share is of all the block's episode ends, its counts pooled, so that an
+  iteration where few episodes ended weighs little."""
+  blocks: dict[int, list[dict]] = {}
   for row in curve.rows:
-    start = int(row["iteration"] or 0) // window * window
-    value = row.get(column)
-    blocks.setdefault(start, [])
-    if value is not None:
-      blocks[start].append(float(value))
-  return {s: (sum(v) / len(v) if v else None) for s, v in sorted(blocks.items())}
+    blocks.setdefault(int(row["iteration"] or 0) // window * window, []).append(row)
+  return {start: _block_mean(rows, column) for start, rows in sorted(blocks.items())}
+
+
+def _block_mean(rows: list[dict], column: str) -> float | None:
+  if column.endswith("_share"):
+    ends = [sum(r.get(f"{name}_ends") or 0.0 for r in rows) for name in TERMINATIONS]
+    name = column.removesuffix("_share")
+    share_of = sum(r.get(f"{name}_ends") or 0.0 for r in rows)
+    return share_of / sum(ends) if sum(ends) > 0 else None
+  values = [float(v) for r in rows if (v := r.get(column)) is not None]
+  return sum(values) / len(values) if values else None
 
 
 def comparison_table(curves: dict[str, Curve], window: int = COMPARE_WINDOW) -> str:
