@@ -58,7 +58,7 @@ HELP: dict[str, tuple[str, ...]] = {
     "--host",
   ),
   "video": ("--policy", "--condition {no_obstacle,static,attacker}", "--seconds"),
-  "bench": ("--env-counts", "--sims", "--out"),
+  "bench": ("--env-counts", "--sims", "--out", "--distill-envs"),
 }
 
 

@@ -221,6 +221,8 @@ def test_bench_runs_at_its_smallest_size(tmp_path):
     tasks=["Dribble-T1-Stage0"],
     train_envs=2,
     train_iterations=1,
+    distill_envs=2,
+    distill_iterations=1,
   )
   assert out.read_text().strip() == text.strip()
   row = next(line for line in text.splitlines() if "| Dribble-T1-Stage0 | 2 |" in line)
@@ -234,3 +236,11 @@ def test_bench_runs_at_its_smallest_size(tmp_path):
   assert "physics" in cells[5] and "managers" in cells[5]
   assert "| mujoco | 2 |" in text and "| warp | 2 |" in text
   assert "onnxruntime" in text and "pytorch" in text
+  # Phase 2's rate on each backend, and the CNN in both layouts, all measured.
+  phase2 = text.split("Training throughput, phase 2")[1].split("visual module's CNN")[0]
+  for sim in ("mujoco", "warp"):
+    row = next(line for line in phase2.splitlines() if f"| {sim} | 2 |" in line)
+    assert all(float(c) > 0 for c in row.strip("|").split("|")[2:])
+  for layout in ("contiguous", "channels-last"):
+    row = next(line for line in text.splitlines() if f"| {layout} |" in line)
+    assert all(float(c) > 0 for c in row.strip("|").split("|")[1:])

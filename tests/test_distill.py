@@ -21,7 +21,7 @@ from dribblelab.policy.visual import (
   cnn_cost,
 )
 from dribblelab.train.checkpoints import DribbleError, load_checkpoint
-from dribblelab.train.distill import _Trainer, distill
+from dribblelab.train.distill import DistillTrainer, distill
 from dribblelab.train.distill_algorithm import LatentDistillation
 
 H, W = 108, 192
@@ -161,7 +161,9 @@ def _trainer(env, actor, visual, steps=4, seq_len=2):
   for p in actor.parameters():
     p.requires_grad_(False)
   optimizer = torch.optim.Adam(visual.parameters(), 1e-3)
-  return _Trainer(DistillConfig(), env, actor.eval(), visual, optimizer, steps, seq_len)
+  return DistillTrainer(
+    DistillConfig(), env, actor.eval(), visual, optimizer, steps, seq_len
+  )
 
 
 def test_phase2_update_leaves_the_policy_bit_identical():
@@ -175,7 +177,7 @@ def test_phase2_update_leaves_the_policy_bit_identical():
   visual = VisualAdaptationModule()
   before_actor = copy.deepcopy(actor.state_dict())
   before_visual = copy.deepcopy(visual.state_dict())
-  trainer = _Trainer(
+  trainer = DistillTrainer(
     DistillConfig(),
     env,
     actor,
@@ -391,13 +393,13 @@ def test_distill_resume_continues_from_the_last_checkpoint(
   (phase2 / "final.pt").unlink()
   (phase2 / "model_2.pt").unlink()
   seen = []
-  original = distill_module._Trainer.iteration
+  original = distill_module.DistillTrainer.iteration
 
   def spy(self, obs, mix):
     seen.append(mix)
     return original(self, obs, mix)
 
-  monkeypatch.setattr(distill_module._Trainer, "iteration", spy)
+  monkeypatch.setattr(distill_module.DistillTrainer, "iteration", spy)
   distill(DistillConfig(run_dir=run, preset="smoke", device="cpu", resume=True))
   assert len(seen) == 1  # only iteration 2 was left
   assert seen[0] == pytest.approx(0.5 * (1 - 2 / 200))

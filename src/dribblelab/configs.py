@@ -418,6 +418,11 @@ class BenchConfig:
   """Also time stage-0 PPO training at this many envs on each backend."""
   train_iterations: int = 3
   """Timed PPO iterations (after one warm-up iteration)."""
+  distill_envs: int | None = None
+  """Also time phase-2 training (depth rollout and TBPTT update) at this many envs
+  on each backend, and the visual CNN in both memory layouts."""
+  distill_iterations: int = 2
+  """Timed phase-2 iterations (after one warm-up iteration)."""
   repeats: int = 200
   """Timed policy calls for the latency percentiles."""
   device: str = "auto"

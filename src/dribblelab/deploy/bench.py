@@ -175,6 +175,119 @@ def training_rate(
   )
 
 
+@dataclass
+class DistillRate:
+  sim: str
+  num_envs: int
+  samples_per_s: float
+  rollout_s: float
+  """Seconds per iteration in the rollout (physics, depth, the module acting)."""
+  update_s: float
+  """Seconds per iteration in the TBPTT update."""
+
+
+DISTILL_BENCH_STEPS = 32
+"""Rollout length (and TBPTT window) of the phase-2 timing: the paper preset's."""
+CNN_BENCH_BATCH = 256
+"""Frames per call in the CNN layout timing."""
+
+
+def distill_rate(num_envs: int, iterations: int, device: str, sim: str) -> DistillRate:
+  """Phase 2 at ``num_envs``: rollout and update as `dribble distill` runs them,
+  after one warm-up iteration, on a freshly initialised actor and visual module
+  (the rate does not depend on the weights)."""
+  from tensordict import TensorDict
+
+  from dribblelab.configs import DistillConfig
+  from dribblelab.policy.build import build_actor
+  from dribblelab.policy.visual import VisualAdaptationModule
+  from dribblelab.tasks.dribble.stages import DEPTH_TASK_ID
+  from dribblelab.train.distill import DistillTrainer
+  from dribblelab.train.phase1 import build_vec_env
+
+  env = build_vec_env(DEPTH_TASK_ID, num_envs, device, 0, sim=sim).unwrapped
+  try:
+    actor = build_actor(
+      env.observation_manager.compute(), env.action_manager.total_action_dim
+    ).to(device)
+    actor.requires_grad_(False)
+    visual = VisualAdaptationModule().to(device)
+    trainer = DistillTrainer(
+      DistillConfig(),
+      env,
+      actor.eval(),
+      visual,
+      torch.optim.Adam(visual.parameters(), lr=5e-4),
+      DISTILL_BENCH_STEPS,
+      DISTILL_BENCH_STEPS,
+      networks_on_all_cores=sim == "mujoco",
+    )
+    timings = {"rollout": 0.0, "update": 0.0}
+    _wrap_timed(trainer, "rollout", timings, "rollout")
+    _wrap_timed(trainer.alg, "update", timings, "update")
+    obs, _ = env.reset()
+    obs = TensorDict(obs, batch_size=[env.num_envs])
+    _, obs = trainer.iteration(obs, mix=0.5)
+    timings.update(rollout=0.0, update=0.0)
+    start = time.perf_counter()
+    for _ in range(iterations):
+      _, obs = trainer.iteration(obs, mix=0.5)
+    wall = time.perf_counter() - start
+  finally:
+    env.close()
+  samples = iterations * num_envs * DISTILL_BENCH_STEPS
+  return DistillRate(
+    sim,
+    num_envs,
+    samples / wall,
+    timings["rollout"] / iterations,
+    timings["update"] / iterations,
+  )
+
+
+def cnn_layouts(batch: int, repeats: int = 3) -> dict[str, tuple[float, float]]:
+  """Milliseconds per frame of the visual module's CNN, forward and forward plus
+  backward, on a batch of depth frames, in torch's default (contiguous) layout
+  and in channels-last (the layout the module runs in), on every core."""
+  from dribblelab.policy.visual import DepthCNN
+  from dribblelab.robots.t1 import DEPTH_HEIGHT, DEPTH_WIDTH
+  from dribblelab.sim.mujoco_c import physics_threads
+
+  threads = torch.get_num_threads()
+  torch.set_num_threads(physics_threads())
+  try:
+    frames = torch.rand(batch, 1, DEPTH_HEIGHT, DEPTH_WIDTH)
+    results = {}
+    for layout in (torch.contiguous_format, torch.channels_last):
+      cnn = DepthCNN().to(memory_format=layout)
+      x = frames.contiguous(memory_format=layout)
+
+      def forward(cnn=cnn, x=x) -> torch.Tensor:
+        # Past DepthCNN.forward, which would put the frames in channels-last.
+        return cnn.head(cnn.conv(x))
+
+      def forward_backward(cnn=cnn, forward=forward) -> None:
+        cnn.zero_grad()
+        forward().sum().backward()
+
+      with torch.no_grad():
+        fwd = _ms_per_call(forward, repeats) / batch
+      both = _ms_per_call(forward_backward, repeats) / batch
+      name = "channels-last" if layout is torch.channels_last else "contiguous"
+      results[name] = (fwd, both)
+  finally:
+    torch.set_num_threads(threads)
+  return results
+
+
+def _ms_per_call(fn, repeats: int) -> float:
+  fn()  # warm-up: oneDNN picks its kernels on the first call
+  start = time.perf_counter()
+  for _ in range(repeats):
+    fn()
+  return (time.perf_counter() - start) / repeats * 1e3
+
+
 def policy_latency(repeats: int) -> dict[str, tuple[float, float]]:
   """Median and p99 milliseconds of one deployable step at batch 1, one thread,
   in PyTorch and in onnxruntime (a freshly initialised network: latency does not
@@ -250,6 +363,8 @@ def render_markdown(
   latency: dict[str, tuple[float, float]],
   command: str,
   device: str,
+  distilling: list[DistillRate] | None = None,
+  layouts: dict[str, tuple[float, float]] | None = None,
 ) -> str:
   by = {(r.task, r.num_envs, r.sim): r for r in results}
   rows = sorted({(r.task, r.num_envs) for r in results}, key=lambda k: (k[1], k[0]))
@@ -290,6 +405,32 @@ def render_markdown(
         f"| {t.sim} | {t.num_envs} | {t.samples_per_s:.0f} | {t.collection_s:.2f} "
         f"| {t.update_s:.2f} |"
       )
+  if distilling:
+    lines += [
+      "",
+      f"Training throughput, phase 2 ({DISTILL_BENCH_STEPS} steps/env, TBPTT over "
+      f"{DISTILL_BENCH_STEPS} frames, one update per rollout), rollout and update "
+      "together:",
+      "",
+      "| backend | envs | samples/s | rollout [s/it] | update [s/it] |",
+      "|:--|--:|--:|--:|--:|",
+    ]
+    for d in distilling:
+      lines.append(
+        f"| {d.sim} | {d.num_envs} | {d.samples_per_s:.0f} | {d.rollout_s:.2f} "
+        f"| {d.update_s:.2f} |"
+      )
+  if layouts:
+    lines += [
+      "",
+      "The visual module's CNN per 108x192 depth frame (batch of "
+      f"{CNN_BENCH_BATCH}, every core):",
+      "",
+      "| layout | forward [ms/frame] | forward + backward [ms/frame] |",
+      "|:--|--:|--:|",
+    ]
+    for name, (fwd, both) in layouts.items():
+      lines.append(f"| {name} | {fwd:.2f} | {both:.2f} |")
   lines += [
     "",
     "Deployable policy (visual module + actor), batch 1, one thread, CPU:",
@@ -314,6 +455,8 @@ def bench(
   tasks: list[str],
   train_envs: int | None,
   train_iterations: int,
+  distill_envs: int | None = None,
+  distill_iterations: int = 2,
 ) -> str:
   from dribblelab.device import resolve_device
   from dribblelab.sim import resolve_backend
@@ -323,6 +466,8 @@ def bench(
     raise DribbleError("--env-counts, --steps and --repeats must all be positive.")
   if train_envs is not None and (train_envs <= 0 or train_iterations <= 0):
     raise DribbleError("--train-envs and --train-iterations must be positive.")
+  if distill_envs is not None and (distill_envs <= 0 or distill_iterations <= 0):
+    raise DribbleError("--distill-envs and --distill-iterations must be positive.")
   device = resolve_device(device)
   sims = [resolve_backend(sim, device) for sim in sims]
   command = (
@@ -331,13 +476,24 @@ def bench(
   )
   if train_envs is not None:
     command += f" --train-envs {train_envs} --train-iterations {train_iterations}"
+  if distill_envs is not None:
+    command += (
+      f" --distill-envs {distill_envs} --distill-iterations {distill_iterations}"
+    )
   results = env_throughput(env_counts, steps, device, sims, tasks)
   training = [
     training_rate(train_envs, train_iterations, device, sim)
     for sim in (sims if train_envs is not None else [])
   ]
+  distilling = [
+    distill_rate(distill_envs, distill_iterations, device, sim)
+    for sim in (sims if distill_envs is not None else [])
+  ]
+  layouts = cnn_layouts(CNN_BENCH_BATCH) if distill_envs is not None else None
   latency = policy_latency(repeats)
-  text = render_markdown(results, training, latency, command, device)
+  text = render_markdown(
+    results, training, latency, command, device, distilling, layouts
+  )
   print(text)
   if out is not None:
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -65,6 +65,8 @@ def _bench(cfg: BenchConfig) -> None:
     cfg.tasks,
     cfg.train_envs,
     cfg.train_iterations,
+    cfg.distill_envs,
+    cfg.distill_iterations,
   )
 
 

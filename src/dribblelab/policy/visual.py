@@ -51,14 +51,17 @@ class DepthCNN(nn.Module):
     layers: list[nn.Module] = []
     for c_in, c_out, kernel, stride, padding in CONV_LAYERS:
       layers += [nn.Conv2d(c_in, c_out, kernel, stride, padding), nn.ELU()]
-    self.conv = nn.Sequential(*layers)
+    self.conv = nn.Sequential(*layers).to(memory_format=torch.channels_last)
     with torch.no_grad():
       flat = self.conv(torch.zeros(1, 1, DEPTH_HEIGHT, DEPTH_WIDTH)).numel()
     self.head = nn.Sequential(nn.Flatten(), nn.Linear(flat, EMBED_DIM), nn.ELU())
 
   def forward(self, depth: torch.Tensor) -> torch.Tensor:
     """[B, 1, 108, 192] -> [B, 64]."""
-    return self.head(self.conv(depth))
+    # Channels-last convolutions are 1.8x (forward) and 2.5x (forward and
+    # backward) faster on a CPU here (docs/benchmarks.md); the flattened features,
+    # and so the weights, are the same in either layout.
+    return self.head(self.conv(depth.contiguous(memory_format=torch.channels_last)))
 
 
 def cnn_cost(cnn: DepthCNN) -> tuple[int, int]:

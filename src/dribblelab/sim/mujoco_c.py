@@ -22,8 +22,11 @@ Warp's kernels are never launched here, so no Warp kernel is compiled either.
 
 from __future__ import annotations
 
+import functools
 import os
 import time
+from collections.abc import Callable
+from typing import ParamSpec, TypeVar
 
 import numpy as np
 import torch
@@ -65,6 +68,9 @@ OUTPUT_FIELDS = (
   "ten_velocity",
 )
 """Derived fields that mjlab's entities, sensors and our terms read."""
+
+P = ParamSpec("P")
+R = TypeVar("R")
 
 
 def physics_threads() -> int:
@@ -265,3 +271,19 @@ def cap_torch_threads() -> None:
   """One torch thread while MuJoCo C owns the cores: torch's idle OpenMP workers
   spin and would take cycles from mjbatch's pool, which does the heavy work."""
   torch.set_num_threads(1)
+
+
+def on_all_cores(work: Callable[P, R]) -> Callable[P, R]:
+  """``work`` with torch on every core, then back to the one thread the physics
+  leaves it (:func:`cap_torch_threads`): for network updates, which run while
+  the physics waits."""
+
+  @functools.wraps(work)
+  def on_every_core(*args: P.args, **kwargs: P.kwargs) -> R:
+    torch.set_num_threads(physics_threads())
+    try:
+      return work(*args, **kwargs)
+    finally:
+      torch.set_num_threads(1)
+
+  return on_every_core

@@ -162,8 +162,15 @@ def distill(cfg: DistillConfig) -> Path:
     append_log(out_dir / LOG_NAME, tables.getvalue())
     config = _run_config(cfg, budget, source, device, sim)
     (out_dir / "distill_config.json").write_text(json.dumps(config, indent=2) + "\n")
-    trainer = _Trainer(
-      cfg, env, actor, visual, optimizer, budget.num_steps_per_env, budget.seq_len
+    trainer = DistillTrainer(
+      cfg,
+      env,
+      actor,
+      visual,
+      optimizer,
+      budget.num_steps_per_env,
+      budget.seq_len,
+      networks_on_all_cores=sim == "mujoco",
     )
     save = _Saver(visual, optimizer, teacher_data, sim, config)
     totals = _Totals.resumed(
@@ -236,7 +243,7 @@ class _Totals:
 
 def _learn(
   cfg: DistillConfig,
-  trainer: _Trainer,
+  trainer: DistillTrainer,
   out_dir: Path,
   start: int,
   budget: DistillPreset,
@@ -312,14 +319,30 @@ class _Saver:
     )
 
 
-class _Trainer:
+class DistillTrainer:
   """One iteration: an on-policy rollout through the env, then the algorithm's
   TBPTT updates over its windows."""
 
   def __init__(
-    self, cfg: DistillConfig, env, actor, visual, optimizer, steps: int, seq_len: int
+    self,
+    cfg: DistillConfig,
+    env,
+    actor,
+    visual,
+    optimizer,
+    steps: int,
+    seq_len: int,
+    networks_on_all_cores: bool = False,
   ):
+    """``networks_on_all_cores``: on MuJoCo C, which keeps torch at one thread for
+    the physics, run the visual module (acting and updating, while the physics
+    waits) on every core (docs/benchmarks.md)."""
     self.alg = LatentDistillation(cfg, actor, visual, optimizer, seq_len)
+    if networks_on_all_cores:
+      from dribblelab.sim.mujoco_c import on_all_cores
+
+      self.alg.act = on_all_cores(self.alg.act)
+      self.alg.update = on_all_cores(self.alg.update)
     self.env, self.steps, self.seq_len = env, steps, seq_len
     self.head = env.action_manager.get_term("head")
     self.hidden = visual.initial_hidden(env.num_envs, env.device)

@@ -9,12 +9,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import torch
 from mjlab.rl.runner import MjlabOnPolicyRunner
 
 from dribblelab.console import LOG_NAME, PROGRESS_EVERY
 from dribblelab.sim.env import backend_of
-from dribblelab.sim.mujoco_c import physics_threads
+from dribblelab.sim.mujoco_c import on_all_cores
 from dribblelab.train.checkpoints import META_KEY, atomic_save
 
 
@@ -38,23 +37,6 @@ def _quietly(logger, log_path: Path) -> Callable[..., None]:
     print(f"{line}, ETA {datetime.timedelta(seconds=int(eta))}", flush=True)
 
   return log_quietly
-
-
-def _with_all_threads(update: Callable[[], dict]) -> Callable[[], dict]:
-  """Run PPO's update on every core, then give them back to the physics.
-
-  On MuJoCo C, collection keeps torch at one thread so that mjbatch's pool owns
-  the cores; the update has the machine to itself (measured once on two loaded
-  cores: 2.2 s per 6,144-sample update on one thread, 1.4-1.9 s on both)."""
-
-  def update_on_all_cores() -> dict:
-    torch.set_num_threads(physics_threads())
-    try:
-      return update()
-    finally:
-      torch.set_num_threads(1)
-
-  return update_on_all_cores
 
 
 class DribbleRunner(MjlabOnPolicyRunner):
@@ -85,7 +67,9 @@ class DribbleRunner(MjlabOnPolicyRunner):
     if not verbose and log_dir is not None:
       self.logger.log = _quietly(self.logger, Path(log_dir) / LOG_NAME)
     if backend_of(env) == "mujoco":
-      self.alg.update = _with_all_threads(self.alg.update)
+      # Measured once on two loaded cores: 2.2 s per 6,144-sample update on one
+      # thread, 1.4-1.9 s on both.
+      self.alg.update = on_all_cores(self.alg.update)
 
   def save(self, path: str, infos: dict | None = None, finished: bool = False) -> None:
     saved = self.alg.save()
