@@ -227,13 +227,18 @@ def test_resume_continues_at_the_right_iteration_with_the_optimizer_state(
     seen["start"] = self.current_learning_iteration
     seen["remaining"] = num_learning_iterations
     seen["optimizer"] = copy.deepcopy(self.alg.optimizer.state_dict())
-    return original_learn(self, num_learning_iterations, init_at_random_ep_len)
+    result = original_learn(self, num_learning_iterations, init_at_random_ep_len)
+    seen["episode_lengths"] = self.env.unwrapped.episode_length_buf.clone()
+    return result
 
   monkeypatch.setattr(runner_module.DribbleRunner, "learn", spy)
   final = train_stage(
     TrainConfig(stage=0, run_dir=run, iterations=3, device="cpu", resume=True)
   )
   assert seen["start"] == 2 and seen["remaining"] == 1
+  # The resumed envs start at random points of their 1,500-step episodes: after one
+  # 16-step iteration from a common start, none could be past step 16.
+  assert int(seen["episode_lengths"].max()) > 16
   for param_id, state in saved["state"].items():
     for key, value in state.items():
       assert torch.equal(seen["optimizer"]["state"][param_id][key], value)

@@ -323,15 +323,21 @@ def _cell(column: str, value: float) -> str:
   return f"{100 * value:.1f}%" if column.endswith("_share") else f"{value:.3g}"
 
 
-def _smoothed(y: list[float], window: int) -> list[float]:
-  """Trailing mean over up to ``window`` points: per-iteration values are noisy."""
-  out, total = [], 0.0
-  for i, value in enumerate(y):
-    total += value
-    if i >= window:
-      total -= y[i - window]
-    out.append(total / min(i + 1, window))
-  return out
+def _trailing(
+  curve: Curve, column: str, window: int
+) -> tuple[list[float], list[float]]:
+  """(samples, ``column`` over the trailing ``window`` iterations) at each logged
+  iteration: per-iteration values are noisy. Shares pool the window's episode
+  ends, as the tables do: after a resume every env restarts at once and whole
+  iterations see no time-out, where a per-iteration share would read only the
+  successes and falls."""
+  xs, ys = [], []
+  for i, row in enumerate(curve.rows):
+    value = _block_mean(curve.rows[max(0, i - window + 1) : i + 1], column)
+    if value is not None and row.get(column) is not None:
+      xs.append(float(row["samples"] or 0))
+      ys.append(value)
+  return xs, ys
 
 
 def plot_comparison(
@@ -354,9 +360,9 @@ def plot_comparison(
     ax.set_visible(False)
   for ax, column in zip(axes.flat, columns, strict=False):
     for label, curve in curves.items():
-      x, y = _series(curve, column)
+      x, y = _trailing(curve, column, window)
       if y:
-        ax.plot(x, _smoothed(y, window), label=label)
+        ax.plot(x, y, label=label)
     ax.set_title(
       column.removesuffix("_share") + (" share" if "_share" in column else "")
     )

@@ -260,6 +260,11 @@ def _learn(
   writer = SummaryWriter(log_dir=str(out_dir), flush_secs=10)
   obs, _ = env.reset()
   obs = TensorDict(obs, batch_size=[env.num_envs])
+  # Episodes at random points of their length, as phase 1 starts them, so that
+  # the rollouts do not all restart together at each time-out.
+  env.episode_length_buf = torch.randint_like(
+    env.episode_length_buf, high=int(env.max_episode_length)
+  )
   clock = time.time()
   for it in range(start, iterations):
     began = time.time()

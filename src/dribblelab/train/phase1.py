@@ -383,7 +383,11 @@ def train_stage(cfg: TrainConfig) -> Path:
       start = 0
     remaining = stage.iterations - start
     if remaining > 0:
-      runner.learn(num_learning_iterations=remaining)
+      # Each env starts at a random point of its episode (as mjlab's own train
+      # script does): otherwise every start and resume restarts all envs at once,
+      # their time-outs come in one burst 1,500 steps later, and until then the
+      # episode ends logged are only the successes and falls.
+      runner.learn(num_learning_iterations=remaining, init_at_random_ep_len=True)
     final = final_checkpoint(stage.run_dir, stage.stage)
     runner.save(str(final), finished=True)
     return final
