@@ -102,8 +102,11 @@ def test_samples_follow_the_logged_rate_across_an_env_count_change():
   assert logged_collection_size(0.0, 5.0, 24) is None
 
 
-def _log_stage0(folder, iterations: int, ends_of, distance: float) -> None:
-  """``ends_of(it)``: the (success, time-out) episode ends logged at ``it``."""
+def _log_stage0(
+  folder, iterations: int, ends_of, distance: float, counted: bool = True
+) -> None:
+  """``ends_of(it)``: the (success, time-out) episode ends logged at ``it``, as the
+  runner's counts (``counted``) or as rsl_rl's per-step means only."""
   from torch.utils.tensorboard import SummaryWriter
 
   folder.mkdir(parents=True)
@@ -114,8 +117,9 @@ def _log_stage0(folder, iterations: int, ends_of, distance: float) -> None:
   for it in range(iterations):
     writer.add_scalar("Train/mean_reward", float(it), it)
     success, time_out = ends_of(it)
-    writer.add_scalar("Episode_Termination/success", success, it)
-    writer.add_scalar("Episode_Termination/time_out", time_out, it)
+    prefix = "Episode_Ends" if counted else "Episode_Termination"
+    writer.add_scalar(f"{prefix}/success", success, it)
+    writer.add_scalar(f"{prefix}/time_out", time_out, it)
     # Alternating values: the block mean must average them, not pick one.
     wobble = 0.5 if it % 2 else -0.5
     writer.add_scalar("Episode_Metrics/robot_ball_distance", distance + wobble, it)
@@ -133,7 +137,10 @@ def test_two_runs_are_compared_block_by_block(tmp_path):
     lambda it: (1.0, 0.0) if it % 2 == 0 else (0.0, 3.0),
     distance=1.0,
   )
-  _log_stage0(tmp_path / "scratch" / "stage0", 100, lambda it: (0.0, 1.0), 2.5)
+  # Older logs, without the counts: their shares are marked approximate.
+  _log_stage0(
+    tmp_path / "scratch" / "stage0", 100, lambda it: (0.0, 1.0), 2.5, counted=False
+  )
   # A stage only one run has is not compared.
   _log_stage0(tmp_path / "walker" / "stage1", 10, lambda it: (1.0, 0.0), 0.5)
   written = write_comparison(
@@ -141,7 +148,9 @@ def test_two_runs_are_compared_block_by_block(tmp_path):
   )
   assert [p.name for p in written] == ["compare_stage0.png", "compare_stage0.md"]
   assert written[0].stat().st_size > 10_000
-  rows = [line.split("|")[1:-1] for line in written[1].read_text().splitlines()[2:]]
+  table = written[1].read_text()
+  rows = [line.split("|")[1:-1] for line in table.splitlines()[2:] if line]
+  rows = [r for r in rows if r]
   # Whole 50-iteration blocks both runs reached: 0-49 and 50-99, not 100-149.
   assert [(r[0].strip(), r[1].strip()) for r in rows] == [
     ("0-49", "walker"),
@@ -152,7 +161,8 @@ def test_two_runs_are_compared_block_by_block(tmp_path):
   header = [h.strip() for h in written[1].read_text().splitlines()[0].split("|")[1:-1]]
   col = {name: i for i, name in enumerate(header)}
   assert rows[0][col["success_share"]].strip() == "25.0%"
-  assert rows[1][col["success_share"]].strip() == "0.0%"
+  assert rows[1][col["success_share"]].strip() == "~0.0%"
+  assert "~: approximate" in table
   assert float(rows[3][col["robot_ball_distance_m"]]) == pytest.approx(2.5)
   assert float(rows[2][col["return"]]) == pytest.approx(74.5)  # mean of 50..99
 
@@ -166,3 +176,6 @@ def test_a_comparison_needs_a_shared_stage(tmp_path):
     write_comparison([tmp_path / "a", tmp_path / "b"], tmp_path / "cmp")
   with pytest.raises(DribbleError, match="check --compare"):
     write_comparison([tmp_path / "a", tmp_path / "missing"], tmp_path / "cmp")
+  with pytest.raises(DribbleError, match="are the same run"):
+    write_comparison([tmp_path / "a", tmp_path / "b" / ".." / "a"], tmp_path / "cmp")
+  assert not (tmp_path / "cmp").exists()

@@ -395,14 +395,20 @@ def test_distill_resume_continues_from_the_last_checkpoint(
   seen = []
   original = distill_module.DistillTrainer.iteration
 
+  lengths = []
+
   def spy(self, obs, mix):
     seen.append(mix)
+    lengths.append(self.env.episode_length_buf.clone())
     return original(self, obs, mix)
 
   monkeypatch.setattr(distill_module.DistillTrainer, "iteration", spy)
   distill(DistillConfig(run_dir=run, preset="smoke", device="cpu", resume=True))
   assert len(seen) == 1  # only iteration 2 was left
   assert seen[0] == pytest.approx(0.5 * (1 - 2 / 200))
+  # Before its first step each env stands at a random point of its episode, not
+  # all at 0 as reset() leaves them.
+  assert int(lengths[0].max()) > 0 and len(set(lengths[0].tolist())) > 1
 
 
 def test_distill_bad_inputs(tmp_path):

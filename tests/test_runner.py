@@ -40,3 +40,35 @@ def test_an_older_checkpoint_counts_samples_at_its_own_env_count() -> None:
   meta = {"iteration": 1200, "config": {"num_envs": 64, "num_steps_per_env": 48}}
   runner._carry_totals({"infos": {META_KEY: meta}})
   assert runner._prior_samples == 1201 * 64 * 48
+
+
+def test_episode_ends_are_counted_per_iteration() -> None:
+  from dribblelab.train.runner import count_episode_ends
+
+  written: list[tuple[str, float, int]] = []
+  steps_seen: list[dict] = []
+  logged: list[int] = []
+  logger = SimpleNamespace(
+    writer=SimpleNamespace(add_scalar=lambda k, v, it: written.append((k, v, it))),
+    process_env_step=lambda rewards, dones, extras: steps_seen.append(extras),
+    log=lambda **kwargs: logged.append(kwargs["it"]),
+  )
+  count_episode_ends(logger)
+  # mjlab's per-step counts; a step where no episode ended logs nothing.
+  for log in (
+    {"Episode_Termination/fall": 2, "Episode_Termination/time_out": 0},
+    {},
+    {"Episode_Termination/fall": 1, "Episode_Termination/time_out": 5, "Other": 9},
+  ):
+    logger.process_env_step(None, None, {"log": log})
+  logger.log(it=7)
+  # rsl_rl's own mean over the two steps with ends would read fall 1.5.
+  assert sorted(written) == [
+    ("Episode_Ends/fall", 3.0, 7),
+    ("Episode_Ends/time_out", 5.0, 7),
+  ]
+  assert len(steps_seen) == 3 and logged == [7]  # rsl_rl's own logging goes on
+  # The next iteration counts from zero.
+  logger.process_env_step(None, None, {"log": {"Episode_Termination/fall": 1}})
+  logger.log(it=8)
+  assert written[-1] == ("Episode_Ends/fall", 1.0, 8)

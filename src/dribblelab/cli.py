@@ -54,9 +54,11 @@ def _report(cfg: ReportConfig) -> None:
 
 
 def _curves(cfg: CurvesConfig) -> None:
-  from dribblelab.eval.curves import write_comparison, write_curves
+  from dribblelab.eval.curves import check_comparable, write_comparison, write_curves
 
   out = cfg.out or cfg.run_dir / "curves"
+  if cfg.compare:
+    check_comparable([cfg.run_dir, *cfg.compare])  # before anything is written
   written = write_curves(cfg.run_dir, out)
   if cfg.compare:
     written += write_comparison([cfg.run_dir, *cfg.compare], out)

@@ -47,12 +47,23 @@ def _wrap_timed(obj, name: str, timings: dict[str, float], phase: str) -> None:
   setattr(obj, name, timed)
 
 
+def _uncap_torch_threads() -> None:
+  """Torch on every core before each measurement, as a fresh process starts: a
+  MuJoCo C env built for an earlier one left it at one thread
+  (``cap_torch_threads``), which would slow the Warp runs after it."""
+  from dribblelab.sim.mujoco_c import physics_threads
+
+  torch.set_num_threads(physics_threads())
+
+
 def _env_rate(
   task: str, num_envs: int, steps: int, device: str, sim: str
 ) -> BenchResult:
   """Env-steps per second over ``steps`` zero-action steps, after a warm-up, and
   the share of each phase of the step."""
   import mjlab.tasks  # noqa: F401
+
+  _uncap_torch_threads()
   from mjlab.tasks.registry import load_env_cfg
 
   from dribblelab.sim.env import backend_of, make_env
@@ -129,6 +140,8 @@ def training_rate(
   warm-up iteration, in the configuration `dribble train` uses."""
   import tempfile
 
+  _uncap_torch_threads()
+
   from dribblelab.train.phase1 import (
     TrainConfig,
     build_vec_env,
@@ -197,6 +210,8 @@ def distill_rate(num_envs: int, iterations: int, device: str, sim: str) -> Disti
   after one warm-up iteration, on a freshly initialised actor and visual module
   (the rate does not depend on the weights)."""
   from tensordict import TensorDict
+
+  _uncap_torch_threads()
 
   from dribblelab.configs import DistillConfig
   from dribblelab.policy.build import build_actor

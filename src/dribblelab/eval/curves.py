@@ -131,20 +131,39 @@ def stage_curve(folder: Path) -> Curve:
     if not phase2:
       length = row["episode_length_steps"]
       row["episode_length_s"] = None if length is None else length * STEP_DT_S
-      counts = {
-        name: scalars.get(f"Episode_Termination/{name}", {}).get(it)
-        for name in TERMINATIONS
-      }
+      counts, counted = _episode_ends(scalars, it)
       total = sum(v for v in counts.values() if v is not None)
       for name, count in counts.items():
         row[f"{name}_share"] = None if count is None or total <= 0 else count / total
         # Kept out of the CSV; a block's share pools its iterations' counts.
         row[f"{name}_ends"] = count
+      row["ends_counted"] = counted
     rows.append(row)
   names = ["iteration", "samples", "hours", *columns]
   if not phase2:
     names += ["episode_length_s", *(f"{t}_share" for t in TERMINATIONS)]
   return Curve(folder.name, names, rows)
+
+
+def _episode_ends(
+  scalars: dict[str, dict[int, float]], it: int
+) -> tuple[dict[str, float | None], bool]:
+  """Iteration ``it``'s episode ends per termination, and whether they are counts.
+
+  Runs since this project's runner counted them log ``Episode_Ends/<term>``.
+  Older logs have only rsl_rl's ``Episode_Termination/<term>``, the iteration's
+  count divided by the number of its steps where some episode ended: right for
+  the shares within one iteration, but a block pooled from them weighs each
+  iteration by that unlogged number, so its shares are approximate."""
+  if any(it in scalars.get(f"Episode_Ends/{name}", {}) for name in TERMINATIONS):
+    return {
+      name: scalars.get(f"Episode_Ends/{name}", {}).get(it, 0.0)
+      for name in TERMINATIONS
+    }, True
+  return {
+    name: scalars.get(f"Episode_Termination/{name}", {}).get(it)
+    for name in TERMINATIONS
+  }, False
 
 
 def write_csv(curve: Curve, path: Path) -> None:
@@ -309,18 +328,34 @@ def comparison_table(curves: dict[str, Curve], window: int = COMPARE_WINDOW) -> 
     f"| iterations | run | {' | '.join(columns)} |",
     "|:--|:--|" + "--:|" * len(columns),
   ]
+  approximate = False
   for start in shared:
-    for label in curves:
+    for label, curve in curves.items():
+      counted = all(
+        r.get("ends_counted")
+        for r in curve.rows
+        if start <= int(r["iteration"] or 0) < start + window
+      )
+      approximate |= not counted
       cells = [
-        "" if (v := means[label][c].get(start)) is None else _cell(c, v)
+        "" if (v := means[label][c].get(start)) is None else _cell(c, v, counted)
         for c in columns
       ]
       lines.append(f"| {start}-{start + window - 1} | {label} | {' | '.join(cells)} |")
+  if approximate:
+    lines += [
+      "",
+      "~: approximate; these iterations were logged before the runner counted "
+      "episode ends (Episode_Ends/*), and rsl_rl's Episode_Termination/* are "
+      "per-step means, which a block cannot pool exactly.",
+    ]
   return "\n".join(lines) + "\n"
 
 
-def _cell(column: str, value: float) -> str:
-  return f"{100 * value:.1f}%" if column.endswith("_share") else f"{value:.3g}"
+def _cell(column: str, value: float, counted: bool = True) -> str:
+  if column.endswith("_share"):
+    return f"{'' if counted else '~'}{100 * value:.1f}%"
+  return f"{value:.3g}"
 
 
 def _trailing(
@@ -383,12 +418,25 @@ def run_labels(run_dirs: list[Path]) -> list[str]:
   ]
 
 
-def write_comparison(run_dirs: list[Path], out: Path) -> list[Path]:
-  """For each stage that two or more of ``run_dirs`` logged: compare_<stage>.png
-  (smoothed curves, one line per run) and compare_<stage>.md (block means)."""
+def check_comparable(run_dirs: list[Path]) -> None:
+  """Refuse a run that is missing or listed twice (as --run-dir and --compare)."""
+  seen: dict[Path, Path] = {}
   for run_dir in run_dirs:
     if not run_dir.is_dir():
       raise DribbleError(f"run directory '{run_dir}' does not exist: check --compare.")
+    resolved = run_dir.resolve()
+    if resolved in seen:
+      raise DribbleError(
+        f"'{run_dir}' and '{seen[resolved]}' are the same run: --compare takes "
+        "other runs than --run-dir, each once."
+      )
+    seen[resolved] = run_dir
+
+
+def write_comparison(run_dirs: list[Path], out: Path) -> list[Path]:
+  """For each stage that two or more of ``run_dirs`` logged: compare_<stage>.png
+  (smoothed curves, one line per run) and compare_<stage>.md (block means)."""
+  check_comparable(run_dirs)
   written = []
   for name in STAGE_FOLDERS:
     curves = {}

@@ -69,8 +69,8 @@ OUTPUT_FIELDS = (
 )
 """Derived fields that mjlab's entities, sensors and our terms read."""
 
-P = ParamSpec("P")
-R = TypeVar("R")
+_P = ParamSpec("_P")
+_R = TypeVar("_R")
 
 
 def physics_threads() -> int:
@@ -273,13 +273,13 @@ def cap_torch_threads() -> None:
   torch.set_num_threads(1)
 
 
-def on_all_cores(work: Callable[P, R]) -> Callable[P, R]:
+def on_all_cores(work: Callable[_P, _R]) -> Callable[_P, _R]:
   """``work`` with torch on every core, then back to the one thread the physics
   leaves it (:func:`cap_torch_threads`): for network updates, which run while
   the physics waits."""
 
   @functools.wraps(work)
-  def on_every_core(*args: P.args, **kwargs: P.kwargs) -> R:
+  def on_every_core(*args: _P.args, **kwargs: _P.kwargs) -> _R:
     torch.set_num_threads(physics_threads())
     try:
       return work(*args, **kwargs)

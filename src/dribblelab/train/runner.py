@@ -39,6 +39,38 @@ def _quietly(logger, log_path: Path) -> Callable[..., None]:
   return log_quietly
 
 
+TERMINATION_PREFIX = "Episode_Termination/"
+ENDS_PREFIX = "Episode_Ends/"
+"""Per iteration, how many episodes each termination ended: rsl_rl logs
+``Episode_Termination/<term>`` as a mean over the iteration's steps where some
+episode ended, not as a count, so shares pooled over several iterations need
+these."""
+
+
+def count_episode_ends(logger) -> None:
+  """Make ``logger`` also write ``Episode_Ends/<term>``, the iteration's summed
+  termination counts (mjlab reports each step's count in ``extras["log"]``)."""
+  process_env_step, log = logger.process_env_step, logger.log
+  counts: dict[str, float] = {}
+
+  def process_and_count(rewards, dones, extras, *args, **kwargs):
+    for key, value in extras.get("log", {}).items():
+      if key.startswith(TERMINATION_PREFIX):
+        counts[key] = counts.get(key, 0.0) + float(value)
+    return process_env_step(rewards, dones, extras, *args, **kwargs)
+
+  def log_with_counts(**kwargs) -> None:
+    if logger.writer is not None:
+      for key, count in counts.items():
+        name = ENDS_PREFIX + key.removeprefix(TERMINATION_PREFIX)
+        logger.writer.add_scalar(name, count, kwargs["it"])
+    counts.clear()
+    log(**kwargs)
+
+  logger.process_env_step = process_and_count
+  logger.log = log_with_counts
+
+
 class DribbleRunner(MjlabOnPolicyRunner):
   """Adds our metadata to every checkpoint and writes them atomically.
 
@@ -64,6 +96,7 @@ class DribbleRunner(MjlabOnPolicyRunner):
     self._prior_samples = 0
     self._prior_seconds = 0.0
     self._timed_from: int | None = None
+    count_episode_ends(self.logger)
     if not verbose and log_dir is not None:
       self.logger.log = _quietly(self.logger, Path(log_dir) / LOG_NAME)
     if backend_of(env) == "mujoco":
