@@ -58,9 +58,9 @@ class DepthCNN(nn.Module):
 
   def forward(self, depth: torch.Tensor) -> torch.Tensor:
     """[B, 1, 108, 192] -> [B, 64]."""
-    # Channels-last convolutions are 1.8x (forward) and 2.5x (forward and
-    # backward) faster on a CPU here (docs/benchmarks.md); the flattened features,
-    # and so the weights, are the same in either layout.
+    # Channels-last convolutions are faster on a CPU (1.1x forward, 1.3x forward
+    # and backward on two cores, `dribble bench --distill-envs`, docs/benchmarks.md);
+    # the flattened features, and so the weights, are the same in either layout.
     return self.head(self.conv(depth.contiguous(memory_format=torch.channels_last)))
 
 
