@@ -62,12 +62,11 @@ def _env_rate(
   """Env-steps per second over ``steps`` zero-action steps, after a warm-up, and
   the share of each phase of the step."""
   import mjlab.tasks  # noqa: F401
-
-  _uncap_torch_threads()
   from mjlab.tasks.registry import load_env_cfg
 
   from dribblelab.sim.env import backend_of, make_env
 
+  _uncap_torch_threads()
   cfg = load_env_cfg(task)
   cfg.scene.num_envs = num_envs
   env = make_env(cfg, device, sim)
@@ -140,8 +139,6 @@ def training_rate(
   warm-up iteration, in the configuration `dribble train` uses."""
   import tempfile
 
-  _uncap_torch_threads()
-
   from dribblelab.train.phase1 import (
     TrainConfig,
     build_vec_env,
@@ -149,6 +146,8 @@ def training_rate(
     runner_cfg_dict,
   )
   from dribblelab.train.runner import DribbleRunner
+
+  _uncap_torch_threads()
 
   with tempfile.TemporaryDirectory() as tmp:
     stage = resolve_stage(
@@ -211,8 +210,6 @@ def distill_rate(num_envs: int, iterations: int, device: str, sim: str) -> Disti
   (the rate does not depend on the weights)."""
   from tensordict import TensorDict
 
-  _uncap_torch_threads()
-
   from dribblelab.configs import DistillConfig
   from dribblelab.policy.build import build_actor
   from dribblelab.policy.visual import VisualAdaptationModule
@@ -220,6 +217,7 @@ def distill_rate(num_envs: int, iterations: int, device: str, sim: str) -> Disti
   from dribblelab.train.distill import DistillTrainer
   from dribblelab.train.phase1 import build_vec_env
 
+  _uncap_torch_threads()
   env = build_vec_env(DEPTH_TASK_ID, num_envs, device, 0, sim=sim).unwrapped
   try:
     actor = build_actor(
