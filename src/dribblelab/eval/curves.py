@@ -19,6 +19,13 @@ from dribblelab.errors import DribbleError
 
 STAGE_FOLDERS = ("walk", "stage0", "stage1", "stage2", "stage3", "phase2")
 TERMINATIONS = ("success", "fall", "ball_lost", "time_out")
+TERMINATION_PREFIX = "Episode_Termination/"
+"""rsl_rl's tag of each termination: per iteration, a mean over the steps where
+some episode ended, not a count."""
+ENDS_PREFIX = "Episode_Ends/"
+"""This project's runner's tag of each termination: per iteration, how many
+episodes it ended (written by ``dribblelab.train.runner.count_episode_ends``),
+which shares pooled over several iterations need."""
 PHASE1_COLUMNS = {
   "return": "Train/mean_reward",
   "episode_length_steps": "Train/mean_episode_length",
@@ -155,13 +162,13 @@ def _episode_ends(
   count divided by the number of its steps where some episode ended: right for
   the shares within one iteration, but a block pooled from them weighs each
   iteration by that unlogged number, so its shares are approximate."""
-  if any(it in scalars.get(f"Episode_Ends/{name}", {}) for name in TERMINATIONS):
+  if any(it in scalars.get(f"{ENDS_PREFIX}{name}", {}) for name in TERMINATIONS):
     return {
-      name: scalars.get(f"Episode_Ends/{name}", {}).get(it, 0.0)
+      name: scalars.get(f"{ENDS_PREFIX}{name}", {}).get(it, 0.0)
       for name in TERMINATIONS
     }, True
   return {
-    name: scalars.get(f"Episode_Termination/{name}", {}).get(it)
+    name: scalars.get(f"{TERMINATION_PREFIX}{name}", {}).get(it)
     for name in TERMINATIONS
   }, False
 

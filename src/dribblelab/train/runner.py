@@ -12,6 +12,7 @@ from typing import Any
 from mjlab.rl.runner import MjlabOnPolicyRunner
 
 from dribblelab.console import LOG_NAME, PROGRESS_EVERY
+from dribblelab.eval.curves import ENDS_PREFIX, TERMINATION_PREFIX
 from dribblelab.sim.env import backend_of
 from dribblelab.sim.mujoco_c import on_all_cores
 from dribblelab.train.checkpoints import META_KEY, atomic_save
@@ -37,14 +38,6 @@ def _quietly(logger, log_path: Path) -> Callable[..., None]:
     print(f"{line}, ETA {datetime.timedelta(seconds=int(eta))}", flush=True)
 
   return log_quietly
-
-
-TERMINATION_PREFIX = "Episode_Termination/"
-ENDS_PREFIX = "Episode_Ends/"
-"""Per iteration, how many episodes each termination ended: rsl_rl logs
-``Episode_Termination/<term>`` as a mean over the iteration's steps where some
-episode ended, not as a count, so shares pooled over several iterations need
-these."""
 
 
 def count_episode_ends(logger) -> None:
