@@ -41,9 +41,11 @@ class ShippedModel:
   """The stage (walk, 0-3) or phase2 it was trained in."""
   iterations: int
   samples: int | None
-  """Environment steps of training behind it (None where unrecorded)."""
+  """Environment steps of its own stage or phase 2 (None where unrecorded); the
+  stages before it, which it started from, are not counted here (see notes)."""
   train_hours: float | None
-  """Wall-clock training time in hours (None where unrecorded)."""
+  """Wall-clock training time of that stage or phase, in hours (None where
+  unrecorded)."""
   sim: str
   """Physics backend it trained on."""
   sha256: str
