@@ -286,6 +286,18 @@ def test_build_report(tmp_path: Path) -> None:
   assert "`ground-truth`" in (tmp_path / "table1_main.md").read_text()
 
 
+def test_a_privileged_policy_s_tables_say_the_out_of_view_mode_does_not_apply(
+  tmp_path: Path,
+) -> None:
+  eval_dir = _eval_dir(tmp_path)
+  protocol = {"out_of_view": "ground-truth", "policy": "privileged"}
+  (eval_dir / "protocol.json").write_text(json.dumps(protocol))
+  build_report(eval_dir)
+  table = (eval_dir / "table1_main.md").read_text()
+  assert "`not-applicable`: does not apply: this policy has no visual module" in table
+  assert "visual module's estimate" not in table
+
+
 def test_build_report_without_trajectories(tmp_path: Path) -> None:
   eval_dir = _eval_dir(tmp_path)
   (eval_dir / "trajectories" / "static_s0_t0.npz").unlink()

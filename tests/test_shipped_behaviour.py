@@ -1,7 +1,9 @@
 """The shipped policies behave as trained ones: on a few no-obstacle trials of the
 protocol (MuJoCo C, deterministic actions) they stay upright and bring the ball to
 the target. An untrained policy does neither: on these four scenes the zero and
-the random policy fall in every trial, within two seconds.
+the random policy fell in every trial, within two seconds (measured once with the
+same EvalConfig and --policy zero / random; not asserted here, as it costs a
+minute of CI for a fact about untrained policies).
 
 A policy not shipped yet is skipped with the reason; once the manifest lists it,
 this test runs on the shipped file. Not a timed test."""

@@ -24,8 +24,8 @@ TERMINATION_PREFIX = "Episode_Termination/"
 some episode ended, not a count."""
 ENDS_PREFIX = "Episode_Ends/"
 """This project's runner's tag of each termination: per iteration, how many
-episodes it ended (written by ``dribblelab.train.runner.count_episode_ends``),
-which shares pooled over several iterations need."""
+episodes it ended (written by ``dribblelab.train.runner.count_episode_ends``).
+Shares pooled over several iterations need these counts."""
 PHASE1_COLUMNS = {
   "return": "Train/mean_reward",
   "episode_length_steps": "Train/mean_episode_length",

@@ -39,6 +39,7 @@ from dribblelab.eval.paper import (
 )
 from dribblelab.eval.records import TrialRecord, read_records
 
+NOT_VISUAL_MODE = "not-applicable"
 OUT_OF_VIEW_MODES: dict[str, str] = {
   "none": (
     "depth only: no ground truth at any step, not even while the ball is out of "
@@ -48,9 +49,14 @@ OUT_OF_VIEW_MODES: dict[str, str] = {
     "while the ball is out of the camera's view, the true ball position replaces "
     "the visual module's estimate of it, and only it (the paper's protocol)"
   ),
+  NOT_VISUAL_MODE: (
+    "does not apply: this policy has no visual module; it reads the simulator's "
+    "ball and obstacle state at every step"
+  ),
 }
 """How a deployable policy's ball position is filled while the ball is outside the
-camera's view (a privileged policy sees ground truth at every step)."""
+camera's view; a privileged (or random, or zero) policy's tables say the mode does
+not apply."""
 STRICT_MODE = "none"
 """The out-of-view mode of the second, stricter "ours" row."""
 STRICT_SOURCE = ("ours_strict", "ours, strict")
@@ -670,6 +676,14 @@ def _check_strict(main: _Evaluation, strict: _Evaluation, strict_dir: Path) -> N
     )
 
 
+def _stated_mode(protocol: dict[str, Any]) -> str:
+  """The out-of-view mode the tables state: the recorded one for a deployable
+  policy; for any other the mode changes nothing, so the tables say so."""
+  if protocol.get("policy", "deployable") != "deployable":
+    return NOT_VISUAL_MODE
+  return str(protocol["out_of_view"])
+
+
 def build_report(eval_dir: Path, strict_dir: Path | None = None) -> list[Path]:
   """Summaries, Tables 1-3 and plots of an evaluation directory.
 
@@ -696,7 +710,7 @@ def build_report(eval_dir: Path, strict_dir: Path | None = None) -> list[Path]:
   written += write_tables(
     main.summaries,
     eval_dir,
-    str(main.protocol["out_of_view"]),
+    _stated_mode(main.protocol),
     strict.summaries if strict is not None else None,
   )
   written.append(plot_outcomes(main.groups, eval_dir / "outcomes.png"))
