@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import json
+from typing import get_args
 
-import pytest
 from test_report import _record
 
 from dribblelab import pipeline
-from dribblelab.configs import EvalConfig
-from dribblelab.errors import DribbleError
+from dribblelab.configs import DistillPresetName, EvalConfig, PresetName
+from dribblelab.train.distill import DISTILL_PRESETS
 
 
 def test_pipeline_reports_the_papers_protocol_with_a_strict_row(tmp_path, monkeypatch):
@@ -46,9 +46,7 @@ def test_pipeline_reports_the_papers_protocol_with_a_strict_row(tmp_path, monkey
   ]
 
 
-def test_pipeline_refuses_a_preset_phase_2_lacks_before_training(tmp_path, monkeypatch):
-  trained = []
-  monkeypatch.setattr(pipeline, "curriculum", trained.append)
-  with pytest.raises(DribbleError, match="no --preset cpu"):
-    pipeline.run_pipeline(tmp_path / "run", "cpu", "cpu", None, None, sim="mujoco")
-  assert not trained
+def test_every_phase_1_preset_has_a_phase_2_preset():
+  # The pipeline passes its preset to both phases.
+  assert set(get_args(PresetName)) - {"auto"} == set(DISTILL_PRESETS)
+  assert set(get_args(DistillPresetName)) == set(get_args(PresetName))

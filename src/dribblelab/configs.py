@@ -18,8 +18,9 @@ from dribblelab.spec import CONDITIONS, Condition
 
 StageId = Literal["walk", 0, 1, 2, 3]
 PresetName = Literal["auto", "smoke", "cpu", "paper"]
-DistillPresetName = Literal["auto", "smoke", "paper"]
-"""Phase 2 has no cpu preset: no CPU-scale budget for it has been measured."""
+DistillPresetName = Literal["auto", "smoke", "cpu", "paper"]
+"""Phase 2's presets; cpu is sized by the measured phase-2 throughput of the 2-core
+machine (docs/training.md)."""
 PolicyKind = Literal[
   "auto",
   "privileged",
@@ -153,8 +154,8 @@ class DistillConfig:
   checkpoint: Path | None = None
   """Frozen stage-3 policy; default: RUN/stage3/final.pt."""
   preset: DistillPresetName = "auto"
-  """smoke (CPU, minutes) or paper (GPU scale); auto picks paper on CUDA and smoke
-  otherwise."""
+  """smoke (CPU, minutes), cpu (real training on a 2-core CPU, hours) or paper (GPU
+  scale); auto picks paper on CUDA and smoke otherwise."""
   num_envs: int | None = None
   """Parallel environments (default: the preset's)."""
   iterations: int | None = None
@@ -180,8 +181,9 @@ class DistillConfig:
   head searches for the ball when this head says it is out of view."""
   teacher_mix: float = 0.5
   """Initial probability that an episode acts on the teacher's latent throughout."""
-  teacher_mix_iterations: int = 200
-  """Iterations over which that probability falls linearly to 0."""
+  teacher_mix_iterations: int | None = None
+  """Iterations over which that probability falls linearly to 0 (default: the
+  preset's; 200 at paper scale, 40 on cpu, 10% of each budget)."""
   resume: bool = False
   """Continue phase 2 from its last interval checkpoint."""
   overwrite: bool = False
@@ -317,8 +319,8 @@ class PipelineConfig:
   run_dir: Path | None = None
   """Run directory; default: a fresh timestamped folder under runs/."""
   preset: DistillPresetName = "auto"
-  """smoke (CPU, minutes) or paper (GPU scale); auto picks paper on CUDA and smoke
-  otherwise. (Phase 2 has no cpu preset: run curriculum and distill apart.)"""
+  """smoke (CPU, minutes), cpu (a 2-core CPU, days: the walking stage first) or
+  paper (GPU scale); auto picks paper on CUDA and smoke otherwise."""
   device: str = "auto"
   """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
   sim: SimBackend = "auto"

@@ -6,11 +6,10 @@ from pathlib import Path
 
 from dribblelab.configs import DistillConfig, EvalConfig
 from dribblelab.device import resolve_device
-from dribblelab.errors import DribbleError
 from dribblelab.eval.protocol import evaluate
 from dribblelab.eval.report import build_report
 from dribblelab.train.checkpoints import FINAL_NAME, interval_checkpoints
-from dribblelab.train.distill import DISTILL_PRESETS, PHASE2_DIR, distill
+from dribblelab.train.distill import PHASE2_DIR, distill
 from dribblelab.train.phase1 import (
   TrainConfig,
   curriculum,
@@ -40,13 +39,6 @@ def run_pipeline(
   run_dir = run_dir or default_run_dir()
   device = resolve_device(device)
   preset = resolve_preset(preset, device)
-  if preset not in DISTILL_PRESETS:
-    # Refused now rather than after hours of phase 1.
-    raise DribbleError(
-      f"the pipeline's phase 2 has no --preset {preset}: choose "
-      f"{' or '.join(DISTILL_PRESETS)}, or run `dribble curriculum --preset {preset}` "
-      "and then `dribble distill` with --num-envs and --iterations."
-    )
   curriculum(TrainConfig(run_dir=run_dir, preset=preset, device=device, sim=sim))  # type: ignore[arg-type]
   phase2 = run_dir / PHASE2_DIR / FINAL_NAME
   if not phase2.is_file():

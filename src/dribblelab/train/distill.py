@@ -52,23 +52,51 @@ class DistillPreset:
   num_steps_per_env: int
   seq_len: int
   save_interval: int
+  teacher_mix_iterations: int
+  """Iterations over which the share of teacher-driven episodes falls to 0."""
 
 
 DISTILL_PRESETS = {
   "smoke": DistillPreset(
-    num_envs=4, iterations=3, num_steps_per_env=16, seq_len=8, save_interval=1
+    num_envs=4,
+    iterations=3,
+    num_steps_per_env=16,
+    seq_len=8,
+    save_interval=1,
+    teacher_mix_iterations=200,
+  ),
+  # 256 envs x 32 frames = 8,192 frames per iteration, about 40 s on the 2-core
+  # machine (202 frames/s, docs/benchmarks.md): 400 iterations are 3.3 M frames in
+  # about 4.5 hours, a checkpoint every 5 iterations is one every 3.4 minutes, and
+  # the teacher's share falls over the first 10% of the budget, as at paper scale.
+  "cpu": DistillPreset(
+    num_envs=256,
+    iterations=400,
+    num_steps_per_env=32,
+    seq_len=32,
+    save_interval=5,
+    teacher_mix_iterations=40,
   ),
   # 1024 envs x 32 frames of 108x192 float32 = 2.7 GB of depth per rollout.
   "paper": DistillPreset(
-    num_envs=1024, iterations=2000, num_steps_per_env=32, seq_len=32, save_interval=100
+    num_envs=1024,
+    iterations=2000,
+    num_steps_per_env=32,
+    seq_len=32,
+    save_interval=100,
+    teacher_mix_iterations=200,
   ),
 }
 
 
-def teacher_mix_at(cfg: DistillConfig, iteration: int) -> float:
-  if cfg.teacher_mix_iterations <= 0:
+def teacher_mix_at(cfg: DistillConfig, budget: DistillPreset, iteration: int) -> float:
+  """The probability that an episode starting at ``iteration`` acts on the
+  teacher's latent: ``teacher_mix``, falling linearly to 0 over the budget's
+  ``teacher_mix_iterations``."""
+  span = budget.teacher_mix_iterations
+  if span <= 0:
     return 0.0
-  return max(0.0, cfg.teacher_mix * (1.0 - iteration / cfg.teacher_mix_iterations))
+  return max(0.0, cfg.teacher_mix * (1.0 - iteration / span))
 
 
 def _budget(cfg: DistillConfig, device: str) -> DistillPreset:
@@ -90,6 +118,11 @@ def _budget(cfg: DistillConfig, device: str) -> DistillPreset:
     num_steps_per_env=steps,
     seq_len=seq_len,
     save_interval=cfg.save_interval or preset.save_interval,
+    teacher_mix_iterations=(
+      preset.teacher_mix_iterations
+      if cfg.teacher_mix_iterations is None
+      else cfg.teacher_mix_iterations
+    ),
   )
 
 
@@ -195,6 +228,7 @@ def _run_config(
     iterations=budget.iterations,
     num_steps_per_env=budget.num_steps_per_env,
     seq_len=budget.seq_len,
+    teacher_mix_iterations=budget.teacher_mix_iterations,
     source=str(source),
     device=device,
     sim=sim,
@@ -268,7 +302,7 @@ def _learn(
   clock = time.time()
   for it in range(start, iterations):
     began = time.time()
-    logs, obs = trainer.iteration(obs, teacher_mix_at(cfg, it))
+    logs, obs = trainer.iteration(obs, teacher_mix_at(cfg, budget, it))
     # Training time per iteration, so curves count hours without the pauses
     # between sessions (rsl_rl logs its own for phase 1).
     logs["iteration_s"] = time.time() - began
