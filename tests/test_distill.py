@@ -30,6 +30,8 @@ H, W = 108, 192
 def test_cpu_preset_anneals_the_teacher_over_a_tenth_of_its_budget():
   budget = _budget(DistillConfig(preset="cpu"), "cpu")
   assert (budget.num_envs, budget.num_steps_per_env, budget.seq_len) == (256, 32, 32)
+  assert budget.num_mini_batches == 8
+  assert _budget(DistillConfig(preset="cpu", num_envs=4), "cpu").num_mini_batches == 4
   assert budget.teacher_mix_iterations * 10 == budget.iterations
   cfg = DistillConfig(preset="cpu")
   assert teacher_mix_at(cfg, budget, 0) == pytest.approx(0.5)
@@ -238,6 +240,44 @@ def test_the_update_rule_learns_from_frames_alone():
   assert any(
     not torch.equal(v, before_visual[k]) for k, v in visual.state_dict().items()
   )
+
+
+def test_env_groups_give_one_step_each_and_every_env_its_own_state(monkeypatch):
+  """Two windows x two groups of one env: four optimizer steps, each on one env's
+  frames, run from that env's own GRU state."""
+  obs, actor, _ = make_models()
+  actor.requires_grad_(False)
+  env = FakeDepthEnv(obs)
+  visual = VisualAdaptationModule()
+  optimizer = torch.optim.Adam(visual.parameters())
+  alg = LatentDistillation(DistillConfig(), actor.eval(), visual, optimizer, 2, 2)
+  steps = [env._obs() for _ in range(4)]
+  frames = {
+    "depth": torch.stack([o["depth"] for o in steps]),
+    "head": torch.stack([o["head"] for o in steps]),
+    "privileged": torch.stack([o["privileged"] for o in steps]),
+    "visible": torch.stack([o["ball_visible"] for o in steps]),
+    "starts": torch.zeros(4, 2, dtype=torch.bool),
+  }
+  # Env 1's window states are told apart from env 0's by their value.
+  hidden = [torch.stack([torch.zeros(256), torch.ones(256)]) for _ in range(2)]
+  seen: list[tuple[int, float]] = []
+  sequence = visual.sequence
+
+  def spy(depth, head, start_hidden, starts):
+    seen.append((depth.shape[1], float(start_hidden.mean())))
+    return sequence(depth, head, start_hidden, starts)
+
+  monkeypatch.setattr(visual, "sequence", spy)
+  optimizer_steps = []
+  original_step = optimizer.step
+  monkeypatch.setattr(
+    optimizer, "step", lambda: optimizer_steps.append(original_step())
+  )
+  alg.update(frames, hidden)
+  assert len(optimizer_steps) == 4
+  assert [batch for batch, _ in seen] == [1, 1, 1, 1]
+  assert sorted(state for _, state in seen) == [0.0, 0.0, 1.0, 1.0]
 
 
 def test_teacher_latent_is_drawn_once_per_episode(monkeypatch):

@@ -164,6 +164,9 @@ class DistillConfig:
   """Rollout length per iteration."""
   seq_len: int | None = None
   """Truncated-BPTT window (frames); divides the rollout length."""
+  num_mini_batches: int | None = None
+  """Groups the envs of each window are split into, one optimizer step each
+  (default: the preset's; 8 on cpu and paper)."""
   learning_rate: float = 5.0e-4
   """Adam learning rate of the visual module."""
   lambda_ball_pos: float = 1.0

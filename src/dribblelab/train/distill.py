@@ -54,6 +54,8 @@ class DistillPreset:
   save_interval: int
   teacher_mix_iterations: int
   """Iterations over which the share of teacher-driven episodes falls to 0."""
+  num_mini_batches: int
+  """Env groups per TBPTT window, one optimizer step each."""
 
 
 DISTILL_PRESETS = {
@@ -64,11 +66,13 @@ DISTILL_PRESETS = {
     seq_len=8,
     save_interval=1,
     teacher_mix_iterations=200,
+    num_mini_batches=1,
   ),
   # 256 envs x 32 frames = 8,192 frames per iteration, about 40 s on the 2-core
   # machine (202 frames/s, docs/benchmarks.md): 400 iterations are 3.3 M frames in
   # about 4.5 hours, a checkpoint every 5 iterations is one every 3.4 minutes, and
   # the teacher's share falls over the first 10% of the budget, as at paper scale.
+  # 8 groups of 32 envs: 8 optimizer steps of 1,024 frames per iteration.
   "cpu": DistillPreset(
     num_envs=256,
     iterations=400,
@@ -76,8 +80,10 @@ DISTILL_PRESETS = {
     seq_len=32,
     save_interval=5,
     teacher_mix_iterations=40,
+    num_mini_batches=8,
   ),
-  # 1024 envs x 32 frames of 108x192 float32 = 2.7 GB of depth per rollout.
+  # 1024 envs x 32 frames of 108x192 float32 = 2.7 GB of depth per rollout; 8
+  # optimizer steps of 128 envs' windows per iteration.
   "paper": DistillPreset(
     num_envs=1024,
     iterations=2000,
@@ -85,6 +91,7 @@ DISTILL_PRESETS = {
     seq_len=32,
     save_interval=100,
     teacher_mix_iterations=200,
+    num_mini_batches=8,
   ),
 }
 
@@ -112,8 +119,9 @@ def _budget(cfg: DistillConfig, device: str) -> DistillPreset:
   seq_len = cfg.seq_len or min(preset.seq_len, steps)
   if steps % seq_len:
     raise DribbleError(f"--seq-len {seq_len} must divide --num-steps-per-env {steps}.")
+  num_envs = cfg.num_envs or preset.num_envs
   return DistillPreset(
-    num_envs=cfg.num_envs or preset.num_envs,
+    num_envs=num_envs,
     iterations=cfg.iterations or preset.iterations,
     num_steps_per_env=steps,
     seq_len=seq_len,
@@ -123,6 +131,7 @@ def _budget(cfg: DistillConfig, device: str) -> DistillPreset:
       if cfg.teacher_mix_iterations is None
       else cfg.teacher_mix_iterations
     ),
+    num_mini_batches=min(cfg.num_mini_batches or preset.num_mini_batches, num_envs),
   )
 
 
@@ -161,6 +170,7 @@ def distill(cfg: DistillConfig) -> Path:
     iterations=cfg.iterations,
     num_steps_per_env=cfg.num_steps_per_env,
     seq_len=cfg.seq_len,
+    num_mini_batches=cfg.num_mini_batches,
     save_interval=cfg.save_interval,
     learning_rate=cfg.learning_rate,
   )
@@ -203,6 +213,7 @@ def distill(cfg: DistillConfig) -> Path:
       optimizer,
       budget.num_steps_per_env,
       budget.seq_len,
+      budget.num_mini_batches,
       networks_on_all_cores=sim == "mujoco",
     )
     save = _Saver(visual, optimizer, teacher_data, sim, config)
@@ -229,6 +240,7 @@ def _run_config(
     num_steps_per_env=budget.num_steps_per_env,
     seq_len=budget.seq_len,
     teacher_mix_iterations=budget.teacher_mix_iterations,
+    num_mini_batches=budget.num_mini_batches,
     source=str(source),
     device=device,
     sim=sim,
@@ -371,12 +383,15 @@ class DistillTrainer:
     optimizer,
     steps: int,
     seq_len: int,
+    num_mini_batches: int = 1,
     networks_on_all_cores: bool = False,
   ):
     """``networks_on_all_cores``: on MuJoCo C, which keeps torch at one thread for
     the physics, run the visual module (acting and updating, while the physics
     waits) on every core (docs/benchmarks.md)."""
-    self.alg = LatentDistillation(cfg, actor, visual, optimizer, seq_len)
+    self.alg = LatentDistillation(
+      cfg, actor, visual, optimizer, seq_len, num_mini_batches
+    )
     if networks_on_all_cores:
       from dribblelab.sim.mujoco_c import on_all_cores
 

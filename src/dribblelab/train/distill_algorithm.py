@@ -42,10 +42,13 @@ class LatentDistillation:
     visual,
     optimizer: torch.optim.Optimizer,
     seq_len: int,
+    num_mini_batches: int = 1,
   ) -> None:
     self.cfg, self.actor, self.visual, self.optimizer = cfg, actor, visual, optimizer
     self.seq_len = seq_len
     """Frames per TBPTT window; the rollout's length is a multiple of it."""
+    self.num_mini_batches = num_mini_batches
+    """Groups the envs of each window are split into, one optimizer step each."""
 
   @torch.no_grad()
   def act(
@@ -104,33 +107,44 @@ class LatentDistillation:
   def update(
     self, frames: Frames, window_starts: list[torch.Tensor]
   ) -> dict[str, float]:
-    """One optimizer step per window of the rollout, each window run from the
-    GRU state the rollout had at its start; returns the losses and the ball's
-    estimation errors, averaged over the windows."""
+    """One optimizer step per window of the rollout and group of its envs (the
+    envs drawn into ``num_mini_batches`` groups anew each update), each window run
+    from the GRU state the rollout had at its start; returns the losses and the
+    ball's estimation errors, averaged over the steps.
+
+    A step per window alone is one step per iteration at seq_len = rollout length:
+    400 steps in a 4.5-hour CPU run, in which the latent error rose (3.8 to 6.3
+    over 15 iterations) while the teacher's share of episodes fell. Groups of envs
+    give more steps from the same frames at the same cost per frame."""
     seq_len = self.seq_len
     windows = frames["depth"].shape[0] // seq_len
+    num_envs = frames["depth"].shape[1]
     sums: dict[str, float] = {}
     errors = {"ball_pos_error_m": 0.0, "ball_vel_error_mps": 0.0}
     for w in range(windows):
       window = slice(w * seq_len, (w + 1) * seq_len)
-      out = self.visual.sequence(
-        frames["depth"][window],
-        frames["head"][window],
-        window_starts[w],
-        frames["starts"][window],
-      )
-      privileged = frames["privileged"][window]
-      terms = self.losses(out, privileged, frames["visible"][window])
-      loss = self.total(terms)
-      self.optimizer.zero_grad()
-      loss.backward()
-      torch.nn.utils.clip_grad_norm_(self.visual.parameters(), 1.0)
-      self.optimizer.step()
-      for key, value in {**terms, "total": loss}.items():
-        sums[key] = sums.get(key, 0.0) + value.item() / windows
-      with torch.no_grad():
-        ball_pos_error = (out.aux["ball_pos"] - privileged[..., BALL_POS]).norm(dim=-1)
-        ball_vel_error = (out.aux["ball_vel"] - privileged[..., BALL_VEL]).norm(dim=-1)
-      errors["ball_pos_error_m"] += ball_pos_error.mean().item() / windows
-      errors["ball_vel_error_mps"] += ball_vel_error.mean().item() / windows
+      order = torch.randperm(num_envs, device=frames["depth"].device)
+      groups = order.chunk(self.num_mini_batches)
+      steps = windows * len(groups)
+      for envs in groups:
+        out = self.visual.sequence(
+          frames["depth"][window][:, envs],
+          frames["head"][window][:, envs],
+          window_starts[w][envs],
+          frames["starts"][window][:, envs],
+        )
+        privileged = frames["privileged"][window][:, envs]
+        terms = self.losses(out, privileged, frames["visible"][window][:, envs])
+        loss = self.total(terms)
+        self.optimizer.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.visual.parameters(), 1.0)
+        self.optimizer.step()
+        for key, value in {**terms, "total": loss}.items():
+          sums[key] = sums.get(key, 0.0) + value.item() / steps
+        with torch.no_grad():
+          ball_pos = out.aux["ball_pos"] - privileged[..., BALL_POS]
+          ball_vel = out.aux["ball_vel"] - privileged[..., BALL_VEL]
+        errors["ball_pos_error_m"] += ball_pos.norm(dim=-1).mean().item() / steps
+        errors["ball_vel_error_mps"] += ball_vel.norm(dim=-1).mean().item() / steps
     return {**sums, **errors}
