@@ -33,7 +33,13 @@ def test_the_cli_imports_neither_torch_nor_mjlab():
 HELP: dict[str, tuple[str, ...]] = {
   "train": ("--stage {walk,0,1,2,3}", "--run-dir", "--preset", "--resume", "--sim"),
   "curriculum": ("--run-dir", "--preset {auto,smoke,cpu,paper}", "--overwrite"),
-  "distill": ("--run-dir", "--preset {auto,smoke,paper}", "--resume", "--device"),
+  "distill": (
+    "--run-dir",
+    "--preset {auto,smoke,cpu,paper}",
+    "--num-mini-batches",
+    "--resume",
+    "--device",
+  ),
   "eval": (
     "--condition [{no_obstacle,static,attacker}",
     "--first-seed",
