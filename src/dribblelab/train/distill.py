@@ -68,11 +68,11 @@ DISTILL_PRESETS = {
     teacher_mix_iterations=200,
     num_mini_batches=1,
   ),
-  # 256 envs x 32 frames = 8,192 frames per iteration, about 40 s on the 2-core
-  # machine (202 frames/s, docs/benchmarks.md): 400 iterations are 3.3 M frames in
-  # about 4.5 hours, a checkpoint every 5 iterations is one every 3.4 minutes, and
-  # the teacher's share falls over the first 10% of the budget, as at paper scale.
-  # 8 groups of 32 envs: 8 optimizer steps of 1,024 frames per iteration.
+  # 256 envs x 32 frames = 8,192 frames per iteration, 31-40 s on the 2-core
+  # machine (measured in the project's run, docs/training.md): 400 iterations are
+  # 3.3 M frames in about 4 hours, a checkpoint every 5 iterations is one every
+  # 3 minutes, and the teacher's share falls over the first 10% of the budget, as
+  # at paper scale. 8 groups of 32 envs: 8 optimizer steps of 1,024 frames each.
   "cpu": DistillPreset(
     num_envs=256,
     iterations=400,
