@@ -236,6 +236,11 @@ def test_the_update_rule_learns_from_frames_alone():
   hidden = [visual.initial_hidden(2), visual.initial_hidden(2)]
   logs = alg.update(frames, hidden)
   assert logs["total"] > logs["latent"] > 0 and logs["ball_pos_error_m"] > 0
+  # The yardstick: the target latent's variance over each window, summed over dims.
+  with torch.no_grad():
+    targets = [actor.encode(frames["privileged"][w : w + 2]) for w in (0, 2)]
+  spread = [z.reshape(-1, z.shape[-1]).var(dim=0).sum().item() for z in targets]
+  assert logs["latent_spread"] == pytest.approx(sum(spread) / 2, rel=1e-4)
   assert all(torch.equal(v, before_actor[k]) for k, v in actor.state_dict().items())
   assert any(
     not torch.equal(v, before_visual[k]) for k, v in visual.state_dict().items()

@@ -67,7 +67,8 @@ class LatentDistillation:
   def losses(
     self, out: VisualOutput, privileged: torch.Tensor, visible: torch.Tensor
   ) -> dict[str, torch.Tensor]:
-    """Each term of L_adapt, unweighted; the obstacle terms only where one is."""
+    """Each term of L_adapt, unweighted (the obstacle terms only where one is),
+    and the spread of the target latent over the window."""
     from dribblelab.policy.visual import split_privileged
 
     with torch.no_grad():
@@ -89,6 +90,10 @@ class LatentDistillation:
       "obs_vel": masked(sq("obstacle_vel")),
       "obs_present": bce(out.obstacle_present[..., 0], present),
       "ball_visible": bce(out.ball_visible, visible),
+      # Not a loss: the latent loss a constant (the window's mean latent) would
+      # have, the yardstick of "latent". Teacher-driven stage-3 scenes measured
+      # 0.84 while the first cpu run's latent loss stood at 5 (docs/training.md).
+      "latent_spread": z_priv.reshape(-1, z_priv.shape[-1]).var(dim=0).sum(),
     }
 
   def total(self, terms: dict[str, torch.Tensor]) -> torch.Tensor:
