@@ -162,15 +162,13 @@ def _episode_ends(
   count divided by the number of its steps where some episode ended: right for
   the shares within one iteration, but a block pooled from them weighs each
   iteration by that unlogged number, so its shares are approximate."""
-  if any(it in scalars.get(f"{ENDS_PREFIX}{name}", {}) for name in TERMINATIONS):
-    return {
-      name: scalars.get(f"{ENDS_PREFIX}{name}", {}).get(it, 0.0)
-      for name in TERMINATIONS
-    }, True
-  return {
-    name: scalars.get(f"{TERMINATION_PREFIX}{name}", {}).get(it)
-    for name in TERMINATIONS
-  }, False
+  counted = any(it in scalars.get(ENDS_PREFIX + name, {}) for name in TERMINATIONS)
+  # A term missing from a counted iteration ended none of its episodes.
+  prefix, unlogged = (ENDS_PREFIX, 0.0) if counted else (TERMINATION_PREFIX, None)
+  ends = {
+    name: scalars.get(prefix + name, {}).get(it, unlogged) for name in TERMINATIONS
+  }
+  return ends, counted
 
 
 def write_csv(curve: Curve, path: Path) -> None:
