@@ -212,6 +212,19 @@ def test_phase2_update_leaves_the_policy_bit_identical():
   )
 
 
+def _rollout_frames(env: FakeDepthEnv, length: int) -> dict[str, torch.Tensor]:
+  """``length`` frames of ``env``'s envs, laid out as the trainer's rollout
+  hands them to the update ([T, B, ...]), no episode starting among them."""
+  steps = [env._obs() for _ in range(length)]
+  return {
+    "depth": torch.stack([o["depth"] for o in steps]),
+    "head": torch.stack([o["head"] for o in steps]),
+    "privileged": torch.stack([o["privileged"] for o in steps]),
+    "visible": torch.stack([o["ball_visible"] for o in steps]),
+    "starts": torch.zeros(length, env.num_envs, dtype=torch.bool),
+  }
+
+
 def test_the_update_rule_learns_from_frames_alone():
   """The algorithm needs no env: a rollout's frames and window states suffice,
   and it moves the visual module only."""
@@ -223,14 +236,7 @@ def test_the_update_rule_learns_from_frames_alone():
   alg = LatentDistillation(
     DistillConfig(), actor.eval(), visual, torch.optim.Adam(visual.parameters()), 2
   )
-  steps = [env._obs() for _ in range(4)]
-  frames = {
-    "depth": torch.stack([o["depth"] for o in steps]),
-    "head": torch.stack([o["head"] for o in steps]),
-    "privileged": torch.stack([o["privileged"] for o in steps]),
-    "visible": torch.stack([o["ball_visible"] for o in steps]),
-    "starts": torch.zeros(4, 2, dtype=torch.bool),
-  }
+  frames = _rollout_frames(env, 4)
   before_actor = copy.deepcopy(actor.state_dict())
   before_visual = copy.deepcopy(visual.state_dict())
   hidden = [visual.initial_hidden(2), visual.initial_hidden(2)]
@@ -256,14 +262,7 @@ def test_env_groups_give_one_step_each_and_every_env_its_own_state(monkeypatch):
   visual = VisualAdaptationModule()
   optimizer = torch.optim.Adam(visual.parameters())
   alg = LatentDistillation(DistillConfig(), actor.eval(), visual, optimizer, 2, 2)
-  steps = [env._obs() for _ in range(4)]
-  frames = {
-    "depth": torch.stack([o["depth"] for o in steps]),
-    "head": torch.stack([o["head"] for o in steps]),
-    "privileged": torch.stack([o["privileged"] for o in steps]),
-    "visible": torch.stack([o["ball_visible"] for o in steps]),
-    "starts": torch.zeros(4, 2, dtype=torch.bool),
-  }
+  frames = _rollout_frames(env, 4)
   # Env 1's window states are told apart from env 0's by their value.
   hidden = [torch.stack([torch.zeros(256), torch.ones(256)]) for _ in range(2)]
   seen: list[tuple[int, float]] = []
