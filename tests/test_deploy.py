@@ -241,6 +241,8 @@ def test_bench_runs_at_its_smallest_size(tmp_path):
   for sim in ("mujoco", "warp"):
     row = next(line for line in phase2.splitlines() if f"| {sim} | 2 |" in line)
     assert all(float(c) > 0 for c in row.strip("|").split("|")[2:])
+    # The cpu preset's 8 env groups, capped at the 2 envs: one step per env.
+    assert row.strip("|").split("|")[2].strip() == "2"
   for layout in ("contiguous", "channels-last"):
     row = next(line for line in text.splitlines() if f"| {layout} |" in line)
     assert all(float(c) > 0 for c in row.strip("|").split("|")[1:])

@@ -21,17 +21,24 @@ from dribblelab.policy.visual import (
   cnn_cost,
 )
 from dribblelab.train.checkpoints import DribbleError, load_checkpoint
-from dribblelab.train.distill import DistillTrainer, _budget, distill, teacher_mix_at
+from dribblelab.train.distill import (
+  DistillTrainer,
+  distill,
+  resolve_budget,
+  teacher_mix_at,
+)
 from dribblelab.train.distill_algorithm import LatentDistillation
 
 H, W = 108, 192
 
 
 def test_cpu_preset_anneals_the_teacher_over_a_tenth_of_its_budget():
-  budget = _budget(DistillConfig(preset="cpu"), "cpu")
+  budget = resolve_budget(DistillConfig(preset="cpu"), "cpu")
   assert (budget.num_envs, budget.num_steps_per_env, budget.seq_len) == (256, 32, 32)
   assert budget.num_mini_batches == 8
-  assert _budget(DistillConfig(preset="cpu", num_envs=4), "cpu").num_mini_batches == 4
+  assert (
+    resolve_budget(DistillConfig(preset="cpu", num_envs=4), "cpu").num_mini_batches == 4
+  )
   assert budget.teacher_mix_iterations * 10 == budget.iterations
   cfg = DistillConfig(preset="cpu")
   assert teacher_mix_at(cfg, budget, 0) == pytest.approx(0.5)
@@ -39,7 +46,7 @@ def test_cpu_preset_anneals_the_teacher_over_a_tenth_of_its_budget():
   assert teacher_mix_at(cfg, budget, 40) == 0.0 == teacher_mix_at(cfg, budget, 300)
   # An explicit span wins over the preset's; 0 turns the teacher's episodes off.
   own = DistillConfig(preset="cpu", teacher_mix_iterations=0)
-  assert teacher_mix_at(own, _budget(own, "cpu"), 0) == 0.0
+  assert teacher_mix_at(own, resolve_budget(own, "cpu"), 0) == 0.0
 
 
 def test_shapes_are_the_papers():

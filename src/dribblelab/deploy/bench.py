@@ -196,6 +196,8 @@ class DistillRate:
   """Seconds per iteration in the rollout (physics, depth, the module acting)."""
   update_s: float
   """Seconds per iteration in the TBPTT update."""
+  optimizer_steps: int
+  """Optimizer steps per iteration: one per env group of the window."""
 
 
 DISTILL_BENCH_STEPS = 32
@@ -214,9 +216,13 @@ def distill_rate(num_envs: int, iterations: int, device: str, sim: str) -> Disti
   from dribblelab.policy.build import build_actor
   from dribblelab.policy.visual import VisualAdaptationModule
   from dribblelab.tasks.dribble.stages import DEPTH_TASK_ID
-  from dribblelab.train.distill import DistillTrainer
+  from dribblelab.train.distill import DistillTrainer, resolve_budget
   from dribblelab.train.phase1 import build_vec_env
 
+  # The env groups per window of the preset that trains on this device (cpu on a
+  # CPU, paper on CUDA), as `dribble distill` splits them.
+  preset = "cpu" if torch.device(device).type == "cpu" else "paper"
+  budget = resolve_budget(DistillConfig(preset=preset, num_envs=num_envs), device)
   _uncap_torch_threads()
   env = build_vec_env(DEPTH_TASK_ID, num_envs, device, 0, sim=sim).unwrapped
   try:
@@ -233,6 +239,7 @@ def distill_rate(num_envs: int, iterations: int, device: str, sim: str) -> Disti
       torch.optim.Adam(visual.parameters(), lr=5e-4),
       DISTILL_BENCH_STEPS,
       DISTILL_BENCH_STEPS,
+      budget.num_mini_batches,
       networks_on_all_cores=sim == "mujoco",
     )
     timings = {"rollout": 0.0, "update": 0.0}
@@ -255,6 +262,7 @@ def distill_rate(num_envs: int, iterations: int, device: str, sim: str) -> Disti
     samples / wall,
     timings["rollout"] / iterations,
     timings["update"] / iterations,
+    budget.num_mini_batches,
   )
 
 
@@ -422,16 +430,17 @@ def render_markdown(
     lines += [
       "",
       f"Training throughput, phase 2 ({DISTILL_BENCH_STEPS} steps/env, TBPTT over "
-      f"{DISTILL_BENCH_STEPS} frames, one update per rollout), rollout and update "
-      "together:",
+      f"{DISTILL_BENCH_STEPS} frames, the envs split into groups as the device's "
+      "preset splits them, one optimizer step each), rollout and update together:",
       "",
-      "| backend | envs | samples/s | rollout [s/it] | update [s/it] |",
-      "|:--|--:|--:|--:|--:|",
+      "| backend | envs | optimizer steps/it | samples/s | rollout [s/it] "
+      "| update [s/it] |",
+      "|:--|--:|--:|--:|--:|--:|",
     ]
     for d in distilling:
       lines.append(
-        f"| {d.sim} | {d.num_envs} | {d.samples_per_s:.0f} | {d.rollout_s:.2f} "
-        f"| {d.update_s:.2f} |"
+        f"| {d.sim} | {d.num_envs} | {d.optimizer_steps} | {d.samples_per_s:.0f} "
+        f"| {d.rollout_s:.2f} | {d.update_s:.2f} |"
       )
   if layouts:
     lines += [

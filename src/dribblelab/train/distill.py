@@ -106,7 +106,7 @@ def teacher_mix_at(cfg: DistillConfig, budget: DistillPreset, iteration: int) ->
   return max(0.0, cfg.teacher_mix * (1.0 - iteration / span))
 
 
-def _budget(cfg: DistillConfig, device: str) -> DistillPreset:
+def resolve_budget(cfg: DistillConfig, device: str) -> DistillPreset:
   """The preset for ``device`` with the config's own numbers put over it."""
   preset_name = resolve_preset(cfg.preset, device)
   if preset_name not in DISTILL_PRESETS:
@@ -178,7 +178,7 @@ def distill(cfg: DistillConfig) -> Path:
     raise DribbleError("give --run-dir RUN (phase 1's run) or --checkpoint STAGE3.pt.")
   device = resolve_device(cfg.device)
   sim = resolve_backend(cfg.sim, device)
-  budget = _budget(cfg, device)
+  budget = resolve_budget(cfg, device)
   source, teacher_data = _teacher(cfg)
   out_dir = (cfg.run_dir or source.parent.parent) / PHASE2_DIR
   resume_from, resume_data = _resume(cfg, out_dir)
