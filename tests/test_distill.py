@@ -32,21 +32,40 @@ from dribblelab.train.distill_algorithm import LatentDistillation
 H, W = 108, 192
 
 
-def test_cpu_preset_anneals_the_teacher_over_a_tenth_of_its_budget():
+def test_cpu_preset_holds_the_teacher_then_anneals_it():
   budget = resolve_budget(DistillConfig(preset="cpu"), "cpu")
   assert (budget.num_envs, budget.num_steps_per_env, budget.seq_len) == (256, 32, 32)
   assert budget.num_mini_batches == 8
   assert (
     resolve_budget(DistillConfig(preset="cpu", num_envs=4), "cpu").num_mini_batches == 4
   )
-  assert budget.teacher_mix_iterations * 10 == budget.iterations
-  cfg = DistillConfig(preset="cpu")
-  assert teacher_mix_at(cfg, budget, 0) == pytest.approx(0.5)
-  assert teacher_mix_at(cfg, budget, 20) == pytest.approx(0.25)
-  assert teacher_mix_at(cfg, budget, 40) == 0.0 == teacher_mix_at(cfg, budget, 300)
-  # An explicit span wins over the preset's; 0 turns the teacher's episodes off.
-  own = DistillConfig(preset="cpu", teacher_mix_iterations=0)
-  assert teacher_mix_at(own, resolve_budget(own, "cpu"), 0) == 0.0
+  # The teacher drives every episode for 60 iterations, then its share falls
+  # linearly to 0 over the next 100.
+  assert teacher_mix_at(budget, 0) == 1.0 == teacher_mix_at(budget, 59)
+  assert teacher_mix_at(budget, 60) == 1.0
+  assert teacher_mix_at(budget, 110) == pytest.approx(0.5)
+  assert teacher_mix_at(budget, 160) == 0.0 == teacher_mix_at(budget, 300)
+  # Explicit options win over the preset's; a span of 0 ends the teacher's
+  # episodes right after the hold.
+  own = resolve_budget(
+    DistillConfig(
+      preset="cpu", teacher_mix=0.4, teacher_hold_iterations=0, teacher_mix_iterations=0
+    ),
+    "cpu",
+  )
+  assert teacher_mix_at(own, 0) == 0.0
+  paper = resolve_budget(DistillConfig(preset="paper"), "cpu")
+  assert teacher_mix_at(paper, 0) == 0.5 and teacher_mix_at(paper, 100) == 0.25
+
+
+@pytest.mark.parametrize(
+  ("option", "value"),
+  [("teacher_mix", 1.5), ("teacher_mix", -0.1), ("teacher_hold_iterations", -1)],
+)
+def test_teacher_schedule_options_out_of_range_are_refused(option: str, value: float):
+  flag = "--" + option.replace("_", "-")
+  with pytest.raises(DribbleError, match=flag):
+    resolve_budget(DistillConfig(preset="cpu", **{option: value}), "cpu")
 
 
 def test_shapes_are_the_papers():

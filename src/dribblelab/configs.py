@@ -182,11 +182,15 @@ class DistillConfig:
   lambda_ball_visible: float = 0.5
   """Weight of the ball-in-view classification loss (binary cross-entropy): the
   head searches for the ball when this head says it is out of view."""
-  teacher_mix: float = 0.5
-  """Initial probability that an episode acts on the teacher's latent throughout."""
+  teacher_mix: float | None = None
+  """Initial probability that an episode acts on the teacher's latent throughout
+  (default: the preset's; 1.0 on cpu, 0.5 at paper scale)."""
+  teacher_hold_iterations: int | None = None
+  """Iterations during which that probability stays at its initial value
+  (default: the preset's; 60 on cpu, 0 at paper scale)."""
   teacher_mix_iterations: int | None = None
-  """Iterations over which that probability falls linearly to 0 (default: the
-  preset's; 200 at paper scale, 40 on cpu, 10% of each budget)."""
+  """Iterations after the hold over which that probability falls linearly to 0
+  (default: the preset's; 100 on cpu, 200 at paper scale)."""
   resume: bool = False
   """Continue phase 2 from its last interval checkpoint."""
   overwrite: bool = False

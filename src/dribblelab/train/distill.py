@@ -4,11 +4,11 @@ privileged latent (the update rule is :mod:`dribblelab.train.distill_algorithm`)
 The stage-3 actor and its privileged encoder are loaded and frozen. Rollouts run
 the actor on the student's latent (on-policy for the student, as RMA does), with
 the teacher's latent mixed in early: each episode acts on z_priv throughout with
-probability ``teacher_mix`` (annealed linearly to 0 over ``teacher_mix_iterations``),
-drawn when the episode starts, so the latent an episode acts on never switches
-source. The head is aimed as in deployment, from the student's own ball estimate
-(a search sweep while it does not see the ball), whichever latent the actor acts
-on. The scenes mix no obstacle, a static blocker and an attacker
+probability ``teacher_mix``, held for ``teacher_hold_iterations`` and then
+annealed linearly to 0 over ``teacher_mix_iterations``, drawn when the episode
+starts, so the latent an episode acts on never switches source. The head is
+aimed as in deployment, from the student's own ball estimate (a search sweep
+while it does not see the ball), whichever latent the actor acts on. The scenes mix no obstacle, a static blocker and an attacker
 (:data:`~dribblelab.tasks.dribble.stages.DEPTH_SCENE`). This module steps the
 env, keeps the rollout, logs and saves checkpoints.
 """
@@ -52,8 +52,12 @@ class DistillPreset:
   num_steps_per_env: int
   seq_len: int
   save_interval: int
+  teacher_mix: float
+  """Share of episodes that act on the teacher's latent at the start."""
+  teacher_hold_iterations: int
+  """Iterations during which that share stays at ``teacher_mix``."""
   teacher_mix_iterations: int
-  """Iterations over which the share of teacher-driven episodes falls to 0."""
+  """Iterations after the hold over which the share falls to 0."""
   num_mini_batches: int
   """Env groups per TBPTT window, one optimizer step each."""
 
@@ -65,21 +69,30 @@ DISTILL_PRESETS = {
     num_steps_per_env=16,
     seq_len=8,
     save_interval=1,
+    teacher_mix=0.5,
+    teacher_hold_iterations=0,
     teacher_mix_iterations=200,
     num_mini_batches=1,
   ),
   # 256 envs x 32 frames = 8,192 frames per iteration, 31-40 s on the 2-core
   # machine (measured in the project's run, docs/training.md): 400 iterations are
   # 3.3 M frames in about 4 hours, a checkpoint every 5 iterations is one every
-  # 3 minutes, and the teacher's share falls over the first 10% of the budget, as
-  # at paper scale. 8 groups of 32 envs: 8 optimizer steps of 1,024 frames each.
+  # 3 minutes. 8 groups of 32 envs: 8 optimizer steps of 1,024 frames each.
+  # The teacher drives every episode for the first 60 iterations, then its share
+  # falls to 0 over the next 100: with the student driving half the episodes from
+  # the start, the student left the teacher's states within seconds and the
+  # latent loss rose to the latent's own spread (5.6); driven by the teacher,
+  # the ball-position error fell from 0.73 to 0.23 m in 11 iterations
+  # (docs/training.md, phase 2 on the CPU).
   "cpu": DistillPreset(
     num_envs=256,
     iterations=400,
     num_steps_per_env=32,
     seq_len=32,
     save_interval=5,
-    teacher_mix_iterations=40,
+    teacher_mix=1.0,
+    teacher_hold_iterations=60,
+    teacher_mix_iterations=100,
     num_mini_batches=8,
   ),
   # 1024 envs x 32 frames of 108x192 float32 = 2.7 GB of depth per rollout; 8
@@ -90,20 +103,26 @@ DISTILL_PRESETS = {
     num_steps_per_env=32,
     seq_len=32,
     save_interval=100,
+    teacher_mix=0.5,
+    teacher_hold_iterations=0,
     teacher_mix_iterations=200,
     num_mini_batches=8,
   ),
 }
 
 
-def teacher_mix_at(cfg: DistillConfig, budget: DistillPreset, iteration: int) -> float:
+def teacher_mix_at(budget: DistillPreset, iteration: int) -> float:
   """The probability that an episode starting at ``iteration`` acts on the
-  teacher's latent: ``teacher_mix``, falling linearly to 0 over the budget's
+  teacher's latent: the budget's ``teacher_mix`` for its first
+  ``teacher_hold_iterations``, then falling linearly to 0 over
   ``teacher_mix_iterations``."""
+  annealed = iteration - budget.teacher_hold_iterations
+  if annealed < 0:
+    return budget.teacher_mix
   span = budget.teacher_mix_iterations
   if span <= 0:
     return 0.0
-  return max(0.0, cfg.teacher_mix * (1.0 - iteration / span))
+  return max(0.0, budget.teacher_mix * (1.0 - annealed / span))
 
 
 def resolve_budget(cfg: DistillConfig, device: str) -> DistillPreset:
@@ -115,6 +134,14 @@ def resolve_budget(cfg: DistillConfig, device: str) -> DistillPreset:
       f"{' or '.join(DISTILL_PRESETS)} (and --num-envs, --iterations to scale it)."
     )
   preset = DISTILL_PRESETS[preset_name]
+  if cfg.teacher_mix is not None and not 0.0 <= cfg.teacher_mix <= 1.0:
+    raise DribbleError(
+      f"--teacher-mix is a probability: give a value in [0, 1], got {cfg.teacher_mix}."
+    )
+  for name in ("teacher_hold_iterations", "teacher_mix_iterations"):
+    value = getattr(cfg, name)
+    if value is not None and value < 0:
+      raise DribbleError(f"--{name.replace('_', '-')} must be 0 or more, got {value}.")
   steps = cfg.num_steps_per_env or preset.num_steps_per_env
   seq_len = cfg.seq_len or min(preset.seq_len, steps)
   if steps % seq_len:
@@ -126,6 +153,12 @@ def resolve_budget(cfg: DistillConfig, device: str) -> DistillPreset:
     num_steps_per_env=steps,
     seq_len=seq_len,
     save_interval=cfg.save_interval or preset.save_interval,
+    teacher_mix=preset.teacher_mix if cfg.teacher_mix is None else cfg.teacher_mix,
+    teacher_hold_iterations=(
+      preset.teacher_hold_iterations
+      if cfg.teacher_hold_iterations is None
+      else cfg.teacher_hold_iterations
+    ),
     teacher_mix_iterations=(
       preset.teacher_mix_iterations
       if cfg.teacher_mix_iterations is None
@@ -239,6 +272,8 @@ def _run_config(
     iterations=budget.iterations,
     num_steps_per_env=budget.num_steps_per_env,
     seq_len=budget.seq_len,
+    teacher_mix=budget.teacher_mix,
+    teacher_hold_iterations=budget.teacher_hold_iterations,
     teacher_mix_iterations=budget.teacher_mix_iterations,
     num_mini_batches=budget.num_mini_batches,
     source=str(source),
@@ -314,7 +349,7 @@ def _learn(
   clock = time.time()
   for it in range(start, iterations):
     began = time.time()
-    logs, obs = trainer.iteration(obs, teacher_mix_at(cfg, budget, it))
+    logs, obs = trainer.iteration(obs, teacher_mix_at(budget, it))
     # Training time per iteration, so curves count hours without the pauses
     # between sessions (rsl_rl logs its own for phase 1).
     logs["iteration_s"] = time.time() - began
