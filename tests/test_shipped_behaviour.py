@@ -10,6 +10,7 @@ this test runs on the shipped file. Not a timed test."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -49,3 +50,7 @@ def test_shipped_policy_keeps_its_feet_and_scores(name: str, tmp_path: Path) -> 
   assert len(outcomes) == TRIALS
   assert outcomes.count("fall") == 0, outcomes
   assert outcomes.count("success") >= MIN_SUCCESSES, outcomes
+  # The records are pinned to the shipped file, so that an evaluation resumed
+  # after the policy is re-shipped cannot pool the two versions' trials.
+  protocol = json.loads((out / "protocol.json").read_text())
+  assert protocol["checkpoint_sha256"] == read_manifest()[name].sha256

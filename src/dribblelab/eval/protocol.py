@@ -60,11 +60,13 @@ def protocol_identity(
   cfg: EvalConfig, description: dict[str, Any], sim: str
 ) -> dict[str, Any]:
   """What must match for records to be pooled in one folder: the same policy, the
-  same protocol, the same physics backend (``sim``, resolved)."""
+  same protocol, the same physics backend (``sim``, resolved). The checkpoint is
+  the one the policy was loaded from, so a shipped policy is pinned too."""
+  checkpoint = description.get("checkpoint")
   return {
     "policy": description["policy"],
     "sim": sim,
-    "checkpoint_sha256": file_sha256(cfg.checkpoint) if cfg.checkpoint else None,
+    "checkpoint_sha256": file_sha256(Path(checkpoint)) if checkpoint else None,
     "out_of_view": cfg.out_of_view,
     "horizon_s": EPISODE_LENGTH_S,
   }
