@@ -8,7 +8,8 @@ probability ``teacher_mix``, held for ``teacher_hold_iterations`` and then
 annealed linearly to 0 over ``teacher_mix_iterations``, drawn when the episode
 starts, so the latent an episode acts on never switches source. The head is
 aimed as in deployment, from the student's own ball estimate (a search sweep
-while it does not see the ball), whichever latent the actor acts on. The scenes mix no obstacle, a static blocker and an attacker
+while it does not see the ball), whichever latent the actor acts on. The scenes
+mix no obstacle, a static blocker and an attacker
 (:data:`~dribblelab.tasks.dribble.stages.DEPTH_SCENE`). This module steps the
 env, keeps the rollout, logs and saves checkpoints.
 """
