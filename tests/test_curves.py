@@ -69,6 +69,7 @@ def test_phase2_curve_reads_what_distillation_logs(tmp_path):
   for it in range(3):
     for key, value in (
       ("latent", 1.0 / (it + 1)),
+      ("latent_spread", 0.8),
       ("ball_pos_error_m", 0.5),
       ("obs_pos", 0.2),
       ("iteration_s", 6.0),
@@ -81,6 +82,7 @@ def test_phase2_curve_reads_what_distillation_logs(tmp_path):
   assert float(rows[-1]["samples"]) == 3 * 16 * 32
   assert float(rows[-1]["hours"]) == pytest.approx(18.0 / 3600)
   assert float(rows[0]["obstacle_pos_loss_m2"]) == pytest.approx(0.2)
+  assert float(rows[1]["latent_spread"]) == pytest.approx(0.8)
 
 
 def test_a_run_without_logs_is_refused(tmp_path):

@@ -40,10 +40,14 @@ PHASE1_COLUMNS = {
 """CSV column -> tensorboard tag, for phase-1 stages (absent tags are left empty)."""
 PHASE2_COLUMNS = {
   "latent_loss": "Distill/latent",
+  # The loss a constant (the window's mean latent) would score: the yardstick
+  # the latent loss has to fall below.
+  "latent_spread": "Distill/latent_spread",
   "ball_pos_error_m": "Distill/ball_pos_error_m",
   "ball_vel_error_mps": "Distill/ball_vel_error_mps",
   "obstacle_pos_loss_m2": "Distill/obs_pos",
   "teacher_mix": "Distill/teacher_mix",
+  "teacher_share": "Distill/teacher_share",
 }
 STEP_DT_S = 0.02
 
@@ -197,10 +201,13 @@ def plot(curve: Curve, path: Path) -> None:
 
   if curve.stage == "phase2":
     panels = [
-      ("latent loss", ["latent_loss"]),
+      ("latent loss and spread", ["latent_loss", "latent_spread"]),
       ("ball position error [m]", ["ball_pos_error_m"]),
       ("ball velocity error [m/s]", ["ball_vel_error_mps"]),
-      ("teacher mix", ["teacher_mix"]),
+      (
+        "teacher: episode probability and share of envs",
+        ["teacher_mix", "teacher_share"],
+      ),
     ]
   else:
     task = (
