@@ -22,7 +22,7 @@ import shutil
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import torch
 
@@ -44,6 +44,7 @@ from dribblelab.train.distill_algorithm import Frames, LatentDistillation
 from dribblelab.train.phase1 import resolve_preset
 
 PHASE2_DIR = "phase2"
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -126,6 +127,12 @@ def teacher_mix_at(budget: DistillPreset, iteration: int) -> float:
   return max(0.0, budget.teacher_mix * (1.0 - annealed / span))
 
 
+def _given(value: T | None, preset_value: T) -> T:
+  """The option where given, 0 included (the teacher's schedule may be 0), else
+  the preset's value."""
+  return preset_value if value is None else value
+
+
 def resolve_budget(cfg: DistillConfig, device: str) -> DistillPreset:
   """The preset for ``device`` with the config's own numbers put over it."""
   preset_name = resolve_preset(cfg.preset, device)
@@ -154,16 +161,12 @@ def resolve_budget(cfg: DistillConfig, device: str) -> DistillPreset:
     num_steps_per_env=steps,
     seq_len=seq_len,
     save_interval=cfg.save_interval or preset.save_interval,
-    teacher_mix=preset.teacher_mix if cfg.teacher_mix is None else cfg.teacher_mix,
-    teacher_hold_iterations=(
-      preset.teacher_hold_iterations
-      if cfg.teacher_hold_iterations is None
-      else cfg.teacher_hold_iterations
+    teacher_mix=_given(cfg.teacher_mix, preset.teacher_mix),
+    teacher_hold_iterations=_given(
+      cfg.teacher_hold_iterations, preset.teacher_hold_iterations
     ),
-    teacher_mix_iterations=(
-      preset.teacher_mix_iterations
-      if cfg.teacher_mix_iterations is None
-      else cfg.teacher_mix_iterations
+    teacher_mix_iterations=_given(
+      cfg.teacher_mix_iterations, preset.teacher_mix_iterations
     ),
     num_mini_batches=min(cfg.num_mini_batches or preset.num_mini_batches, num_envs),
   )
