@@ -75,6 +75,11 @@ def test_phase2_curve_reads_what_distillation_logs(tmp_path):
       ("iteration_s", 6.0),
     ):
       writer.add_scalar(f"Distill/{key}", value, it)
+    if it > 0:  # iteration 0 predates the episode counts, as in an older run
+      writer.add_scalar("Student_Ends/episodes", 4.0, it)
+      writer.add_scalar("Student_Ends/success", 3.0, it)
+      writer.add_scalar("Student_Ends/fall", 1.0, it)
+      writer.add_scalar("Distill/student_ball_in_view", 0.6, it)
   writer.close()
   written = write_curves(tmp_path / "run", tmp_path / "curves")
   rows = list(csv.DictReader(written[0].open()))
@@ -83,6 +88,13 @@ def test_phase2_curve_reads_what_distillation_logs(tmp_path):
   assert float(rows[-1]["hours"]) == pytest.approx(18.0 / 3600)
   assert float(rows[0]["obstacle_pos_loss_m2"]) == pytest.approx(0.2)
   assert float(rows[1]["latent_spread"]) == pytest.approx(0.8)
+  # The student's episode ends: shares where counted, empty before.
+  assert rows[0]["student_success_share"] == ""
+  assert float(rows[1]["student_success_share"]) == pytest.approx(0.75)
+  assert float(rows[1]["student_fall_share"]) == pytest.approx(0.25)
+  assert float(rows[1]["student_ball_lost_share"]) == 0.0
+  assert float(rows[2]["student_ball_in_view"]) == pytest.approx(0.6)
+  assert written[1].stat().st_size > 10_000  # a real plot
 
 
 def test_a_run_without_logs_is_refused(tmp_path):

@@ -167,9 +167,16 @@ class FakeActions:
     return self.head
 
 
+class FakeTerminations:
+  """Env 1 falls at every step; nothing else fires."""
+
+  def get_term(self, name):
+    return torch.tensor([False, name == "fall"])
+
+
 class FakeDepthEnv:
   """Just what the phase-2 trainer reads from an env, with random frames. Env 0's
-  episode never ends; env 1's ends every step."""
+  episode never ends; env 1's ends every step, in a fall."""
 
   num_envs = 2
   device = "cpu"
@@ -178,6 +185,8 @@ class FakeDepthEnv:
     self.obs = obs
     self.generator = torch.Generator().manual_seed(0)
     self.action_manager = FakeActions()
+    self.termination_manager = FakeTerminations()
+    self.episode_length_buf = torch.zeros(2, dtype=torch.long)
 
   def _obs(self):
     g = self.generator
@@ -195,6 +204,8 @@ class FakeDepthEnv:
   def step(self, action):
     assert action.shape == (2, 4)
     done = torch.tensor([False, True])
+    self.episode_length_buf += 1
+    self.episode_length_buf[done] = 0
     return self._obs(), torch.zeros(2), done, torch.zeros(2, dtype=torch.bool), {}
 
 
@@ -328,26 +339,112 @@ def test_teacher_latent_is_drawn_once_per_episode(monkeypatch):
     teacher.append(torch.isclose(z, z_priv[-1]).all(dim=-1))  # [B]
     return action_mean(proprio, z)
 
+  truth, in_view = [], []
+
   def spy_step(*args):
     out = step(*args)
     student_ball.append(out.aux["ball_pos"])
     return out
 
+  def spy_env_step(action):
+    stepped = env_step(action)
+    truth.append(stepped[0]["privileged"][:, 0:3])
+    in_view.append(stepped[0]["ball_visible"][:, 0] > 0.5)
+    return stepped
+
   monkeypatch.setattr(actor, "encode", spy_encode)
   monkeypatch.setattr(actor, "action_mean", spy_action_mean)
   monkeypatch.setattr(visual, "step", spy_step)
+  env_step = env.step
+  monkeypatch.setattr(env, "step", spy_env_step)
   torch.manual_seed(0)
-  trainer.rollout(TensorDict(env._obs(), batch_size=[2]), mix=0.5)
+  first = env._obs()
+  truth.append(first["privileged"][:, 0:3])
+  in_view.append(first["ball_visible"][:, 0] > 0.5)
+  trainer.rollout(TensorDict(first, batch_size=[2]), mix=0.5)
   sources = torch.stack(teacher)  # [T, B]
   # Env 0 plays one episode: one source throughout. Env 1 starts an episode at
   # every step, so it draws anew each time and meets both sources.
   assert sources[:, 0].all() or not sources[:, 0].any(), sources[:, 0]
   assert sources[:, 1].any() and not sources[:, 1].all(), sources[:, 1]
-  # The head is aimed from the student's estimate at every step, teacher or not.
+  # The head is aimed as evaluation aims it, teacher or not: at the student's
+  # estimate where the ball is in view, at the true ball where it is not.
   aimed = env.action_manager.head.estimates
   assert len(aimed) == 16
-  for (ball_pos, _), student in zip(aimed, student_ball, strict=True):
-    torch.testing.assert_close(ball_pos, student)
+  shown = torch.stack(in_view[:16])
+  assert shown.any() and not shown.all(), shown
+  for t, ((ball_pos, trusted), student) in enumerate(
+    zip(aimed, student_ball, strict=True)
+  ):
+    expected = torch.where(shown[t].unsqueeze(-1), student, truth[t])
+    torch.testing.assert_close(ball_pos, expected)
+    assert trusted.all()
+
+
+def test_phase2_counts_episode_ends_by_who_drove_them(monkeypatch):
+  from tensordict import TensorDict
+
+  obs, actor, _ = make_models()
+  env = FakeDepthEnv(obs)
+  trainer = _trainer(env, actor, VisualAdaptationModule(), steps=4, seq_len=2)
+  seen_in_view = []
+  env_step = env.step
+
+  def spy_env_step(action):
+    stepped = env_step(action)
+    seen_in_view.append(stepped[0]["ball_visible"][:, 0])
+    return stepped
+
+  monkeypatch.setattr(env, "step", spy_env_step)
+  first = env._obs()
+  # The student drives every episode: env 1 falls at each of the 4 steps, after
+  # one step each; env 0's episode goes on.
+  logs, obs_next = trainer.iteration(TensorDict(first, batch_size=[2]), mix=0.0)
+  assert logs["Episode_Ends/fall"] == 4 and logs["Student_Ends/fall"] == 4
+  assert logs["Student_Ends/episodes"] == 4 and logs["Student_Ends/success"] == 0
+  assert logs["student_episode_length_s"] == pytest.approx(0.02)
+  frames_in_view = torch.stack([first["ball_visible"][:, 0], *seen_in_view[:3]])
+  assert logs["student_ball_in_view"] == pytest.approx(frames_in_view.mean().item())
+  # The teacher drives every new episode: env 1's falls count, not as the student's.
+  logs, _ = trainer.iteration(obs_next, mix=1.0)
+  assert logs["Episode_Ends/fall"] == 4 and logs["Student_Ends/episodes"] == 0
+  assert "student_episode_length_s" not in logs
+
+
+def test_the_student_acts_on_the_true_ball_out_of_view_in_ground_truth_mode():
+  obs, actor, _ = make_models()
+  visual = VisualAdaptationModule().eval()
+  g = torch.Generator().manual_seed(3)
+  privileged = torch.randn(2, 11, generator=g)
+  privileged[:, 10] = 1.0
+  frame = {
+    "actor": obs["actor"][:2],
+    "depth": torch.rand(2, 1, H, W, generator=g),
+    "head": torch.zeros(2, 2),
+    "ball_visible": torch.tensor([[1.0], [0.0]]),  # env 1's ball is out of view
+  }
+  moved = privileged.clone()
+  moved[:, 0:3] += 0.5
+  student = torch.zeros(2, 1, dtype=torch.bool)
+
+  def act(mode: str, truth: torch.Tensor):
+    alg = LatentDistillation(
+      DistillConfig(out_of_view=mode), actor.eval(), visual, None, 2
+    )
+    action, _, (aim, trusted) = alg.act(
+      {**frame, "privileged": truth}, visual.initial_hidden(2), student
+    )
+    return action, aim, trusted
+
+  truth_action, truth_aim, trusted = act("ground-truth", privileged)
+  moved_action, moved_aim, _ = act("ground-truth", moved)
+  # In view (env 0) the student sees no truth; out of view (env 1) it acts on it.
+  torch.testing.assert_close(moved_action[0], truth_action[0])
+  assert not torch.allclose(moved_action[1], truth_action[1])
+  torch.testing.assert_close(moved_aim[1], moved[1, 0:3])
+  assert trusted.all()
+  # Depth only: the true ball changes nothing.
+  torch.testing.assert_close(act("none", moved)[0], act("none", privileged)[0])
 
 
 def test_ground_truth_mode_substitutes_the_ball_position_only():

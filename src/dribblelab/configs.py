@@ -191,6 +191,11 @@ class DistillConfig:
   teacher_mix_iterations: int | None = None
   """Iterations after the hold over which that probability falls linearly to 0
   (default: the preset's; 100 on cpu, 200 at paper scale)."""
+  out_of_view: OutOfView = "ground-truth"
+  """How the student acts while the ball is out of the camera's view, as evaluation
+  runs it: ground-truth (the paper's protocol) puts the true ball position in place
+  of the module's estimate of it, for the latent and the head's aim; none: depth
+  only. The loss covers every frame either way."""
   resume: bool = False
   """Continue phase 2 from its last interval checkpoint."""
   overwrite: bool = False

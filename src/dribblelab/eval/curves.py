@@ -26,6 +26,10 @@ ENDS_PREFIX = "Episode_Ends/"
 """This project's runner's tag of each termination: per iteration, how many
 episodes it ended (written by ``dribblelab.train.runner.count_episode_ends``).
 Shares pooled over several iterations need these counts."""
+STUDENT_ENDS_PREFIX = "Student_Ends/"
+"""Phase 2's count of the ends of episodes that the student's latent drove, per
+termination (and ``episodes``, how many ended), written by
+``dribblelab.train.distill.EpisodeEnds``."""
 PHASE1_COLUMNS = {
   "return": "Train/mean_reward",
   "episode_length_steps": "Train/mean_episode_length",
@@ -48,6 +52,8 @@ PHASE2_COLUMNS = {
   "obstacle_pos_loss_m2": "Distill/obs_pos",
   "teacher_mix": "Distill/teacher_mix",
   "teacher_share": "Distill/teacher_share",
+  "student_ball_in_view": "Distill/student_ball_in_view",
+  "student_episode_length_s": "Distill/student_episode_length_s",
 }
 STEP_DT_S = 0.02
 
@@ -139,21 +145,48 @@ def stage_curve(folder: Path) -> Curve:
     row["hours"] = seconds / 3600.0
     for column, tag in columns.items():
       row[column] = scalars.get(tag, {}).get(it)
-    if not phase2:
+    if phase2:
+      # Phase 2 counts the ends of every episode and of the student's alone,
+      # since it began to log them (absent before: left empty).
+      _add_shares(row, _student_ends(scalars, it), "student_")
+    else:
       length = row["episode_length_steps"]
       row["episode_length_s"] = None if length is None else length * STEP_DT_S
       counts, counted = _episode_ends(scalars, it)
-      total = sum(v for v in counts.values() if v is not None)
-      for name, count in counts.items():
-        row[f"{name}_share"] = None if count is None or total <= 0 else count / total
-        # Kept out of the CSV; a block's share pools its iterations' counts.
-        row[f"{name}_ends"] = count
+      _add_shares(row, counts)
       row["ends_counted"] = counted
     rows.append(row)
   names = ["iteration", "samples", "hours", *columns]
-  if not phase2:
+  if phase2:
+    names += [f"student_{t}_share" for t in TERMINATIONS]
+  else:
     names += ["episode_length_s", *(f"{t}_share" for t in TERMINATIONS)]
   return Curve(folder.name, names, rows)
+
+
+def _add_shares(
+  row: dict[str, float | None], counts: dict[str, float | None], prefix: str = ""
+) -> None:
+  """Each termination's share of the iteration's episode ends, and (kept out of
+  the CSV: a block's share pools its iterations' counts) the count itself."""
+  total = sum(v for v in counts.values() if v is not None)
+  for name, count in counts.items():
+    share = None if count is None or total <= 0 else count / total
+    row[f"{prefix}{name}_share"] = share
+    row[f"{prefix}{name}_ends"] = count
+
+
+def _student_ends(
+  scalars: dict[str, dict[int, float]], it: int
+) -> dict[str, float | None]:
+  """Phase 2 iteration ``it``'s ends of student-driven episodes per termination;
+  None where the iteration logged none (older runs, or a teacher-only one)."""
+  if not scalars.get(STUDENT_ENDS_PREFIX + "episodes", {}).get(it):
+    return dict.fromkeys(TERMINATIONS)
+  return {
+    name: scalars.get(STUDENT_ENDS_PREFIX + name, {}).get(it, 0.0)
+    for name in TERMINATIONS
+  }
 
 
 def _episode_ends(
@@ -205,9 +238,15 @@ def plot(curve: Curve, path: Path) -> None:
       ("ball position error [m]", ["ball_pos_error_m"]),
       ("ball velocity error [m/s]", ["ball_vel_error_mps"]),
       (
-        "teacher: episode probability and share of envs",
-        ["teacher_mix", "teacher_share"],
+        "teacher's episode probability and share of envs; ball in view, "
+        "student's frames",
+        ["teacher_mix", "teacher_share", "student_ball_in_view"],
       ),
+      (
+        "student-driven episodes: share of ends",
+        [f"student_{t}_share" for t in TERMINATIONS],
+      ),
+      ("student-driven episodes: length [s]", ["student_episode_length_s"]),
     ]
   else:
     task = (
@@ -229,7 +268,8 @@ def plot(curve: Curve, path: Path) -> None:
       ("share of episode ends", [f"{t}_share" for t in TERMINATIONS]),
       task,
     ]
-  fig, axes = plt.subplots(2, 2, figsize=(10, 6.5), constrained_layout=True)
+  rows = len(panels) // 2
+  fig, axes = plt.subplots(rows, 2, figsize=(10, 3.25 * rows), constrained_layout=True)
   for ax, (title, columns) in zip(axes.flat, panels, strict=True):
     for column in columns:
       x, y = _series(curve, column)

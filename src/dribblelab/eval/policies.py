@@ -124,7 +124,7 @@ class DeployableEvalPolicy:
 
   @torch.no_grad()
   def act(self, obs, in_view: torch.Tensor) -> torch.Tensor:
-    from dribblelab.policy.visual import head_estimate, privileged_estimate
+    from dribblelab.policy.visual import head_estimate, true_ball_out_of_view
     from dribblelab.tasks.dribble.env_cfg import HEAD_GROUP
 
     depth = obs["depth"]
@@ -135,12 +135,9 @@ class DeployableEvalPolicy:
     z = out.z
     ball_pos, visible = head_estimate(out)
     if self.out_of_view == "ground-truth":
-      shown = in_view.to(z.device).unsqueeze(-1)  # [B, 1]
-      substituted = privileged_estimate(out)
-      substituted[:, BALL_POS] = obs["privileged"][:, BALL_POS]
-      z = torch.where(shown, z, self.actor.encode(substituted))
-      ball_pos = torch.where(shown, ball_pos, substituted[:, BALL_POS])
-      visible = torch.ones_like(visible)
+      z, ball_pos, visible = true_ball_out_of_view(
+        out, obs["privileged"][:, BALL_POS], in_view, self.actor.encode
+      )
     self.head.set_ball_estimate(ball_pos, visible)
     self._estimates = Estimates(
       out.aux["ball_pos"],

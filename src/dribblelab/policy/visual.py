@@ -13,13 +13,19 @@ on where the head points, and the image alone cannot say that.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import torch
 import torch.nn as nn
 
 from dribblelab.robots.t1 import DEPTH_HEIGHT, DEPTH_WIDTH
-from dribblelab.spec import OBSTACLE_PRESENT, PRIVILEGED_LAYOUT, privileged_slice
+from dribblelab.spec import (
+  BALL_POS,
+  OBSTACLE_PRESENT,
+  PRIVILEGED_LAYOUT,
+  privileged_slice,
+)
 
 EMBED_DIM = 64
 HEAD_DIM = 2
@@ -173,6 +179,26 @@ def privileged_estimate(out: VisualOutput) -> torch.Tensor:
     ],
     dim=-1,
   )
+
+
+def true_ball_out_of_view(
+  out: VisualOutput,
+  true_ball_pos: torch.Tensor,
+  in_view: torch.Tensor,
+  encode: Callable[[torch.Tensor], torch.Tensor],
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+  """The paper's protocol for a frame where the ball is out of the camera's view
+  (``in_view`` [B] false): the true ball position [B, 3] replaces the module's
+  estimate of it, and only it, and the phase-1 ``encode`` maps that estimate to the
+  latent the actor was trained on. Returns the latent [B, d_z] (the module's own
+  where the ball is in view), the point the head aims at [B, 3] and whether the
+  head trusts it [B] (always: out of view it is the truth)."""
+  shown = in_view.to(device=out.z.device, dtype=torch.bool).unsqueeze(-1)  # [B, 1]
+  substituted = privileged_estimate(out)
+  substituted[:, BALL_POS] = true_ball_pos
+  z = torch.where(shown, out.z, encode(substituted))
+  ball_pos = torch.where(shown, out.aux["ball_pos"], true_ball_pos)
+  return z, ball_pos, torch.ones_like(shown[:, 0])
 
 
 def split_privileged(privileged: torch.Tensor) -> dict[str, torch.Tensor]:

@@ -30,6 +30,12 @@ from dribblelab.configs import DistillConfig
 from dribblelab.console import LOG_NAME, PROGRESS_EVERY, append_log, captured_stdout
 from dribblelab.device import resolve_device
 from dribblelab.errors import require_positive
+from dribblelab.eval.curves import (
+  ENDS_PREFIX,
+  STEP_DT_S,
+  STUDENT_ENDS_PREFIX,
+  TERMINATIONS,
+)
 from dribblelab.policy.build import actor_from_checkpoint, load_visual
 from dribblelab.sim import resolve_backend
 from dribblelab.train.checkpoints import (
@@ -213,6 +219,8 @@ def distill(cfg: DistillConfig) -> Path:
   )
   if cfg.run_dir is None and cfg.checkpoint is None:
     raise DribbleError("give --run-dir RUN (phase 1's run) or --checkpoint STAGE3.pt.")
+  if cfg.out_of_view not in ("none", "ground-truth"):
+    raise DribbleError(f"--out-of-view {cfg.out_of_view}: choose none or ground-truth.")
   device = resolve_device(cfg.device)
   sim = resolve_backend(cfg.sim, device)
   budget = resolve_budget(cfg, device)
@@ -359,7 +367,7 @@ def _learn(
     logs["iteration_s"] = time.time() - began
     totals.add(logs["iteration_s"])
     for key, value in logs.items():
-      writer.add_scalar(f"Distill/{key}", value, it)
+      writer.add_scalar(key if "/" in key else f"Distill/{key}", value, it)
     done_its = it - start + 1
     last = it + 1 == iterations
     if cfg.verbose or done_its == 1 or last or (it + 1) % PROGRESS_EVERY == 0:
@@ -409,6 +417,45 @@ class _Saver:
     )
 
 
+class EpisodeEnds:
+  """Episode ends of one iteration, per termination term and per driver: what
+  ``Episode_Ends/<term>`` (all episodes, as phase 1 logs them) and
+  ``Student_Ends/<term>`` (episodes the student's latent drove) count, and the
+  student's mean episode length. A step where several terms fire counts in each,
+  as mjlab's ``Episode_Termination`` does."""
+
+  def __init__(self) -> None:
+    self.counts: dict[str, float] = {}
+    self.student_steps = 0.0
+
+  def add(
+    self, env, ended: torch.Tensor, teacher: torch.Tensor, length: torch.Tensor
+  ) -> None:
+    """One env step: ``ended`` [B] episodes just ended, driven by the teacher
+    where ``teacher`` [B], after ``length`` [B] steps."""
+    if not ended.any():
+      return
+    student = ended & ~teacher
+    for term in TERMINATIONS:
+      fired = env.termination_manager.get_term(term) & ended
+      for prefix, mask in ((ENDS_PREFIX, ended), (STUDENT_ENDS_PREFIX, student)):
+        key = prefix + term
+        self.counts[key] = self.counts.get(key, 0.0) + float((fired & mask).sum())
+    key = STUDENT_ENDS_PREFIX + "episodes"
+    self.counts[key] = self.counts.get(key, 0.0) + float(student.sum())
+    self.student_steps += float(length[student].sum())
+
+  def logs(self) -> dict[str, float]:
+    """The counts so far (their tensorboard tags) and the student's mean episode
+    length in seconds, then cleared for the next iteration."""
+    logs = dict(self.counts)
+    episodes = logs.get(STUDENT_ENDS_PREFIX + "episodes", 0.0)
+    if episodes:
+      logs["student_episode_length_s"] = self.student_steps / episodes * STEP_DT_S
+    self.counts, self.student_steps = {}, 0.0
+    return logs
+
+
 class DistillTrainer:
   """One iteration: an on-policy rollout through the env, then the algorithm's
   TBPTT updates over its windows."""
@@ -441,16 +488,16 @@ class DistillTrainer:
     self.hidden = visual.initial_hidden(env.num_envs, env.device)
     self.episode_start = torch.ones(env.num_envs, dtype=torch.bool, device=env.device)
     self.use_teacher = torch.zeros(env.num_envs, 1, dtype=torch.bool, device=env.device)
+    self.episodes = EpisodeEnds()
 
   @torch.no_grad()
   def rollout(self, obs, mix: float) -> tuple[Any, list[torch.Tensor], Frames]:
     """``steps`` env steps; returns the last observation, the GRU state at each
     window's start and the frames the update learns from."""
-    from dribblelab.policy.visual import head_estimate
     from dribblelab.tasks.dribble.env_cfg import HEAD_GROUP, VISIBILITY_GROUP
 
     frames: dict[str, list[torch.Tensor]] = {
-      k: [] for k in ("depth", "head", "privileged", "visible", "starts")
+      k: [] for k in ("depth", "head", "privileged", "visible", "starts", "teacher")
     }
     window_starts = []
     for t in range(self.steps):
@@ -462,21 +509,32 @@ class DistillTrainer:
       draw = torch.rand(self.env.num_envs, 1, device=self.env.device) < mix
       start = self.episode_start.unsqueeze(-1)
       self.use_teacher = torch.where(start, draw, self.use_teacher)
-      action, out = self.alg.act(obs, self.hidden, self.use_teacher)
+      action, out, aim = self.alg.act(obs, self.hidden, self.use_teacher)
       self.hidden = out.hidden
-      self.head.set_ball_estimate(*head_estimate(out))
+      self.head.set_ball_estimate(*aim)
       frames["depth"].append(obs["depth"])
       frames["head"].append(obs[HEAD_GROUP])
       frames["privileged"].append(obs["privileged"])
       frames["visible"].append(obs[VISIBILITY_GROUP])
       frames["starts"].append(self.episode_start.clone())
+      frames["teacher"].append(self.use_teacher.clone())
+      length = self.env.episode_length_buf + 1
       next_obs, _, terminated, timed_out, _ = self.env.step(action)
       self.episode_start = terminated | timed_out
+      self.episodes.add(self.env, self.episode_start, self.use_teacher[:, 0], length)
       obs = type(obs)(next_obs, batch_size=obs.batch_size)
     return obs, window_starts, {k: torch.stack(v) for k, v in frames.items()}
 
   def iteration(self, obs, mix: float) -> tuple[dict[str, float], Any]:
+    """One rollout and its updates; returns the logs (short names are
+    ``Distill/`` scalars, names with a slash full tensorboard tags) and the
+    observation the next rollout starts from."""
     obs, window_starts, frames = self.rollout(obs, mix)
     logs = self.alg.update(frames, window_starts)
     teacher_share = self.use_teacher.float().mean().item()
+    student_frames = ~frames["teacher"][..., 0]
+    if student_frames.any():
+      in_view = frames["visible"][..., 0] > 0.5
+      logs["student_ball_in_view"] = in_view[student_frames].float().mean().item()
+    logs.update(self.episodes.logs())
     return {**logs, "teacher_mix": mix, "teacher_share": teacher_share}, obs

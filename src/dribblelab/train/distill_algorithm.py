@@ -28,7 +28,8 @@ if TYPE_CHECKING:
 
 Frames = dict[str, torch.Tensor]
 """A rollout's frames [T, B, ...] by name: ``depth``, ``head``, ``privileged``,
-``visible`` (ball in view) and ``starts`` (an episode begins at this frame)."""
+``visible`` (ball in view), ``starts`` (an episode begins at this frame) and
+``teacher`` (the teacher's latent drove this frame)."""
 
 
 class LatentDistillation:
@@ -53,16 +54,27 @@ class LatentDistillation:
   @torch.no_grad()
   def act(
     self, obs, hidden: torch.Tensor, use_teacher: torch.Tensor
-  ) -> tuple[torch.Tensor, VisualOutput]:
+  ) -> tuple[torch.Tensor, VisualOutput, tuple[torch.Tensor, torch.Tensor]]:
     """The actor's action on the student's latent, or on the teacher's where
-    ``use_teacher`` [B, 1] holds, and the student's output (its next GRU state
-    and its estimates, from which the runner aims the head)."""
-    from dribblelab.tasks.dribble.env_cfg import HEAD_GROUP
+    ``use_teacher`` [B, 1] holds; the student's output (its next GRU state and its
+    estimates); and what the head aims at (the ball estimate [B, 3], trusted where
+    [B]). With ``out_of_view = ground-truth`` the student acts as evaluation runs
+    it: on frames where the ball is out of view its latent and the head's aim take
+    the true ball position in place of its estimate."""
+    from dribblelab.policy.visual import head_estimate, true_ball_out_of_view
+    from dribblelab.tasks.dribble.env_cfg import HEAD_GROUP, VISIBILITY_GROUP
 
     out = self.visual.step(obs["depth"], obs[HEAD_GROUP], hidden)
+    z_student, aim = out.z, head_estimate(out)
+    if self.cfg.out_of_view == "ground-truth":
+      in_view = obs[VISIBILITY_GROUP][:, 0] > 0.5
+      true_ball = obs["privileged"][:, BALL_POS]
+      z_student, *aim = true_ball_out_of_view(
+        out, true_ball, in_view, self.actor.encode
+      )
     z_priv = self.actor.encode(obs["privileged"])
-    z = torch.where(use_teacher, z_priv, out.z)
-    return self.actor.action_mean(obs["actor"], z), out
+    z = torch.where(use_teacher, z_priv, z_student)
+    return self.actor.action_mean(obs["actor"], z), out, tuple(aim)
 
   def losses(
     self, out: VisualOutput, privileged: torch.Tensor, visible: torch.Tensor
