@@ -238,8 +238,7 @@ def plot(curve: Curve, path: Path) -> None:
       ("ball position error [m]", ["ball_pos_error_m"]),
       ("ball velocity error [m/s]", ["ball_vel_error_mps"]),
       (
-        "teacher's episode probability and share of envs; ball in view, "
-        "student's frames",
+        "teacher's probability and share; ball in view (student)",
         ["teacher_mix", "teacher_share", "student_ball_in_view"],
       ),
       (
