@@ -8,10 +8,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Literal, get_args
 
 import tyro
 
+from dribblelab.errors import DribbleError
 from dribblelab.shipped import ShippedName
 from dribblelab.sim import SimBackend
 from dribblelab.spec import CONDITIONS, Condition
@@ -33,6 +34,18 @@ PolicyKind = Literal[
 """shipped-*: a policy that ships with the package (models/manifest.json), no
 CHECKPOINT argument."""
 OutOfView = Literal["none", "ground-truth"]
+OUT_OF_VIEW_MODES: tuple[str, ...] = get_args(OutOfView)
+
+
+def require_out_of_view(mode: str) -> None:
+  """Raise unless ``mode`` is an out-of-view mode (a config built in Python, which
+  tyro's choices do not check)."""
+  if mode not in OUT_OF_VIEW_MODES:
+    raise DribbleError(
+      f"--out-of-view {mode}: choose {' or '.join(OUT_OF_VIEW_MODES)}."
+    )
+
+
 ViewerKind = Literal["auto", "native", "viser"]
 
 ACTION_INIT_STD = 0.5

@@ -124,7 +124,7 @@ class DeployableEvalPolicy:
 
   @torch.no_grad()
   def act(self, obs, in_view: torch.Tensor) -> torch.Tensor:
-    from dribblelab.policy.visual import head_estimate, true_ball_out_of_view
+    from dribblelab.policy.visual import acting_estimate
     from dribblelab.tasks.dribble.env_cfg import HEAD_GROUP
 
     depth = obs["depth"]
@@ -132,12 +132,9 @@ class DeployableEvalPolicy:
       self.hidden = self.visual.initial_hidden(depth.shape[0], depth.device)
     out = self.visual.step(depth, obs[HEAD_GROUP], self.hidden)
     self.hidden = out.hidden
-    z = out.z
-    ball_pos, visible = head_estimate(out)
-    if self.out_of_view == "ground-truth":
-      z, ball_pos, visible = true_ball_out_of_view(
-        out, obs["privileged"][:, BALL_POS], in_view, self.actor.encode
-      )
+    z, ball_pos, visible = acting_estimate(
+      out, self.out_of_view, obs["privileged"][:, BALL_POS], in_view, self.actor.encode
+    )
     self.head.set_ball_estimate(ball_pos, visible)
     self._estimates = Estimates(
       out.aux["ball_pos"],

@@ -16,7 +16,7 @@ from typing import Any
 
 from tqdm import tqdm
 
-from dribblelab.configs import EvalConfig
+from dribblelab.configs import EvalConfig, require_out_of_view
 from dribblelab.console import EVAL_LOG_NAME, append_log, captured_stdout
 from dribblelab.errors import DribbleError
 from dribblelab.eval.policies import load_policy
@@ -52,8 +52,7 @@ def validate(cfg: EvalConfig) -> None:
       )
   if cfg.first_seed < 0:
     raise DribbleError(f"--first-seed must be >= 0, got {cfg.first_seed}.")
-  if cfg.out_of_view not in ("none", "ground-truth"):
-    raise DribbleError(f"--out-of-view {cfg.out_of_view}: choose none or ground-truth.")
+  require_out_of_view(cfg.out_of_view)
 
 
 def protocol_identity(

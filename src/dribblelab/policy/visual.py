@@ -201,6 +201,22 @@ def true_ball_out_of_view(
   return z, ball_pos, torch.ones_like(shown[:, 0])
 
 
+def acting_estimate(
+  out: VisualOutput,
+  out_of_view: str,
+  true_ball_pos: torch.Tensor,
+  in_view: torch.Tensor,
+  encode: Callable[[torch.Tensor], torch.Tensor],
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+  """What a deployable policy acts on under an out-of-view mode: the latent, the
+  point the head aims at and whether the head trusts it. ``none``: the module's own
+  (depth only); ``ground-truth``: :func:`true_ball_out_of_view`. Evaluation and
+  phase-2 training both act through this, so the student trains as it is judged."""
+  if out_of_view == "ground-truth":
+    return true_ball_out_of_view(out, true_ball_pos, in_view, encode)
+  return (out.z, *head_estimate(out))
+
+
 def split_privileged(privileged: torch.Tensor) -> dict[str, torch.Tensor]:
   """The privileged observation [..., 11] cut into the auxiliary targets and the
   presence flag (key ``present``)."""

@@ -6,9 +6,10 @@ the actor on the student's latent (on-policy for the student, as RMA does), with
 the teacher's latent mixed in early: each episode acts on z_priv throughout with
 probability ``teacher_mix``, held for ``teacher_hold_iterations`` and then
 annealed linearly to 0 over ``teacher_mix_iterations``, drawn when the episode
-starts, so the latent an episode acts on never switches source. The head is
-aimed as in deployment, from the student's own ball estimate (a search sweep
-while it does not see the ball), whichever latent the actor acts on. The scenes
+starts, so the latent an episode acts on never switches source. The student acts,
+and the head is aimed, as evaluation runs them (``--out-of-view``): from the
+student's own ball estimate, and with the default ``ground-truth`` from the true
+ball while it is out of view, whichever latent the actor acts on. The scenes
 mix no obstacle, a static blocker and an attacker
 (:data:`~dribblelab.tasks.dribble.stages.DEPTH_SCENE`). This module steps the
 env, keeps the rollout, logs and saves checkpoints.
@@ -26,7 +27,7 @@ from typing import Any, TypeVar
 
 import torch
 
-from dribblelab.configs import DistillConfig
+from dribblelab.configs import DistillConfig, require_out_of_view
 from dribblelab.console import LOG_NAME, PROGRESS_EVERY, append_log, captured_stdout
 from dribblelab.device import resolve_device
 from dribblelab.errors import require_positive
@@ -219,8 +220,7 @@ def distill(cfg: DistillConfig) -> Path:
   )
   if cfg.run_dir is None and cfg.checkpoint is None:
     raise DribbleError("give --run-dir RUN (phase 1's run) or --checkpoint STAGE3.pt.")
-  if cfg.out_of_view not in ("none", "ground-truth"):
-    raise DribbleError(f"--out-of-view {cfg.out_of_view}: choose none or ground-truth.")
+  require_out_of_view(cfg.out_of_view)
   device = resolve_device(cfg.device)
   sim = resolve_backend(cfg.sim, device)
   budget = resolve_budget(cfg, device)

@@ -61,17 +61,17 @@ class LatentDistillation:
     [B]). With ``out_of_view = ground-truth`` the student acts as evaluation runs
     it: on frames where the ball is out of view its latent and the head's aim take
     the true ball position in place of its estimate."""
-    from dribblelab.policy.visual import head_estimate, true_ball_out_of_view
+    from dribblelab.policy.visual import acting_estimate
     from dribblelab.tasks.dribble.env_cfg import HEAD_GROUP, VISIBILITY_GROUP
 
     out = self.visual.step(obs["depth"], obs[HEAD_GROUP], hidden)
-    z_student, aim = out.z, head_estimate(out)
-    if self.cfg.out_of_view == "ground-truth":
-      in_view = obs[VISIBILITY_GROUP][:, 0] > 0.5
-      true_ball = obs["privileged"][:, BALL_POS]
-      z_student, *aim = true_ball_out_of_view(
-        out, true_ball, in_view, self.actor.encode
-      )
+    z_student, *aim = acting_estimate(
+      out,
+      self.cfg.out_of_view,
+      obs["privileged"][:, BALL_POS],
+      obs[VISIBILITY_GROUP][:, 0] > 0.5,
+      self.actor.encode,
+    )
     z_priv = self.actor.encode(obs["privileged"])
     z = torch.where(use_teacher, z_priv, z_student)
     return self.actor.action_mean(obs["actor"], z), out, tuple(aim)
