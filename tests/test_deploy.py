@@ -167,13 +167,17 @@ def test_eval_video_names_the_outcome(tmp_path):
     "--seeds",
     "1",
     "--trials",
-    "1",
+    "2",
   ]
   assert main(argv + ["--video", "1", "--out", str(out), "--device", "cpu"]) == 0
-  (path,) = (out / "videos").glob("*.mp4")
-  record = json.loads((out / "trials.jsonl").read_text().splitlines()[0])
-  assert path.name == f"no_obstacle_s0_t0_{record['outcome']}.mp4"
-  assert imageio.get_reader(path).count_frames() == round(record["episode_time_s"] * 50)
+  (path,) = (out / "videos").glob("*.mp4")  # the first trial only
+  records = [
+    json.loads(line) for line in (out / "trials.jsonl").read_text().splitlines()
+  ]
+  assert sorted(r["trial"] for r in records) == [0, 1]
+  (filmed,) = [r for r in records if r["trial"] == 0]
+  assert path.name == f"no_obstacle_s0_t0_{filmed['outcome']}.mp4"
+  assert imageio.get_reader(path).count_frames() == round(filmed["episode_time_s"] * 50)
 
 
 def _free_port() -> int:

@@ -287,3 +287,36 @@ def test_culled_depth_equals_full_ray_casting():
     assert sky > 0  # the sky was in view somewhere
   finally:
     env.close()
+
+
+@pytest.mark.slow
+def test_chase_frames_are_rendered_when_read_and_show_the_current_state(monkeypatch):
+  """On MuJoCo C, Warp renders the video camera only when a frame is read, at
+  most once per step, and the frame it gives is the state's after that step."""
+  from mjlab.sim.sim import Simulation
+
+  from dribblelab.eval.frames import chase_rgb
+  from dribblelab.eval.rollout import build_eval_env
+
+  renders = []
+  warp_sense = Simulation.sense
+  monkeypatch.setattr(
+    Simulation, "sense", lambda sim: (renders.append(1), warp_sense(sim))
+  )
+  env = build_eval_env("no_obstacle", 1, "cpu", vision=True, video=True, sim="mujoco")
+  try:
+    env.reset()
+    generator = torch.Generator().manual_seed(0)
+    for _ in range(3):
+      env.step(0.3 * torch.randn(1, 21, generator=generator))
+    assert not renders  # the policy's depth image needs no Warp render
+    before = chase_rgb(env).copy()  # a view of Warp's buffer otherwise
+    assert chase_rgb(env) is not None and len(renders) == 1  # once per step
+    for _ in range(15):
+      env.step(0.3 * torch.randn(1, 21, generator=generator))
+    after = chase_rgb(env)
+    assert len(renders) == 2
+    changed = (before.astype(int) - after.astype(int)).any(axis=-1).mean()
+    assert changed > 0.01  # not a stale frame: the robot has moved in it
+  finally:
+    env.close()

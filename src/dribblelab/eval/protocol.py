@@ -11,6 +11,7 @@ condition has no observation noise. Each finished trial is appended to
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -100,6 +101,19 @@ def pending_trials(
   return [pair for pair in wanted if pair not in done]
 
 
+@dataclass(frozen=True)
+class _Evaluation:
+  """What every batch of one evaluation shares."""
+
+  cfg: EvalConfig
+  out: Path
+  data: dict[str, Any] | None
+  description: dict[str, Any]
+  identity: dict[str, Any]
+  device: str
+  sim: str
+
+
 def evaluate(cfg: EvalConfig) -> Path:
   """Run the protocol; returns the output folder (records, protocol.json)."""
   from dribblelab.device import resolve_device
@@ -113,6 +127,8 @@ def evaluate(cfg: EvalConfig) -> Path:
   data, description = describe_policy(cfg.checkpoint, cfg.policy)
   identity = protocol_identity(cfg, description, sim)
   check_protocol(out, identity)  # before anything is written
+  run = _Evaluation(cfg, out, data, description, identity, device, sim)
+  filmed = set(filmed_trials(cfg))
   for condition in cfg.conditions:
     pending = pending_trials(cfg, condition, records_path)
     if not pending:
@@ -121,51 +137,67 @@ def evaluate(cfg: EvalConfig) -> Path:
         f"{records_path}"
       )
       continue
-    vision = description["policy"] == "deployable"
-    with captured_stdout(cfg.verbose) as tables:
-      env = build_eval_env(
-        condition,
-        min(cfg.num_envs, len(pending)),
-        device,
-        vision,
-        video=cfg.video > 0,
-        sim=sim,
-      )
-    try:
-      policy = load_policy(data, description, env, cfg.out_of_view)
-      out.mkdir(parents=True, exist_ok=True)
-      append_log(out / EVAL_LOG_NAME, tables.getvalue())
-      write_protocol(out, cfg, identity, description)
-      progress = tqdm(total=len(pending), desc=condition, unit="trial")
-      run_trials(
-        env,
-        policy,
-        condition,
-        pending,
-        _observers(cfg, out, condition, env, progress),
-        trajectories={(cfg.first_seed, t) for t in range(cfg.trajectories)},
-      )
-      progress.close()
-    finally:
-      env.close()
+    progress = tqdm(total=len(pending), desc=condition, unit="trial")
+    # The filmed trials get an env of their own: Warp renders the video camera of
+    # every env of a batch, on one CPU thread a few tenths of a second per frame.
+    for trials, video in (
+      ([p for p in pending if p not in filmed], False),
+      ([p for p in pending if p in filmed], True),
+    ):
+      if trials:
+        _run_batch(run, condition, trials, video, progress)
+    progress.close()
   return out
 
 
-def _observers(
-  cfg: EvalConfig, out: Path, condition: str, env, progress: tqdm
-) -> list[TrialObserver]:
-  """Records and trajectories, the first ``cfg.video`` trials of the first seed as
-  MP4s, then the progress bar."""
-  observers: list[TrialObserver] = [
-    RecordWriter(out / "trials.jsonl", out / "trajectories", env.step_dt)
-  ]
-  if cfg.video > 0:
-    from dribblelab.eval.frames import TrialVideoRecorder
+def filmed_trials(cfg: EvalConfig) -> list[tuple[int, int]]:
+  """The (seed, trial) pairs that ``--video`` films: the first trials of the first
+  seed."""
+  return [(cfg.first_seed, t) for t in range(min(cfg.video, cfg.trials))]
 
-    trials = [(cfg.first_seed, t) for t in range(cfg.video)]
-    observers.append(TrialVideoRecorder(out / "videos", condition, trials, env))
-  observers.append(_Progress(progress))
-  return observers
+
+def _run_batch(
+  run: _Evaluation,
+  condition: str,
+  trials: list[tuple[int, int]],
+  video: bool,
+  progress: tqdm,
+) -> None:
+  """Roll out ``trials`` of one condition in an env built for them; ``video``
+  films every one of them."""
+  cfg = run.cfg
+  with captured_stdout(cfg.verbose) as tables:
+    env = build_eval_env(
+      condition,
+      min(cfg.num_envs, len(trials)),
+      run.device,
+      vision=run.description["policy"] == "deployable",
+      video=video,
+      sim=run.sim,
+    )
+  try:
+    policy = load_policy(run.data, run.description, env, cfg.out_of_view)
+    run.out.mkdir(parents=True, exist_ok=True)
+    append_log(run.out / EVAL_LOG_NAME, tables.getvalue())
+    write_protocol(run.out, cfg, run.identity, run.description)
+    observers: list[TrialObserver] = [
+      RecordWriter(run.out / "trials.jsonl", run.out / "trajectories", env.step_dt)
+    ]
+    if video:
+      from dribblelab.eval.frames import TrialVideoRecorder
+
+      observers.append(TrialVideoRecorder(run.out / "videos", condition, trials, env))
+    observers.append(_Progress(progress))
+    run_trials(
+      env,
+      policy,
+      condition,
+      trials,
+      observers,
+      trajectories={(cfg.first_seed, t) for t in range(cfg.trajectories)},
+    )
+  finally:
+    env.close()
 
 
 class _Progress:

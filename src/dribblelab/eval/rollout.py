@@ -46,8 +46,8 @@ def build_eval_env(
   video: bool = False,
   sim: str = "auto",
 ):
-  """The play variant of a condition (no observation noise), with manual resets,
-  on physics backend ``sim``."""
+  """The play variant of a condition (no observation noise), with manual resets and
+  no reward or metric terms, on physics backend ``sim``."""
   import mjlab.tasks  # noqa: F401
 
   from dribblelab.sim.env import make_env
@@ -59,6 +59,10 @@ def build_eval_env(
   cfg.scene.num_envs = num_envs
   cfg.auto_reset = False  # the step that ends a trial is measured before any reset
   cfg.seed = 0
+  # A trial is judged by what the simulator says (eval.signals), never by the
+  # training signals; on the CPU their terms took a third of an env step.
+  cfg.rewards = {}
+  cfg.metrics = {}
   return make_env(cfg, device, sim)
 
 

@@ -196,13 +196,18 @@ class MujocoCSimulation(Simulation):
 
   # Sensing. Depth comes from MuJoCo's ray casting on the CPU; RGB and segmentation
   # (the chase camera of videos) still come from Warp's renderer, which reads the
-  # kinematics this class keeps current in Warp's arrays.
+  # kinematics this class keeps current in Warp's arrays. Warp renders every camera
+  # of every env, one thread, a few tenths of a second per frame here: so it renders
+  # only when a frame is read, once per sense, unless raycast sensors (whose
+  # buffers Warp fills) need it every step.
   def set_sensor_context(self, ctx) -> None:
     super().set_sensor_context(ctx)
     depth_sensors = [s for s in ctx.camera_sensors if "depth" in s.cfg.data_types]
     self._warp_cameras = any(
       set(s.cfg.data_types) - {"depth"} for s in ctx.camera_sensors
-    ) or bool(ctx.raycast_sensors)
+    )
+    self._warp_every_step = bool(ctx.raycast_sensors)
+    self._warp_frames_stale = False
     self._depth = None
     if depth_sensors:
       cameras = [
@@ -217,16 +222,18 @@ class MujocoCSimulation(Simulation):
       self._depth = RaycastDepthRenderer(
         self._mj_model, cameras, self.num_envs, physics_threads()
       )
-      served = _RaycastDepthContext(ctx, self._depth)
-      for sensor in depth_sensors:
-        sensor.set_context(served)
+    served = _CSensorContext(ctx, self._depth, self._render_warp_frames)
+    for sensor in ctx.camera_sensors:
+      sensor.set_context(served)
 
   def sense(self) -> None:
     ctx = self._sensor_context
     if ctx is None:
       return
-    if self._warp_cameras:
+    if self._warp_every_step:
       super().sense()
+    else:
+      self._warp_frames_stale = self._warp_cameras
     if self._depth is not None:
       self._timed(
         "render",
@@ -235,8 +242,14 @@ class MujocoCSimulation(Simulation):
         self._bound("mocap_pos"),
         self._bound("mocap_quat"),
       )
-      for sensor in ctx.camera_sensors:
-        sensor._invalidate_cache()
+    for sensor in ctx.camera_sensors:
+      sensor._invalidate_cache()
+
+  def _render_warp_frames(self) -> None:
+    """Warp's RGB and segmentation frames of the state at the last sense."""
+    if self._warp_frames_stale:
+      self._warp_frames_stale = False
+      self._timed("render", super().sense)
 
   def _bound(self, name: str) -> np.ndarray:
     for pair in self._inputs:
@@ -253,15 +266,31 @@ class MujocoCSimulation(Simulation):
       pair.warp[rows] = pair.bound[rows]
 
 
-class _RaycastDepthContext:
-  """mjlab's sensor context, except that depth frames come from ray casting."""
+class _CSensorContext:
+  """mjlab's sensor context, except that depth frames come from ray casting and
+  Warp renders RGB and segmentation frames only when they are read."""
 
-  def __init__(self, warp_context, renderer: RaycastDepthRenderer) -> None:
+  def __init__(
+    self,
+    warp_context,
+    depth: RaycastDepthRenderer | None,
+    render_warp_frames: Callable[[], None],
+  ) -> None:
     self._warp_context = warp_context
-    self._renderer = renderer
+    self._depth = depth
+    self._render_warp_frames = render_warp_frames
 
   def get_depth(self, cam_idx: int) -> torch.Tensor:
-    return self._renderer.depth[cam_idx]
+    assert self._depth is not None, "no depth camera on this scene"
+    return self._depth.depth[cam_idx]
+
+  def get_rgb(self, cam_idx: int) -> torch.Tensor:
+    self._render_warp_frames()
+    return self._warp_context.get_rgb(cam_idx)
+
+  def get_segmentation(self, cam_idx: int) -> torch.Tensor:
+    self._render_warp_frames()
+    return self._warp_context.get_segmentation(cam_idx)
 
   def __getattr__(self, name: str):
     return getattr(self._warp_context, name)
