@@ -45,6 +45,8 @@ HELP: dict[str, tuple[str, ...]] = {
     "--first-seed",
     "--policy {auto,privileged,deployable,random,zero,shipped-privileged,shipped-deployable}",
     "--out-of-view {none,ground-truth}",
+    # The privileged layout's terms, in order (spec.PRIVILEGED_LAYOUT).
+    "--oracle [{ball_pos,ball_vel,obstacle_pos,obstacle_vel,obstacle_present}",
   ),
   "ablate": ("--run-dir", "--seeds", "--trials", "--sim"),
   "report": ("--strict",),

@@ -134,6 +134,10 @@ def test_bad_input_fails_clearly_and_keeps_records(tmp_path):
     run_eval(out, policy="zero", first_seed=-1)
   with pytest.raises(DribbleError, match="does not exist"):
     run_eval(out, checkpoint=tmp_path / "missing.pt")
+  with pytest.raises(DribbleError, match="--oracle ball_spin: choose from ball_pos"):
+    run_eval(out, policy="zero", oracle=("ball_spin",))
+  with pytest.raises(DribbleError, match="this policy is zero: drop --oracle"):
+    run_eval(out, policy="zero", oracle=("ball_vel",))
   assert (out / "trials.jsonl").read_bytes() == before
   assert main(["eval", "--policy", "zero", "--seeds", "0", "--out", str(out)]) == 2
 
@@ -194,6 +198,55 @@ def test_deployable_head_ignores_a_ball_it_cannot_see():
   # envs, wherever the unseen ball is.
   torch.testing.assert_close(targets[:, 0], targets[:, 1], atol=1e-4, rtol=0)
   assert (targets[-1] - targets[0]).abs().max() > 0.1  # and it does move
+
+
+def test_oracle_gives_the_deployable_policy_the_true_terms():
+  """``--oracle``: the named terms of the module's estimate are the truth, and the
+  phase-1 encoder maps the estimate to the latent; all of them true give the
+  privileged policy's action."""
+  from scenes import reset_with, scene
+
+  from dribblelab.eval.policies import DeployableEvalPolicy
+  from dribblelab.eval.rollout import build_eval_env
+  from dribblelab.policy.build import build_actor
+  from dribblelab.policy.visual import VisualAdaptationModule, privileged_estimate
+  from dribblelab.spec import BALL_VEL, PRIVILEGED_LAYOUT
+  from dribblelab.tasks.dribble.env_cfg import HEAD_GROUP
+
+  env = build_eval_env("static", 2, "cpu", vision=True, sim="mujoco")
+  try:
+    env.reset()
+    obs = reset_with(
+      env,
+      [
+        scene(ball_xy=(0.6, 0.0), obstacle_xy=(1.5, 0.3), obstacle_mode=1),
+        scene(ball_xy=(0.8, 0.2), obstacle_xy=(2.0, -0.5), obstacle_mode=1),
+      ],
+    )
+    torch.manual_seed(0)
+    head = env.action_manager.get_term("head")
+    actor = build_actor(obs, env.action_manager.total_action_dim)
+    visual = VisualAdaptationModule()
+    in_view = torch.ones(2, dtype=torch.bool)
+
+    def act(oracle):
+      return DeployableEvalPolicy(visual, actor, head, "ground-truth", oracle).act(
+        obs, in_view
+      )
+
+    truth = obs["privileged"]
+    with torch.no_grad():
+      everything = act(tuple(PRIVILEGED_LAYOUT))
+      privileged = actor.action_mean(obs["actor"], actor.encode(truth))
+      out = visual.step(obs["depth"], obs[HEAD_GROUP], visual.initial_hidden(2, "cpu"))
+      estimate = privileged_estimate(out)
+      estimate[:, BALL_VEL] = truth[:, BALL_VEL]
+      true_velocity = actor.action_mean(obs["actor"], actor.encode(estimate))
+      torch.testing.assert_close(everything, privileged)
+      torch.testing.assert_close(act(("ball_vel",)), true_velocity)
+      assert not torch.allclose(act(("ball_vel",)), act(()))
+  finally:
+    env.close()
 
 
 def test_ablation_writes_table4(smoke_run, tmp_path):

@@ -322,3 +322,12 @@ def test_load_trials_rejects_a_broken_middle_line(tmp_path: Path) -> None:
   path.write_text('{"condition": "st\n' + json.dumps(_records()[0]) + "\n")
   with pytest.raises(ValueError, match=":1:"):
     load_trials(path)
+
+
+def test_an_oracle_evaluation_says_so_in_every_table(tmp_path: Path) -> None:
+  write_tables(_summaries(), tmp_path, "ground-truth", oracle=("ball_pos", "ball_vel"))
+  for stem in ("table1_main", "table2_velocity", "table3_perception"):
+    md = (tmp_path / f"{stem}.md").read_text()
+    assert "not the paper's protocol" in md and "true ball_pos, ball_vel" in md
+  write_tables(_summaries(), tmp_path / "plain", "ground-truth")
+  assert "oracle" not in (tmp_path / "plain" / "table1_main.md").read_text()

@@ -46,6 +46,11 @@ def require_out_of_view(mode: str) -> None:
     )
 
 
+OracleTerm = Literal[
+  "ball_pos", "ball_vel", "obstacle_pos", "obstacle_vel", "obstacle_present"
+]
+"""A privileged term the deployable policy may be given (``dribble eval --oracle``)."""
+
 ViewerKind = Literal["auto", "native", "viser"]
 
 ACTION_INIT_STD = 0.5
@@ -254,6 +259,10 @@ class EvalConfig:
   """ground-truth (the paper's protocol): while the ball is out of the camera's
   view, the true ball position replaces the deployable policy's estimate of it, and
   only it; none: depth only at every step, stricter than the paper."""
+  oracle: tuple[OracleTerm, ...] = ()
+  """A perception ablation, not the paper's protocol: these terms of the deployable
+  policy's estimate are replaced by the simulator's truth at every frame, and the
+  phase-1 encoder maps the estimate to the latent (e.g. --oracle ball_pos ball_vel)."""
   num_envs: int = 50
   """Most trials run in parallel (one env per trial)."""
   device: str = "auto"

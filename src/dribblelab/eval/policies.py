@@ -112,9 +112,13 @@ class DeployableEvalPolicy:
 
   kind = "deployable"
 
-  def __init__(self, visual, actor, head, out_of_view: str) -> None:
+  def __init__(
+    self, visual, actor, head, out_of_view: str, oracle: tuple[str, ...] = ()
+  ) -> None:
     self.visual, self.actor, self.out_of_view = visual.eval(), actor.eval(), out_of_view
     self.head = head
+    self.oracle = oracle
+    """Privileged terms replaced by the truth (:func:`visual.oracle_estimate`)."""
     self.hidden: torch.Tensor | None = None
     self._estimates = None
 
@@ -124,7 +128,7 @@ class DeployableEvalPolicy:
 
   @torch.no_grad()
   def act(self, obs, in_view: torch.Tensor) -> torch.Tensor:
-    from dribblelab.policy.visual import acting_estimate
+    from dribblelab.policy.visual import acting_estimate, oracle_estimate
     from dribblelab.tasks.dribble.env_cfg import HEAD_GROUP
 
     depth = obs["depth"]
@@ -132,9 +136,15 @@ class DeployableEvalPolicy:
       self.hidden = self.visual.initial_hidden(depth.shape[0], depth.device)
     out = self.visual.step(depth, obs[HEAD_GROUP], self.hidden)
     self.hidden = out.hidden
-    z, ball_pos, visible = acting_estimate(
-      out, self.out_of_view, obs["privileged"][:, BALL_POS], in_view, self.actor.encode
-    )
+    truth = obs["privileged"]
+    if self.oracle:
+      z, ball_pos, visible = oracle_estimate(
+        out, self.out_of_view, truth, in_view, self.actor.encode, self.oracle
+      )
+    else:
+      z, ball_pos, visible = acting_estimate(
+        out, self.out_of_view, truth[:, BALL_POS], in_view, self.actor.encode
+      )
     self.head.set_ball_estimate(ball_pos, visible)
     self._estimates = Estimates(
       out.aux["ball_pos"],
@@ -148,7 +158,9 @@ class DeployableEvalPolicy:
     return self._estimates
 
 
-def deployable_eval_policy(data: dict[str, Any], env, path: Path, out_of_view: str):
+def deployable_eval_policy(
+  data: dict[str, Any], env, path: Path, out_of_view: str, oracle: tuple[str, ...] = ()
+):
   head = env.action_manager.get_term("head")
   if head.cfg.mode != "estimate":
     raise DribbleError(
@@ -157,7 +169,7 @@ def deployable_eval_policy(data: dict[str, Any], env, path: Path, out_of_view: s
     )
   actor = actor_from_checkpoint(data, env, path)
   visual = load_visual(data, path, env.device)
-  return DeployableEvalPolicy(visual, actor, head, out_of_view)
+  return DeployableEvalPolicy(visual, actor, head, out_of_view, oracle)
 
 
 def describe_policy(
@@ -201,7 +213,11 @@ def describe_policy(
 
 
 def load_policy(
-  data: dict[str, Any] | None, description: dict[str, Any], env, out_of_view: str
+  data: dict[str, Any] | None,
+  description: dict[str, Any],
+  env,
+  out_of_view: str,
+  oracle: tuple[str, ...] = (),
 ) -> EvalPolicy:
   """Build the policy that :func:`describe_policy` settled on, for this env."""
   kind = description["policy"]
@@ -212,7 +228,7 @@ def load_policy(
   path = Path(description["checkpoint"])
   if kind == "privileged":
     return PrivilegedPolicy(actor_from_checkpoint(data, env, path))
-  return deployable_eval_policy(data, env, path, out_of_view)
+  return deployable_eval_policy(data, env, path, out_of_view, oracle)
 
 
 def _plain(meta: dict[str, Any]) -> dict[str, Any]:

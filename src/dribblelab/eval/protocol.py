@@ -26,6 +26,7 @@ from dribblelab.eval.rollout import TrialObserver, build_eval_env, run_trials
 from dribblelab.eval.trials import RecordWriter, TrialAccumulator
 from dribblelab.sim import resolve_backend
 from dribblelab.spec import CONDITIONS as ALL_CONDITIONS
+from dribblelab.spec import PRIVILEGED_LAYOUT
 from dribblelab.tasks.dribble.stages import CONDITIONS, EPISODE_LENGTH_S, SUCCESS_RADIUS
 from dribblelab.train.checkpoints import file_sha256
 
@@ -54,6 +55,11 @@ def validate(cfg: EvalConfig) -> None:
   if cfg.first_seed < 0:
     raise DribbleError(f"--first-seed must be >= 0, got {cfg.first_seed}.")
   require_out_of_view(cfg.out_of_view)
+  unknown = [t for t in cfg.oracle if t not in PRIVILEGED_LAYOUT]
+  if unknown:
+    raise DribbleError(
+      f"--oracle {' '.join(unknown)}: choose from {', '.join(PRIVILEGED_LAYOUT)}."
+    )
 
 
 def protocol_identity(
@@ -68,8 +74,14 @@ def protocol_identity(
     "sim": sim,
     "checkpoint_sha256": file_sha256(Path(checkpoint)) if checkpoint else None,
     "out_of_view": cfg.out_of_view,
+    "oracle": sorted(cfg.oracle),
     "horizon_s": EPISODE_LENGTH_S,
   }
+
+
+IDENTITY_DEFAULTS: dict[str, Any] = {"oracle": []}
+"""Identity keys newer than some folders' ``protocol.json``, with the value every
+evaluation had before the key existed."""
 
 
 def check_protocol(out: Path, identity: dict[str, Any]) -> None:
@@ -79,7 +91,7 @@ def check_protocol(out: Path, identity: dict[str, Any]) -> None:
     return
   existing = json.loads(path.read_text())
   for key, value in identity.items():
-    if existing.get(key) != value:
+    if existing.get(key, IDENTITY_DEFAULTS.get(key)) != value:
       raise DribbleError(
         f"'{out}' holds records with {key}={existing.get(key)!r}, not {value!r}: "
         "evaluate into another --out folder (its records are left untouched)."
@@ -125,6 +137,11 @@ def evaluate(cfg: EvalConfig) -> Path:
   out = resolve_out(cfg)
   records_path = out / "trials.jsonl"
   data, description = describe_policy(cfg.checkpoint, cfg.policy)
+  if cfg.oracle and description["policy"] != "deployable":
+    raise DribbleError(
+      f"--oracle gives a deployable policy part of the truth, but this policy is "
+      f"{description['policy']}: drop --oracle or evaluate a distilled checkpoint."
+    )
   identity = protocol_identity(cfg, description, sim)
   check_protocol(out, identity)  # before anything is written
   run = _Evaluation(cfg, out, data, description, identity, device, sim)
@@ -176,7 +193,7 @@ def _run_batch(
       sim=run.sim,
     )
   try:
-    policy = load_policy(run.data, run.description, env, cfg.out_of_view)
+    policy = load_policy(run.data, run.description, env, cfg.out_of_view, cfg.oracle)
     run.out.mkdir(parents=True, exist_ok=True)
     append_log(run.out / EVAL_LOG_NAME, tables.getvalue())
     write_protocol(run.out, cfg, run.identity, run.description)

@@ -321,7 +321,9 @@ def _velocity_rows(
   return tuple(rows)
 
 
-def _common_notes(out_of_view: str, strict: bool = False) -> tuple[str, ...]:
+def _common_notes(
+  out_of_view: str, strict: bool = False, oracle: tuple[str, ...] = ()
+) -> tuple[str, ...]:
   """The notes every results table carries: value sources, out-of-view modes."""
   for mode in (out_of_view, *((STRICT_MODE,) if strict else ())):
     if mode not in OUT_OF_VIEW_MODES:
@@ -338,6 +340,11 @@ def _common_notes(out_of_view: str, strict: bool = False) -> tuple[str, ...]:
       f'Rows marked "{STRICT_SOURCE[1]}": the same policy in mode `{STRICT_MODE}`: '
       f"{OUT_OF_VIEW_MODES[STRICT_MODE]}."
     )
+  if oracle:
+    notes.append(
+      f"A perception ablation, not the paper's protocol: the policy was given the "
+      f"simulator's true {', '.join(oracle)} at every frame (`--oracle`)."
+    )
   return tuple(notes)
 
 
@@ -346,6 +353,7 @@ def write_tables(
   out_dir: Path,
   out_of_view: str,
   strict: dict[str, dict[str, Any]] | None = None,
+  oracle: tuple[str, ...] = (),
 ) -> list[Path]:
   """Tables 1-3 (main, velocity, perception) as Markdown, LaTeX and CSV.
 
@@ -353,10 +361,11 @@ def write_tables(
   gets our row, then (when ``strict`` holds the summaries of the same policy
   evaluated with ``--out-of-view none``) a labelled stricter row, and the paper's
   row beneath. ``out_of_view`` (``none`` or ``ground-truth``) is the main row's
-  mode, stated in the Markdown files. Returns the written paths.
+  mode, stated in the Markdown files, as is ``oracle``, the terms of a perception
+  ablation (``dribble eval --oracle``). Returns the written paths.
   """
   out_dir = Path(out_dir)
-  notes = _common_notes(out_of_view, strict is not None)
+  notes = _common_notes(out_of_view, strict is not None, oracle)
   source = ("condition", "source", "n_trials")
   shown = ("Condition", "Source")
   tables = (
@@ -669,6 +678,10 @@ def _check_strict(main: _Evaluation, strict: _Evaluation, strict_dir: Path) -> N
       f"the strict rows need `dribble eval CHECKPOINT --out-of-view {STRICT_MODE}`."
     )
   sha = "checkpoint_sha256"
+  if strict.protocol.get("oracle", []) != main.protocol.get("oracle", []):
+    raise BadRecordsError(
+      f"{strict_dir} was given other true terms (--oracle) than the main records."
+    )
   if strict.protocol.get(sha) != main.protocol.get(sha):
     raise BadRecordsError(
       f"{strict_dir} evaluates another checkpoint: the strict rows must come "
@@ -712,6 +725,7 @@ def build_report(eval_dir: Path, strict_dir: Path | None = None) -> list[Path]:
     eval_dir,
     _stated_mode(main.protocol),
     strict.summaries if strict is not None else None,
+    tuple(main.protocol.get("oracle", ())),
   )
   written.append(plot_outcomes(main.groups, eval_dir / "outcomes.png"))
   trajectories = _pick_trajectories(eval_dir / "trajectories")

@@ -217,6 +217,36 @@ def acting_estimate(
   return (out.z, *head_estimate(out))
 
 
+def oracle_estimate(
+  out: VisualOutput,
+  out_of_view: str,
+  truth: torch.Tensor,
+  in_view: torch.Tensor,
+  encode: Callable[[torch.Tensor], torch.Tensor],
+  oracle: tuple[str, ...],
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+  """A perception ablation: the module's estimate, the out-of-view mode applied,
+  with the privileged terms named in ``oracle`` replaced by ``truth`` [B, 11], and
+  the phase-1 ``encode`` on it as the latent at every frame (in view too, where
+  :func:`acting_estimate` takes the module's own latent). Which estimate errors
+  cost a trial is then measured by which terms, made true, rescue it. Returns what
+  :func:`acting_estimate` does."""
+  estimate = privileged_estimate(out)
+  _, visible = head_estimate(out)
+  if out_of_view == "ground-truth":
+    shown = in_view.to(device=estimate.device, dtype=torch.bool).unsqueeze(-1)
+    estimate[:, BALL_POS] = torch.where(
+      shown, estimate[:, BALL_POS], truth[:, BALL_POS]
+    )
+    visible = torch.ones_like(visible)
+  for name in oracle:
+    where = privileged_slice(name)
+    estimate[:, where] = truth[:, where]
+  if "ball_pos" in oracle:
+    visible = torch.ones_like(visible)
+  return encode(estimate), estimate[:, BALL_POS], visible
+
+
 def split_privileged(privileged: torch.Tensor) -> dict[str, torch.Tensor]:
   """The privileged observation [..., 11] cut into the auxiliary targets and the
   presence flag (key ``present``)."""
