@@ -40,6 +40,9 @@ class ShippedModel:
   stage: str
   """The stage (walk, 0-3) or phase2 it was trained in."""
   iterations: int
+  """The checkpoint's iteration counter (``iter``): iterations done for phase 1
+  (rsl_rl's count), the last iteration's index for phase 2, one less (its 400
+  iterations end at 399); ``samples`` counts either way."""
   samples: int | None
   """Environment steps of its own stage or phase 2 (None where unrecorded); the
   stages before it, which it started from, are not counted here (see notes)."""
