@@ -231,14 +231,12 @@ def oracle_estimate(
   :func:`acting_estimate` takes the module's own latent). Which estimate errors
   cost a trial is then measured by which terms, made true, rescue it. Returns what
   :func:`acting_estimate` does."""
+  # The out-of-view mode's aim point is the estimate's ball position.
+  _, ball_pos, visible = acting_estimate(
+    out, out_of_view, truth[:, BALL_POS], in_view, encode
+  )
   estimate = privileged_estimate(out)
-  _, visible = head_estimate(out)
-  if out_of_view == "ground-truth":
-    shown = in_view.to(device=estimate.device, dtype=torch.bool).unsqueeze(-1)
-    estimate[:, BALL_POS] = torch.where(
-      shown, estimate[:, BALL_POS], truth[:, BALL_POS]
-    )
-    visible = torch.ones_like(visible)
+  estimate[:, BALL_POS] = ball_pos
   for name in oracle:
     where = privileged_slice(name)
     estimate[:, where] = truth[:, where]
