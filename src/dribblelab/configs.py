@@ -17,7 +17,7 @@ from dribblelab.shipped import ShippedName
 from dribblelab.sim import SimBackend
 from dribblelab.spec import CONDITIONS, Condition
 
-StageId = Literal["walk", 0, 1, 2, 3]
+StageId = Literal["walk", 0, 1, 2, 3, "robust"]
 PresetName = Literal["auto", "smoke", "cpu", "paper"]
 DistillPresetName = Literal["auto", "smoke", "cpu", "paper"]
 """Phase 2's presets; cpu is sized by the measured phase-2 throughput of the 2-core
@@ -78,7 +78,9 @@ class TrainConfig:
 
   stage: StageId = 0
   """Curriculum stage: walk (locomotion, no ball), 0 (ball far), 1 (ball near),
-  2 (static blocker), 3 (attacker)."""
+  2 (static blocker), 3 (attacker); or robust, our addition: stage 3 fine-tuned
+  on all three conditions with the visual module's kind of errors in its
+  privileged inputs and its encoder frozen (RUN/robust, from RUN/stage3)."""
   run_dir: Path | None = None
   """Run directory; default: a fresh timestamped folder under runs/."""
   preset: PresetName = "auto"
@@ -103,7 +105,8 @@ class TrainConfig:
   """lambda_imit of the DAgger term in stages 1-3 (ignored in stage 0)."""
   init: Path | None = None
   """Checkpoint to start from; default for stage N>0: the run's stage N-1 final.pt,
-  for stage 0: the run's walk/final.pt when it exists (see --from-scratch)."""
+  for stage 0: the run's walk/final.pt when it exists (see --from-scratch), for
+  robust: the run's stage3/final.pt."""
   from_scratch: bool = False
   """Stage 0 from random weights even if the run has a trained walker (the
   paper's path)."""

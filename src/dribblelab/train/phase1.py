@@ -39,6 +39,13 @@ UNSEEN_VAR = 1.0e-6
 STAGE_IDS = (0, 1, 2, 3)
 WALK = "walk"
 """The optional locomotion stage before stage 0 (task Dribble-T1-Walk)."""
+ROBUST = "robust"
+"""Stage 3 fine-tuned for the visual module's errors (task Dribble-T1-Robust), with
+the privileged encoder frozen: the latent a phase-2 module learned from stage 3 is
+still the one the fine-tuned actor reads. Our addition, not the paper's."""
+ROBUST_BUDGET = 400
+"""Iterations of the robust fine-tune on every preset but smoke's (its from
+stage 3's; the cpu preset's 400 are about an hour)."""
 
 
 @dataclass(frozen=True)
@@ -54,7 +61,11 @@ class Preset:
   """PPO's entropy bonus (rsl_rl's and mjlab's 0.01 by default)."""
 
   def budget(self, stage: int | str) -> int:
-    return self.walk_iterations if stage == WALK else self.iterations[int(stage)]
+    if stage == WALK:
+      return self.walk_iterations
+    if stage == ROBUST:
+      return min(ROBUST_BUDGET, self.iterations[3])
+    return self.iterations[int(stage)]
 
 
 PRESETS: dict[str, Preset] = {
@@ -128,8 +139,10 @@ def default_run_dir() -> Path:
 
 def resolve_stage(cfg: TrainConfig) -> ResolvedStage:
   """Validate a stage request before anything is written."""
-  if cfg.stage not in (WALK, *STAGE_IDS):
-    raise DribbleError(f"unknown stage {cfg.stage}: choose one of walk, 0, 1, 2, 3.")
+  if cfg.stage not in (WALK, *STAGE_IDS, ROBUST):
+    raise DribbleError(
+      f"unknown stage {cfg.stage}: choose one of walk, 0, 1, 2, 3, robust."
+    )
   device = resolve_device(cfg.device)
   sim = resolve_backend(cfg.sim, device)
   preset_name = resolve_preset(cfg.preset, device)
@@ -163,10 +176,9 @@ def resolve_stage(cfg: TrainConfig) -> ResolvedStage:
       raise DribbleError(
         f"--init '{init}' does not exist: check the path or drop --init."
       )
-  if cfg.stage != WALK and cfg.stage > 0:
-    init = (
-      cfg.init if cfg.init is not None else final_checkpoint(run_dir, cfg.stage - 1)
-    )
+  if cfg.stage not in (WALK, 0):
+    previous = 3 if cfg.stage == ROBUST else int(cfg.stage) - 1
+    init = cfg.init if cfg.init is not None else final_checkpoint(run_dir, previous)
     teacher = cfg.teacher if cfg.teacher is not None else final_checkpoint(run_dir, 0)
     if not teacher.is_file():
       raise DribbleError(
@@ -175,8 +187,8 @@ def resolve_stage(cfg: TrainConfig) -> ResolvedStage:
       )
     if resume_from is None and not init.is_file():
       raise DribbleError(
-        f"stage {cfg.stage} starts from the previous stage, but '{init}' does not exist: "
-        f"train stage {cfg.stage - 1} first or pass --init PATH."
+        f"stage {cfg.stage} starts from stage {previous}, but '{init}' does not exist: "
+        f"train stage {previous} first or pass --init PATH."
       )
   return ResolvedStage(
     stage=cfg.stage,
@@ -381,6 +393,10 @@ def train_stage(cfg: TrainConfig) -> Path:
               "vary are normalised with unit variance."
             )
       start = 0
+    if stage.stage == ROBUST:
+      # Adam skips parameters without a gradient, so the encoder stays as loaded.
+      for parameter in runner.alg.get_policy().encoder.parameters():
+        parameter.requires_grad_(False)
     remaining = stage.iterations - start
     if remaining > 0:
       # Each env starts at a random point of its episode (as mjlab's own train
@@ -396,9 +412,15 @@ def train_stage(cfg: TrainConfig) -> Path:
 
 
 def task_of(stage: int | str) -> str:
-  from dribblelab.tasks.dribble.stages import WALK_TASK_ID, stage_task_id
+  from dribblelab.tasks.dribble.stages import (
+    ROBUST_TASK_ID,
+    WALK_TASK_ID,
+    stage_task_id,
+  )
 
-  return WALK_TASK_ID if stage == WALK else stage_task_id(int(stage))
+  if stage == WALK:
+    return WALK_TASK_ID
+  return ROBUST_TASK_ID if stage == ROBUST else stage_task_id(int(stage))
 
 
 def is_finished(run_dir: Path, stage: int | str) -> bool:

@@ -5,6 +5,7 @@ from mjlab.tasks.registry import register_mjlab_task
 
 from dribblelab.tasks.dribble import stages
 from dribblelab.tasks.dribble.env_cfg import make_dribble_env_cfg, make_walk_env_cfg
+from dribblelab.tasks.dribble.mdp.privileged_errors import PrivilegedErrors
 from dribblelab.tasks.dribble.rl_cfg import TeacherRequiredRunner, dribble_runner_cfg
 
 
@@ -13,10 +14,13 @@ def _register(
   scene: stages.SceneParams,
   vision: bool = False,
   runner_cls: type | None = None,
+  privileged_errors: PrivilegedErrors | None = None,
 ) -> None:
   register_mjlab_task(
     task_id=task_id,
-    env_cfg=make_dribble_env_cfg(scene, vision=vision),
+    env_cfg=make_dribble_env_cfg(
+      scene, vision=vision, privileged_errors=privileged_errors
+    ),
     play_env_cfg=make_dribble_env_cfg(scene, vision=vision, play=True),
     rl_cfg=dribble_runner_cfg(),
     runner_cls=runner_cls,
@@ -31,6 +35,12 @@ for _stage, _scene in stages.STAGES.items():
     runner_cls=TeacherRequiredRunner if _stage > 0 else None,
   )
 _register(stages.DEPTH_TASK_ID, stages.DEPTH_SCENE, vision=True)
+_register(
+  stages.ROBUST_TASK_ID,
+  stages.ROBUST_SCENE,
+  runner_cls=TeacherRequiredRunner,
+  privileged_errors=PrivilegedErrors(),
+)
 for _condition, _scene in stages.CONDITIONS.items():
   _register(stages.CONDITION_TASK_IDS[_condition], _scene)
 register_mjlab_task(

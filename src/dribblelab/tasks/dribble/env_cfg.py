@@ -36,6 +36,10 @@ from dribblelab.tasks.dribble.mdp import (
   rewards,
   terminations,
 )
+from dribblelab.tasks.dribble.mdp.privileged_errors import (
+  PrivilegedErrors,
+  perturbed_privileged,
+)
 
 DEPTH_SENSOR = "head_depth"
 HEAD_GROUP = "head"
@@ -183,7 +187,19 @@ def _privileged_terms() -> dict[str, ObservationTermCfg]:
   }
 
 
-def _observations(vision: bool) -> dict[str, ObservationGroupCfg]:
+def _privileged_group(errors: PrivilegedErrors | None) -> ObservationGroupCfg:
+  """The actor's privileged inputs: the truth, or with ``errors`` one term that
+  perturbs all 11 values together (the robust fine-tune; the critic keeps the
+  truth)."""
+  if errors is None:
+    return ObservationGroupCfg(terms=_privileged_terms(), enable_corruption=False)
+  term = ObservationTermCfg(func=perturbed_privileged, params={"errors": errors})
+  return ObservationGroupCfg(terms={"perturbed": term}, enable_corruption=False)
+
+
+def _observations(
+  vision: bool, privileged_errors: PrivilegedErrors | None = None
+) -> dict[str, ObservationGroupCfg]:
   actor = _actor_terms()
   critic = {
     name: ObservationTermCfg(func=t.func, params=t.params) for name, t in actor.items()
@@ -199,9 +215,7 @@ def _observations(vision: bool) -> dict[str, ObservationGroupCfg]:
   )
   groups = {
     "actor": ObservationGroupCfg(terms=actor, enable_corruption=True),
-    "privileged": ObservationGroupCfg(
-      terms=_privileged_terms(), enable_corruption=False
-    ),
+    "privileged": _privileged_group(privileged_errors),
     "critic": ObservationGroupCfg(terms=critic, enable_corruption=False),
   }
   if vision:
@@ -413,6 +427,7 @@ def make_dribble_env_cfg(
   play: bool = False,
   head_mode: actions.HeadMode | None = None,
   video: bool = False,
+  privileged_errors: PrivilegedErrors | None = None,
 ) -> ManagerBasedRlEnvCfg:
   """Build the dribbling env for one row of :mod:`stages` (a stage or a condition).
 
@@ -421,7 +436,9 @@ def make_dribble_env_cfg(
   vision (the deployable policy aims the head from its own ball estimate) and to
   ``track_ball`` without (phase 1 uses no image). ``play`` removes observation noise
   (for viewing and evaluation). ``video`` adds a third-person RGB camera that
-  follows the robot (and the head depth camera).
+  follows the robot (and the head depth camera). ``privileged_errors`` gives the
+  actor's privileged inputs errors of the visual module's kind (the robust
+  fine-tune); ``play`` shows the truth instead.
   """
   if head_mode is None:
     head_mode = "estimate" if vision else "track_ball"
@@ -467,7 +484,7 @@ def make_dribble_env_cfg(
       num_envs=1,
       extent=2.0,
     ),
-    observations=_observations(vision),
+    observations=_observations(vision, None if play else privileged_errors),
     actions={
       "joint_pos": JointPositionActionCfg(
         entity_name="robot",

@@ -101,6 +101,17 @@ DEPTH_SCENE = SceneParams(
   **_TARGET,
 )
 
+ROBUST_SCENE = SceneParams(
+  # The robust fine-tune of stage 3 (our addition, not the paper's): all three
+  # conditions, the static blocker twice as often as either other, because it is
+  # where the privileged policy falls furthest short of the paper (60% against 96%)
+  # and stage 3 itself trains against the attacker only.
+  obstacle_mode="attacker",
+  obstacle_mix=(0.25, 0.5, 0.25),
+  **_NEAR_BALL,
+  **_TARGET,
+)
+
 CONDITIONS: dict[str, SceneParams] = {
   "no_obstacle": SceneParams(obstacle_mode="absent", **_NEAR_BALL, **_TARGET),
   "static": SceneParams(obstacle_mode="static", **_NEAR_BALL, **_TARGET),
@@ -128,5 +139,8 @@ def stage_task_id(stage: int) -> str:
 
 
 DEPTH_TASK_ID = "Dribble-T1-Depth"
+ROBUST_TASK_ID = "Dribble-T1-Robust"
+"""Stage 3's robust fine-tune: ROBUST_SCENE, the actor's privileged inputs with
+errors of the visual module's kind (``mdp.privileged_errors``)."""
 WALK_TASK_ID = "Dribble-T1-Walk"
 """Locomotion before stage 0: velocity commands, the same actor layout, no ball."""
