@@ -31,7 +31,7 @@ def test_the_cli_imports_neither_torch_nor_mjlab():
 
 # Each command and options its --help must name (choices included).
 HELP: dict[str, tuple[str, ...]] = {
-  "train": ("--stage {walk,0,1,2,3}", "--run-dir", "--preset", "--resume", "--sim"),
+  "train": ("--stage {walk,0,1,2,3,robust}", "--run-dir", "--preset", "--resume", "--sim"),
   "curriculum": ("--run-dir", "--preset {auto,smoke,cpu,paper}", "--overwrite"),
   "distill": (
     "--run-dir",
@@ -45,8 +45,8 @@ HELP: dict[str, tuple[str, ...]] = {
     "--first-seed",
     "--policy {auto,privileged,deployable,random,zero,shipped-privileged,shipped-deployable}",
     "--out-of-view {none,ground-truth}",
-    # The privileged layout's terms, in order (spec.PRIVILEGED_LAYOUT).
-    "--oracle [{ball_pos,ball_vel,obstacle_pos,obstacle_vel,obstacle_present}",
+    # The privileged layout's terms, in order (spec.PRIVILEGED_LAYOUT), and none.
+    "--oracle [{ball_pos,ball_vel,obstacle_pos,obstacle_vel,obstacle_present,none}",
   ),
   "ablate": ("--run-dir", "--seeds", "--trials", "--sim"),
   "report": ("--strict",),

@@ -138,6 +138,8 @@ def test_bad_input_fails_clearly_and_keeps_records(tmp_path):
     run_eval(out, policy="zero", oracle=("ball_spin",))
   with pytest.raises(DribbleError, match="this policy is zero: drop --oracle"):
     run_eval(out, policy="zero", oracle=("ball_vel",))
+  with pytest.raises(DribbleError, match="'none' means no true term"):
+    run_eval(out, policy="zero", oracle=("none", "ball_vel"))
   assert (out / "trials.jsonl").read_bytes() == before
   assert main(["eval", "--policy", "zero", "--seeds", "0", "--out", str(out)]) == 2
 
@@ -242,9 +244,13 @@ def test_oracle_gives_the_deployable_policy_the_true_terms():
       estimate = privileged_estimate(out)
       estimate[:, BALL_VEL] = truth[:, BALL_VEL]
       true_velocity = actor.action_mean(obs["actor"], actor.encode(estimate))
+      control = actor.action_mean(obs["actor"], actor.encode(privileged_estimate(out)))
       torch.testing.assert_close(everything, privileged)
       torch.testing.assert_close(act(("ball_vel",)), true_velocity)
       assert not torch.allclose(act(("ball_vel",)), act(()))
+      # The control: nothing true, the encoder's latent on the module's estimate.
+      torch.testing.assert_close(act(("none",)), control)
+      assert not torch.allclose(act(("none",)), act(()))
   finally:
     env.close()
 

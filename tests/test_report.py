@@ -329,5 +329,8 @@ def test_an_oracle_evaluation_says_so_in_every_table(tmp_path: Path) -> None:
   for stem in ("table1_main", "table2_velocity", "table3_perception"):
     md = (tmp_path / f"{stem}.md").read_text()
     assert "not the paper's protocol" in md and "true ball_pos, ball_vel" in md
+  write_tables(_summaries(), tmp_path / "control", "ground-truth", oracle=("none",))
+  md = (tmp_path / "control" / "table1_main.md").read_text()
+  assert "the control of `--oracle`" in md and "No term was true" in md
   write_tables(_summaries(), tmp_path / "plain", "ground-truth")
   assert "oracle" not in (tmp_path / "plain" / "table1_main.md").read_text()

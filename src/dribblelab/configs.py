@@ -47,9 +47,12 @@ def require_out_of_view(mode: str) -> None:
 
 
 OracleTerm = Literal[
-  "ball_pos", "ball_vel", "obstacle_pos", "obstacle_vel", "obstacle_present"
+  "ball_pos", "ball_vel", "obstacle_pos", "obstacle_vel", "obstacle_present", "none"
 ]
-"""A privileged term the deployable policy may be given (``dribble eval --oracle``)."""
+"""A privileged term the deployable policy may be given (``dribble eval --oracle``),
+or ``none``: no term, only the phase-1 encoder's latent on the module's estimate,
+the control that separates the two changes an oracle run makes."""
+ORACLE_NONE = "none"
 
 ViewerKind = Literal["auto", "native", "viser"]
 
@@ -173,7 +176,16 @@ class DistillConfig:
   run_dir: Path | None = None
   """Run directory of phase 1; phase 2 writes into RUN/phase2."""
   checkpoint: Path | None = None
-  """Frozen stage-3 policy; default: RUN/stage3/final.pt."""
+  """Frozen stage-3 policy; default: RUN/stage3/final.pt. A robust fine-tune of it
+  (RUN/robust/final.pt) works too: its encoder is stage 3's."""
+  out_dir: Path | None = None
+  """Phase 2's folder; default: RUN/phase2."""
+  init_visual: Path | None = None
+  """Continue a finished phase-2 checkpoint under the actor of --checkpoint: its
+  visual module, optimizer state, iteration count and totals are the start, so
+  --iterations counts from its first iteration (the same number adds none: the
+  module is paired with the new actor as it is). Refused unless the two actors
+  share the privileged encoder, whose latent the module was trained to produce."""
   preset: DistillPresetName = "auto"
   """smoke (CPU, minutes), cpu (real training on a 2-core CPU, hours) or paper (GPU
   scale); auto picks paper on CUDA and smoke otherwise."""
@@ -265,7 +277,9 @@ class EvalConfig:
   oracle: tuple[OracleTerm, ...] = ()
   """A perception ablation, not the paper's protocol: these terms of the deployable
   policy's estimate are replaced by the simulator's truth at every frame, and the
-  phase-1 encoder maps the estimate to the latent (e.g. --oracle ball_pos ball_vel)."""
+  phase-1 encoder maps the estimate to the latent (e.g. --oracle ball_pos ball_vel).
+  --oracle none replaces no term: the latent alone comes from the encoder on the
+  module's estimate instead of the module, the control for the other runs."""
   num_envs: int = 50
   """Most trials run in parallel (one env per trial)."""
   device: str = "auto"

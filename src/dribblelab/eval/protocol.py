@@ -17,7 +17,7 @@ from typing import Any
 
 from tqdm import tqdm
 
-from dribblelab.configs import EvalConfig, require_out_of_view
+from dribblelab.configs import ORACLE_NONE, EvalConfig, require_out_of_view
 from dribblelab.console import EVAL_LOG_NAME, append_log, captured_stdout
 from dribblelab.errors import DribbleError
 from dribblelab.eval.policies import load_policy
@@ -55,10 +55,16 @@ def validate(cfg: EvalConfig) -> None:
   if cfg.first_seed < 0:
     raise DribbleError(f"--first-seed must be >= 0, got {cfg.first_seed}.")
   require_out_of_view(cfg.out_of_view)
-  unknown = [t for t in cfg.oracle if t not in PRIVILEGED_LAYOUT]
+  unknown = [t for t in cfg.oracle if t not in (*PRIVILEGED_LAYOUT, ORACLE_NONE)]
   if unknown:
     raise DribbleError(
-      f"--oracle {' '.join(unknown)}: choose from {', '.join(PRIVILEGED_LAYOUT)}."
+      f"--oracle {' '.join(unknown)}: choose from {', '.join(PRIVILEGED_LAYOUT)}, "
+      f"or {ORACLE_NONE} alone."
+    )
+  if ORACLE_NONE in cfg.oracle and len(cfg.oracle) > 1:
+    raise DribbleError(
+      f"--oracle {' '.join(cfg.oracle)}: '{ORACLE_NONE}' means no true term, so it "
+      "stands alone; drop it or the terms."
     )
 
 

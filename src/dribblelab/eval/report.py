@@ -20,6 +20,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
+from dribblelab.configs import ORACLE_NONE
 from dribblelab.errors import BadRecordsError, MissingInputError
 from dribblelab.eval.metrics import (
   CONDITIONS,
@@ -340,7 +341,13 @@ def _common_notes(
       f'Rows marked "{STRICT_SOURCE[1]}": the same policy in mode `{STRICT_MODE}`: '
       f"{OUT_OF_VIEW_MODES[STRICT_MODE]}."
     )
-  if oracle:
+  if tuple(oracle) == (ORACLE_NONE,):
+    notes.append(
+      "A perception ablation, not the paper's protocol: the control of `--oracle`. "
+      "No term was true; at every frame the latent came from the phase-1 encoder "
+      "on the module's estimate instead of from the module (`--oracle none`)."
+    )
+  elif oracle:
     notes.append(
       f"A perception ablation, not the paper's protocol: the policy was given the "
       f"simulator's true {', '.join(oracle)} at every frame (`--oracle`)."

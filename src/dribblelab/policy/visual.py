@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn as nn
 
+from dribblelab.configs import ORACLE_NONE
 from dribblelab.robots.t1 import DEPTH_HEIGHT, DEPTH_WIDTH
 from dribblelab.spec import (
   BALL_POS,
@@ -228,7 +229,8 @@ def oracle_estimate(
   """A perception ablation: the module's estimate, the out-of-view mode applied,
   with the privileged terms named in ``oracle`` replaced by ``truth`` [B, 11], and
   the phase-1 ``encode`` on it as the latent at every frame (in view too, where
-  :func:`acting_estimate` takes the module's own latent). Which estimate errors
+  :func:`acting_estimate` takes the module's own latent); ``("none",)`` replaces no
+  term and changes the latent only. Which estimate errors
   cost a trial is then measured by which terms, made true, rescue it. Returns what
   :func:`acting_estimate` does."""
   # The out-of-view mode's aim point is the estimate's ball position.
@@ -238,6 +240,8 @@ def oracle_estimate(
   estimate = privileged_estimate(out)
   estimate[:, BALL_POS] = ball_pos
   for name in oracle:
+    if name == ORACLE_NONE:
+      continue  # the control: no term true, the encoder's latent all the same
     where = privileged_slice(name)
     estimate[:, where] = truth[:, where]
   if "ball_pos" in oracle:

@@ -203,6 +203,39 @@ def _resume(
   return resume_from, resume_data
 
 
+def _init_visual(
+  cfg: DistillConfig, teacher_data: dict[str, Any], source: Path
+) -> dict[str, Any] | None:
+  """The phase-2 checkpoint that --init-visual continues, checked against the actor
+  it will now drive."""
+  if cfg.init_visual is None:
+    return None
+  data = load_checkpoint(cfg.init_visual, "--init-visual checkpoint")
+  if "visual_state_dict" not in data:
+    raise DribbleError(
+      f"--init-visual '{cfg.init_visual}' is not a phase-2 checkpoint: pass a "
+      "RUN/phase2/model_<it>.pt or final.pt."
+    )
+  trained_for, now = data["actor_state_dict"], teacher_data["actor_state_dict"]
+  encoder = [key for key in now if key.startswith("encoder.")]
+  if not encoder or any(
+    key not in trained_for or not torch.equal(trained_for[key], now[key])
+    for key in encoder
+  ):
+    raise DribbleError(
+      f"--init-visual '{cfg.init_visual}' was trained to produce another encoder's "
+      f"latent than the actor of '{source}' reads: pair it only with a fine-tune "
+      "whose encoder was frozen (dribble train --stage robust)."
+    )
+  first = int(data["iter"]) + 1
+  if cfg.iterations is not None and cfg.iterations < first:
+    raise DribbleError(
+      f"--iterations {cfg.iterations} ends before --init-visual's iteration count "
+      f"({first}): pass at least {first} (that many adds no training)."
+    )
+  return data
+
+
 def distill(cfg: DistillConfig) -> Path:
   """Train phase 2 to its budget; returns RUN/phase2/final.pt."""
   from dribblelab.policy.visual import VisualAdaptationModule
@@ -225,8 +258,10 @@ def distill(cfg: DistillConfig) -> Path:
   sim = resolve_backend(cfg.sim, device)
   budget = resolve_budget(cfg, device)
   source, teacher_data = _teacher(cfg)
-  out_dir = (cfg.run_dir or source.parent.parent) / PHASE2_DIR
+  out_dir = cfg.out_dir or (cfg.run_dir or source.parent.parent) / PHASE2_DIR
   resume_from, resume_data = _resume(cfg, out_dir)
+  # A resumed run continues from its own checkpoint; --init-visual only seeds one.
+  init_data = None if resume_data else _init_visual(cfg, teacher_data, source)
 
   torch.manual_seed(cfg.seed)
   with captured_stdout(cfg.verbose) as tables:
@@ -239,11 +274,15 @@ def distill(cfg: DistillConfig) -> Path:
     visual = VisualAdaptationModule().to(device)
     optimizer = torch.optim.Adam(visual.parameters(), lr=cfg.learning_rate)
     start = 0
-    if resume_data is not None:
-      visual = load_visual(resume_data, resume_from, device)
+    seed_data, seed_path = (
+      (resume_data, resume_from) if resume_data else (init_data, cfg.init_visual)
+    )
+    if seed_data is not None:
+      assert seed_path is not None
+      visual = load_visual(seed_data, seed_path, device)
       optimizer = torch.optim.Adam(visual.parameters(), lr=cfg.learning_rate)
-      optimizer.load_state_dict(resume_data["optimizer_state_dict"])
-      start = int(resume_data["iter"]) + 1
+      optimizer.load_state_dict(seed_data["optimizer_state_dict"])
+      start = int(seed_data["iter"]) + 1
     if cfg.overwrite and out_dir.exists():
       shutil.rmtree(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -262,9 +301,7 @@ def distill(cfg: DistillConfig) -> Path:
       networks_on_all_cores=sim == "mujoco",
     )
     save = _Saver(visual, optimizer, teacher_data, sim, config)
-    totals = _Totals.resumed(
-      resume_data, start, budget.num_steps_per_env * env.num_envs
-    )
+    totals = _Totals.resumed(seed_data, start, budget.num_steps_per_env * env.num_envs)
     _learn(cfg, trainer, out_dir, start, budget, save, totals)
     final = out_dir / "final.pt"
     save(final, budget.iterations - 1, totals.as_meta(), finished=True)

@@ -62,7 +62,9 @@ class PrivilegedErrors:
         raise ValueError(f"{name} must lie in [0, 1], got {getattr(self, name)}.")
     low, high = self.phantom_distance
     if not 0.0 < low <= high:
-      raise ValueError(f"phantom_distance {self.phantom_distance} must be 0 < low <= high.")
+      raise ValueError(
+        f"phantom_distance {self.phantom_distance} must be 0 < low <= high."
+      )
 
 
 def true_privileged(env: ManagerBasedRlEnv) -> torch.Tensor:
@@ -150,4 +152,3 @@ class perturbed_privileged:
     out[:, OBSTACLE_VEL] = vel * shown
     out[:, OBSTACLE_PRESENT] = shown
     return out
-
