@@ -31,7 +31,13 @@ def test_the_cli_imports_neither_torch_nor_mjlab():
 
 # Each command and options its --help must name (choices included).
 HELP: dict[str, tuple[str, ...]] = {
-  "train": ("--stage {walk,0,1,2,3,robust}", "--run-dir", "--preset", "--resume", "--sim"),
+  "train": (
+    "--stage {walk,0,1,2,3,robust}",
+    "--run-dir",
+    "--preset",
+    "--resume",
+    "--sim",
+  ),
   "curriculum": ("--run-dir", "--preset {auto,smoke,cpu,paper}", "--overwrite"),
   "distill": (
     "--run-dir",

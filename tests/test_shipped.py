@@ -101,3 +101,29 @@ def test_a_broken_manifest_names_the_file(tmp_path: Path) -> None:
   (tmp_path / shipped.MANIFEST_NAME).write_text("{not json")
   with pytest.raises(DribbleError, match="manifest.json"):
     shipped.read_manifest(tmp_path)
+
+
+def test_shipping_with_onnx_writes_the_export_beside_the_weights(
+  distilled_run, tmp_path: Path
+) -> None:
+  from dribblelab.train.checkpoints import file_sha256
+
+  models = tmp_path / "models"
+  stage3 = distilled_run / "stage3" / "final.pt"
+  entry = shipped.ship(stage3, "shipped-privileged", "cmd", models, onnx=True)
+  assert entry.onnx == "shipped-privileged.onnx"
+  assert entry.onnx_sha256 == file_sha256(models / entry.onnx)
+  sidecar = json.loads((models / "shipped-privileged.json").read_text())
+  assert sidecar["policy"] == "privileged"
+  # The sidecar names its weights by file and digest, not by a path of this machine.
+  assert sidecar["source_checkpoint"] == entry.file
+  assert sidecar["source_sha256"] == entry.sha256
+  assert sorted(p.name for p in models.iterdir()) == [
+    "manifest.json",
+    "shipped-privileged.json",
+    "shipped-privileged.onnx",
+    "shipped-privileged.pt",
+  ]
+  # Shipped again without an export, the old one (of other weights) goes.
+  entry = shipped.ship(stage3, "shipped-privileged", "cmd", models, overwrite=True)
+  assert entry.onnx == "" and not (models / "shipped-privileged.onnx").exists()

@@ -14,6 +14,7 @@ import json
 from pathlib import Path
 
 import pytest
+from conftest import build_env
 
 from dribblelab.configs import EvalConfig
 from dribblelab.eval.protocol import evaluate
@@ -54,3 +55,51 @@ def test_shipped_policy_keeps_its_feet_and_scores(name: str, tmp_path: Path) -> 
   # after the policy is re-shipped cannot pool the two versions' trials.
   protocol = json.loads((out / "protocol.json").read_text())
   assert protocol["checkpoint_sha256"] == read_manifest()[name].sha256
+
+
+@pytest.mark.parametrize("name", SHIPPED_NAMES)
+def test_shipped_onnx_computes_what_the_shipped_weights_do(name: str) -> None:
+  """The ONNX file shipped beside a policy is the export of those weights: its
+  digest is the manifest's and onnxruntime gives the checkpoint's actions."""
+  import numpy as np
+  import onnxruntime as ort
+  import torch
+
+  from dribblelab.policy.build import actor_from_checkpoint, load_visual
+  from dribblelab.policy.deployable import DeployablePolicy
+  from dribblelab.shipped import SHIPPED_DIR, shipped_checkpoint
+  from dribblelab.train.checkpoints import load_checkpoint, verify_sha256
+
+  entry = read_manifest().get(name)
+  if entry is None or not entry.onnx:
+    pytest.skip(f"{name} has no shipped ONNX export (dribblelab/models/manifest.json)")
+  verify_sha256(SHIPPED_DIR / entry.onnx, entry.onnx_sha256)
+  path = shipped_checkpoint(name)
+  data = load_checkpoint(path)
+  vision = entry.kind == "deployable"
+  # The actor's input sizes come from an env; it needs no camera.
+  env = build_env("Dribble-T1-Eval-Static", 1, sim="mujoco")
+  try:
+    actor = actor_from_checkpoint(data, env, path).cpu()
+  finally:
+    env.close()
+  session = ort.InferenceSession(
+    str(SHIPPED_DIR / entry.onnx), providers=["CPUExecutionProvider"]
+  )
+  torch.manual_seed(0)
+  proprio = torch.randn(1, 73)
+  with torch.no_grad():
+    if vision:
+      policy = DeployablePolicy(load_visual(data, path, "cpu"), actor)
+      feed = {
+        "proprio": proprio,
+        "head_joint_pos": torch.zeros(1, 2),
+        "depth": torch.rand(1, 1, 108, 192),
+        "hidden": torch.zeros(1, 256),
+      }
+      expected = policy(*feed.values())[0]
+    else:
+      feed = {"proprio": proprio, "privileged": torch.randn(1, 11)}
+      expected = actor.action_mean(proprio, actor.encode(feed["privileged"]))
+  got = session.run(None, {k: v.numpy() for k, v in feed.items()})[0]
+  np.testing.assert_allclose(got, expected.numpy(), atol=1e-4)

@@ -118,9 +118,16 @@ def _ship(cfg: ShipConfig) -> None:
   from dribblelab.shipped import ship
 
   entry = ship(
-    cfg.checkpoint, cfg.name, cfg.command, notes=cfg.notes, overwrite=cfg.overwrite
+    cfg.checkpoint,
+    cfg.name,
+    cfg.command,
+    notes=cfg.notes,
+    overwrite=cfg.overwrite,
+    onnx=cfg.onnx,
   )
   print(f"[dribble] shipped {entry.name}: {entry.file}, sha256 {entry.sha256}")
+  if entry.onnx:
+    print(f"[dribble] and its ONNX export: {entry.onnx}, sha256 {entry.onnx_sha256}")
 
 
 def _distill(cfg: DistillConfig) -> None:

@@ -310,7 +310,7 @@ class CurvesConfig:
   """Write learning curves (CSV + PNG per stage) from a run's training logs."""
 
   run_dir: Path
-  """Run directory (walk/, stage0-3/, phase2/ with tensorboard event files)."""
+  """Run directory (walk/, stage0-3/, robust/, phase2/ with tensorboard event files)."""
   out: Path | None = None
   """Output folder; default: RUN/curves."""
   compare: tuple[Path, ...] = ()
@@ -502,3 +502,6 @@ class ShipConfig:
   """Anything a user should know about it."""
   overwrite: bool = False
   """Replace a policy already shipped under this name."""
+  onnx: bool = True
+  """Also ship its ONNX export (`dribble export`) and sidecar JSON as
+  models/<name>.onnx and .json, with the ONNX file's sha256 in the manifest."""

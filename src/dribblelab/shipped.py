@@ -55,6 +55,11 @@ class ShippedModel:
   command: str
   """The command that trained it."""
   notes: str = ""
+  onnx: str = ""
+  """Its ONNX export inside the models folder (``dribble export``'s network, with
+  a sidecar JSON of the same stem holding the robot-side contract), or "" if none
+  was made."""
+  onnx_sha256: str = ""
 
 
 def read_manifest(directory: Path | None = None) -> dict[str, ShippedModel]:
@@ -108,6 +113,28 @@ def _inference_only(data: dict[str, Any]) -> dict[str, Any]:
   return {k: data[k] for k in INFERENCE_KEYS if k in data}
 
 
+def _export_onnx(weights: Path, name: str, directory: Path) -> Path:
+  """``dribble export`` of the shipped ``weights`` into ``directory`` as
+  ``name.onnx`` and ``name.json``; returns the ONNX file."""
+  import tempfile
+
+  from dribblelab.console import captured_stdout
+  from dribblelab.deploy.export import export_checkpoint
+  from dribblelab.train.checkpoints import file_sha256
+
+  with tempfile.TemporaryDirectory(dir=directory) as scratch:
+    with captured_stdout(verbose=False):  # the env's manager tables
+      onnx_path, sidecar_path = export_checkpoint(weights, Path(scratch))
+    # Name the source by file and digest, not by this machine's path to it.
+    sidecar = json.loads(sidecar_path.read_text())
+    sidecar["source_checkpoint"] = weights.name
+    sidecar["source_sha256"] = file_sha256(weights)
+    sidecar_path.write_text(json.dumps(sidecar, indent=2) + "\n")
+    onnx_path.replace(directory / f"{name}.onnx")
+    sidecar_path.replace(directory / f"{name}.json")
+  return directory / f"{name}.onnx"
+
+
 def ship(
   checkpoint: Path,
   name: str,
@@ -115,10 +142,12 @@ def ship(
   directory: Path | None = None,
   notes: str = "",
   overwrite: bool = False,
+  onnx: bool = False,
 ) -> ShippedModel:
   """Copy ``checkpoint``'s inference weights into ``directory`` as ``name`` and
-  list them in the manifest. Refuses a name already shipped unless ``overwrite``
-  (the old file would be lost), and a checkpoint of the wrong kind for the name."""
+  list them in the manifest; with ``onnx`` also their ONNX export and its sidecar
+  JSON. Refuses a name already shipped unless ``overwrite`` (the old file would be
+  lost), and a checkpoint of the wrong kind for the name."""
   from dribblelab.train.checkpoints import (
     atomic_save,
     checkpoint_meta,
@@ -148,6 +177,11 @@ def ship(
   meta = checkpoint_meta(data)
   target = directory / f"{name}.pt"
   atomic_save(_inference_only(data), target)
+  exported = _export_onnx(target, name, directory) if onnx else None
+  if exported is None:
+    # A file of an earlier version of this name would no longer match its weights.
+    for suffix in (".onnx", ".json"):
+      (directory / f"{name}{suffix}").unlink(missing_ok=True)
   seconds = meta.get("train_seconds")
   entry = ShippedModel(
     name=name,
@@ -161,6 +195,8 @@ def ship(
     sha256=file_sha256(target),
     command=command,
     notes=notes,
+    onnx=exported.name if exported else "",
+    onnx_sha256=file_sha256(exported) if exported else "",
   )
   entries[name] = entry
   write_manifest(entries, directory)

@@ -17,7 +17,7 @@ from pathlib import Path
 
 from dribblelab.errors import DribbleError
 
-STAGE_FOLDERS = ("walk", "stage0", "stage1", "stage2", "stage3", "phase2")
+STAGE_FOLDERS = ("walk", "stage0", "stage1", "stage2", "stage3", "robust", "phase2")
 TERMINATIONS = ("success", "fall", "ball_lost", "time_out")
 TERMINATION_PREFIX = "Episode_Termination/"
 """rsl_rl's tag of each termination: per iteration, a mean over the steps where
@@ -255,7 +255,7 @@ def plot(curve: Curve, path: Path) -> None:
       )
       if curve.stage == "walk"
       else ("imitation loss", ["imitation"])
-      if curve.stage in ("stage1", "stage2", "stage3")
+      if curve.stage in ("stage1", "stage2", "stage3", "robust")
       else (
         "ball [m]: robot-ball mean, progress, target at end",
         ["robot_ball_distance_m", "ball_progress_m", "ball_target_distance_m"],
@@ -309,7 +309,7 @@ def write_curves(run_dir: Path, out: Path) -> list[Path]:
     written += [csv_path, png_path]
   if not written:
     raise DribbleError(
-      f"'{run_dir}' holds no training logs (walk/, stage0-3/, phase2/ with "
+      f"'{run_dir}' holds no training logs (walk/, stage0-3/, robust/, phase2/ with "
       "tensorboard event files): train something first."
     )
   return written
@@ -507,6 +507,6 @@ def write_comparison(run_dirs: list[Path], out: Path) -> list[Path]:
   if not written:
     raise DribbleError(
       "no stage was logged by two of the compared runs: --compare needs a run "
-      "with the same stage folder (walk/, stage0-3/, phase2/) as --run-dir."
+      "with the same stage folder (walk/, stage0-3/, robust/, phase2/) as --run-dir."
     )
   return written
