@@ -21,6 +21,7 @@ from dribblelab.tasks.dribble.mdp.scene_sampler import sample_scenes, trial_scen
 TASK_IDS = [stages.stage_task_id(s) for s in stages.STAGES] + [
   stages.WALK_TASK_ID,
   stages.DEPTH_TASK_ID,
+  stages.ROBUST_TASK_ID,
   *stages.CONDITION_TASK_IDS.values(),
 ]
 
