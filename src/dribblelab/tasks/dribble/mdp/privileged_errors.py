@@ -51,8 +51,8 @@ class PrivilegedErrors:
   phantom_share: float = 0.5
   """Share of obstacle-free episodes in which a phantom obstacle is reported."""
   phantom_distance: tuple[float, float] = (1.0, 3.0)
-  """Range of the phantom's distance from the robot; its bearing is uniform and it
-  stays put in the robot's heading frame for the episode, standing still."""
+  """Range of the phantom's distance from the robot; its bearing is uniform, it
+  stays put in the robot's heading frame for the episode and its velocity reads 0."""
   miss_share: float = 0.05
   """Share of episodes with an obstacle in which it is reported absent."""
 
