@@ -106,11 +106,14 @@ def test_a_broken_manifest_names_the_file(tmp_path: Path) -> None:
 def test_shipping_with_onnx_writes_the_export_beside_the_weights(
   distilled_run, tmp_path: Path
 ) -> None:
+  from dribblelab.deploy.export import export_shipped
   from dribblelab.train.checkpoints import file_sha256
 
   models = tmp_path / "models"
   stage3 = distilled_run / "stage3" / "final.pt"
-  entry = shipped.ship(stage3, "shipped-privileged", "cmd", models, onnx=True)
+  entry = shipped.ship(
+    stage3, "shipped-privileged", "cmd", models, export_onnx=export_shipped
+  )
   assert entry.onnx == "shipped-privileged.onnx"
   assert entry.onnx_sha256 == file_sha256(models / entry.onnx)
   sidecar = json.loads((models / "shipped-privileged.json").read_text())

@@ -115,6 +115,7 @@ def _curriculum(cfg: CurriculumConfig) -> None:
 
 
 def _ship(cfg: ShipConfig) -> None:
+  from dribblelab.deploy.export import export_shipped
   from dribblelab.shipped import ship
 
   entry = ship(
@@ -123,7 +124,7 @@ def _ship(cfg: ShipConfig) -> None:
     cfg.command,
     notes=cfg.notes,
     overwrite=cfg.overwrite,
-    onnx=cfg.onnx,
+    export_onnx=export_shipped if cfg.onnx else None,
   )
   print(f"[dribble] shipped {entry.name}: {entry.file}, sha256 {entry.sha256}")
   if entry.onnx:

@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Any, Literal, get_args
+from typing import Any, Callable, Literal, get_args
 
 from dribblelab.errors import DribbleError, MissingInputError
 
@@ -113,28 +113,6 @@ def _inference_only(data: dict[str, Any]) -> dict[str, Any]:
   return {k: data[k] for k in INFERENCE_KEYS if k in data}
 
 
-def _export_onnx(weights: Path, name: str, directory: Path) -> Path:
-  """``dribble export`` of the shipped ``weights`` into ``directory`` as
-  ``name.onnx`` and ``name.json``; returns the ONNX file."""
-  import tempfile
-
-  from dribblelab.console import captured_stdout
-  from dribblelab.deploy.export import export_checkpoint
-  from dribblelab.train.checkpoints import file_sha256
-
-  with tempfile.TemporaryDirectory(dir=directory) as scratch:
-    with captured_stdout(verbose=False):  # the env's manager tables
-      onnx_path, sidecar_path = export_checkpoint(weights, Path(scratch))
-    # Name the source by file and digest, not by this machine's path to it.
-    sidecar = json.loads(sidecar_path.read_text())
-    sidecar["source_checkpoint"] = weights.name
-    sidecar["source_sha256"] = file_sha256(weights)
-    sidecar_path.write_text(json.dumps(sidecar, indent=2) + "\n")
-    onnx_path.replace(directory / f"{name}.onnx")
-    sidecar_path.replace(directory / f"{name}.json")
-  return directory / f"{name}.onnx"
-
-
 def ship(
   checkpoint: Path,
   name: str,
@@ -142,12 +120,13 @@ def ship(
   directory: Path | None = None,
   notes: str = "",
   overwrite: bool = False,
-  onnx: bool = False,
+  export_onnx: Callable[[Path, str, Path], Path] | None = None,
 ) -> ShippedModel:
   """Copy ``checkpoint``'s inference weights into ``directory`` as ``name`` and
-  list them in the manifest; with ``onnx`` also their ONNX export and its sidecar
-  JSON. Refuses a name already shipped unless ``overwrite`` (the old file would be
-  lost), and a checkpoint of the wrong kind for the name."""
+  list them in the manifest; with ``export_onnx`` (weights, name, directory ->
+  the ONNX file, as :func:`dribblelab.deploy.export.export_shipped`) also their
+  ONNX export. Refuses a name already shipped unless ``overwrite`` (the old file
+  would be lost), and a checkpoint of the wrong kind for the name."""
   from dribblelab.train.checkpoints import (
     atomic_save,
     checkpoint_meta,
@@ -177,7 +156,7 @@ def ship(
   meta = checkpoint_meta(data)
   target = directory / f"{name}.pt"
   atomic_save(_inference_only(data), target)
-  exported = _export_onnx(target, name, directory) if onnx else None
+  exported = export_onnx(target, name, directory) if export_onnx else None
   if exported is None:
     # A file of an earlier version of this name would no longer match its weights.
     for suffix in (".onnx", ".json"):

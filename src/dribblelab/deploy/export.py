@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import tempfile
 import warnings
 from pathlib import Path
 from typing import Any
@@ -13,7 +14,13 @@ import torch
 import torch.nn as nn
 
 from dribblelab.configs import ExportConfig
-from dribblelab.train.checkpoints import DribbleError, final_checkpoint, load_checkpoint
+from dribblelab.console import captured_stdout
+from dribblelab.train.checkpoints import (
+  DribbleError,
+  file_sha256,
+  final_checkpoint,
+  load_checkpoint,
+)
 
 OPSET = 18
 DEPLOYABLE_INPUTS = ("proprio", "head_joint_pos", "depth", "hidden")
@@ -247,3 +254,19 @@ def export(cfg: ExportConfig) -> list[Path]:
   for checkpoint in present:
     paths += export_checkpoint(checkpoint, out)
   return paths
+
+
+def export_shipped(weights: Path, name: str, directory: Path) -> Path:
+  """``dribble export`` of shipped ``weights`` into ``directory`` as ``name.onnx``
+  and ``name.json`` (``dribble ship`` calls it); returns the ONNX file."""
+  with tempfile.TemporaryDirectory(dir=directory) as scratch:
+    with captured_stdout(verbose=False):  # the env's manager tables
+      onnx_path, sidecar_path = export_checkpoint(weights, Path(scratch))
+    # Name the source by file and digest, not by this machine's path to it.
+    sidecar = json.loads(sidecar_path.read_text())
+    sidecar["source_checkpoint"] = weights.name
+    sidecar["source_sha256"] = file_sha256(weights)
+    sidecar_path.write_text(json.dumps(sidecar, indent=2) + "\n")
+    onnx_path.replace(directory / f"{name}.onnx")
+    sidecar_path.replace(directory / f"{name}.json")
+  return directory / f"{name}.onnx"
