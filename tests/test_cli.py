@@ -135,6 +135,7 @@ def test_mjlab_train_refuses_the_stages_that_need_a_teacher():
   assert load_runner_cls("Dribble-T1-Stage0") is None
   for stage in (1, 2, 3):
     assert load_runner_cls(f"Dribble-T1-Stage{stage}") is TeacherRequiredRunner
+  assert load_runner_cls("Dribble-T1-Robust") is TeacherRequiredRunner
   no_teacher = SimpleNamespace(alg=SimpleNamespace(teacher=None))
   with pytest.raises(DribbleError, match="dribble train --stage N"):
     TeacherRequiredRunner.learn(no_teacher, num_learning_iterations=1)

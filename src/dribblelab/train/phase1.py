@@ -44,8 +44,8 @@ ROBUST = "robust"
 the privileged encoder frozen: the latent a phase-2 module learned from stage 3 is
 still the one the fine-tuned actor reads. Our addition, not the paper's."""
 ROBUST_BUDGET = 400
-"""Iterations of the robust fine-tune on every preset but smoke's (its from
-stage 3's; the cpu preset's 400 are about an hour)."""
+"""Iterations of the robust fine-tune, or stage 3's budget where that is smaller
+(the smoke preset's 2); at the cpu preset the 400 took 1.4 training hours."""
 
 
 @dataclass(frozen=True)

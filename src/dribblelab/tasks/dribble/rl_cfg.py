@@ -56,7 +56,8 @@ def dribble_runner_cfg() -> RslRlOnPolicyRunnerCfg:
 
 
 class TeacherRequiredRunner(MjlabOnPolicyRunner):
-  """The runner mjlab's own ``train`` gets for stages 1-3: it refuses to learn.
+  """The runner mjlab's own ``train`` gets for stages 1-3 and the robust fine-tune:
+  it refuses to learn.
 
   Those stages are DAgger-regularised toward the frozen stage-0 teacher, and only
   `dribble train` loads one (the teacher and the stage N-1 initialisation live in a
@@ -67,8 +68,9 @@ class TeacherRequiredRunner(MjlabOnPolicyRunner):
   def learn(self, *args, **kwargs):
     if getattr(self.alg, "teacher", None) is None:
       raise DribbleError(
-        "dribbling stages 1-3 train toward the frozen stage-0 teacher, which "
-        "mjlab's `train` does not attach: run `dribble train --stage N --run-dir "
-        "RUN` (or `dribble curriculum --run-dir RUN`) instead."
+        "dribbling stages 1-3 and the robust fine-tune train toward the frozen "
+        "stage-0 teacher, which mjlab's `train` does not attach: run `dribble "
+        "train --stage N --run-dir RUN` (N in 1-3 or robust; or `dribble "
+        "curriculum --run-dir RUN`) instead."
       )
     return super().learn(*args, **kwargs)
