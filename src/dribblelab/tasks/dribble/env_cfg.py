@@ -179,11 +179,8 @@ def _actor_terms() -> dict[str, ObservationTermCfg]:
 def _privileged_terms() -> dict[str, ObservationTermCfg]:
   """Ball and nearest obstacle in the robot frame, and the presence flag (11)."""
   return {
-    "ball_pos": ObservationTermCfg(func=observations.ball_pos_b),
-    "ball_vel": ObservationTermCfg(func=observations.ball_vel_b),
-    "obstacle_pos": ObservationTermCfg(func=observations.obstacle_pos_b),
-    "obstacle_vel": ObservationTermCfg(func=observations.obstacle_vel_b),
-    "obstacle_present": ObservationTermCfg(func=observations.obstacle_present),
+    name: ObservationTermCfg(func=func)
+    for name, func in observations.PRIVILEGED_FUNCS.items()
   }
 
 

@@ -38,6 +38,17 @@ def obstacle_present(env: ManagerBasedRlEnv) -> torch.Tensor:
   return geometry.target_term(env).obstacle_present.float()[:, None]
 
 
+PRIVILEGED_FUNCS = {
+  "ball_pos": ball_pos_b,
+  "ball_vel": ball_vel_b,
+  "obstacle_pos": obstacle_pos_b,
+  "obstacle_vel": obstacle_vel_b,
+  "obstacle_present": obstacle_present,
+}
+"""The privileged group's terms in the order of ``spec.PRIVILEGED_LAYOUT``: the
+task's group and the robust fine-tune's perturbed copy of it both read this."""
+
+
 def ball_in_view(env: ManagerBasedRlEnv, max_depth: float) -> torch.Tensor:
   """1 where the ball's centre projects into the head camera's image [B, 1]."""
   return geometry.ball_in_view(env, max_depth).float()[:, None]

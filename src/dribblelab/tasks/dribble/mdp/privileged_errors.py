@@ -69,14 +69,8 @@ class PrivilegedErrors:
 
 def true_privileged(env: ManagerBasedRlEnv) -> torch.Tensor:
   """The privileged observation [B, 11] in its layout (the task's five terms)."""
-  parts = (
-    observations.ball_pos_b(env),
-    observations.ball_vel_b(env),
-    observations.obstacle_pos_b(env),
-    observations.obstacle_vel_b(env),
-    observations.obstacle_present(env),
-  )
-  return torch.cat(parts, dim=-1)
+  funcs = observations.PRIVILEGED_FUNCS.values()
+  return torch.cat([func(env) for func in funcs], dim=-1)
 
 
 class perturbed_privileged:
