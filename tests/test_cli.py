@@ -49,7 +49,7 @@ HELP: dict[str, tuple[str, ...]] = {
   "eval": (
     "--condition [{no_obstacle,static,attacker}",
     "--first-seed",
-    "--policy {auto,privileged,deployable,random,zero,shipped-privileged,shipped-deployable}",
+    "--policy {auto,privileged,deployable,random,zero,shipped-privileged,shipped-deployable,shipped-stage3}",
     "--out-of-view {none,ground-truth}",
     # The privileged layout's terms, in order (spec.PRIVILEGED_LAYOUT), and none.
     "--oracle [{ball_pos,ball_vel,obstacle_pos,obstacle_vel,obstacle_present,none}",
@@ -59,14 +59,14 @@ HELP: dict[str, tuple[str, ...]] = {
   "curves": ("--run-dir", "--out", "--compare"),
   "walk-check": ("--speeds", "--video"),
   "ship": (
-    "--name {shipped-privileged,shipped-deployable}",
+    "--name {shipped-privileged,shipped-deployable,shipped-stage3}",
     "--command",
     "--overwrite",
   ),
   "pipeline": ("--run-dir", "--preset", "--seeds"),
   "export": ("--run-dir", "--out"),
   "play": (
-    "--policy {auto,privileged,deployable,random,zero,shipped-privileged,shipped-deployable}",
+    "--policy {auto,privileged,deployable,random,zero,shipped-privileged,shipped-deployable,shipped-stage3}",
     "--condition {no_obstacle,static,attacker}",
     "--viewer {auto,native,viser}",
     "--host",

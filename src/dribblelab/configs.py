@@ -30,6 +30,7 @@ PolicyKind = Literal[
   "zero",
   "shipped-privileged",
   "shipped-deployable",
+  "shipped-stage3",
 ]
 """shipped-*: a policy that ships with the package (models/manifest.json), no
 CHECKPOINT argument."""
@@ -269,7 +270,8 @@ class EvalConfig:
   """Trials per seed (the paper: 10)."""
   policy: PolicyKind = "auto"
   """auto (from the checkpoint), privileged, deployable, random, zero, or a
-  shipped policy (shipped-privileged, shipped-deployable: no CHECKPOINT)."""
+  shipped policy (shipped-privileged, shipped-deployable, shipped-stage3: no
+  CHECKPOINT)."""
   out_of_view: OutOfView = "ground-truth"
   """ground-truth (the paper's protocol): while the ball is out of the camera's
   view, the true ball position replaces the deployable policy's estimate of it, and
@@ -401,7 +403,8 @@ class PlayConfig:
   """A stage or distilled checkpoint; omit with --policy random or zero."""
   policy: PolicyKind = "auto"
   """auto (from the checkpoint), privileged, deployable, random, zero, or a
-  shipped policy (shipped-privileged, shipped-deployable: no CHECKPOINT)."""
+  shipped policy (shipped-privileged, shipped-deployable, shipped-stage3: no
+  CHECKPOINT)."""
   condition: Condition = "attacker"
   """no_obstacle, static or attacker."""
   num_envs: int = 1
@@ -431,7 +434,8 @@ class VideoConfig:
   """A stage or distilled checkpoint; omit with --policy random or zero."""
   policy: PolicyKind = "auto"
   """auto (from the checkpoint), privileged, deployable, random, zero, or a
-  shipped policy (shipped-privileged, shipped-deployable: no CHECKPOINT)."""
+  shipped policy (shipped-privileged, shipped-deployable, shipped-stage3: no
+  CHECKPOINT)."""
   condition: Condition = "attacker"
   """no_obstacle, static or attacker."""
   seed: int = 0
@@ -492,8 +496,8 @@ class ShipConfig:
   it, for `--policy shipped-...`."""
 
   checkpoint: Annotated[Path, tyro.conf.Positional]
-  """A stage-3 checkpoint (shipped-privileged) or a distilled one
-  (shipped-deployable)."""
+  """A privileged checkpoint (shipped-privileged, shipped-stage3) or a distilled
+  one (shipped-deployable)."""
   name: ShippedName
   """The name it is loaded by."""
   command: str

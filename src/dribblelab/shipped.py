@@ -20,9 +20,17 @@ from dribblelab.errors import DribbleError, MissingInputError
 
 SHIPPED_DIR = Path(__file__).parent / "models"
 MANIFEST_NAME = "manifest.json"
-ShippedName = Literal["shipped-privileged", "shipped-deployable"]
+ShippedName = Literal["shipped-privileged", "shipped-deployable", "shipped-stage3"]
+"""shipped-privileged: the final privileged policy (the actor of shipped-deployable,
+on the simulator's state); shipped-deployable: camera and joints only;
+shipped-stage3: the curriculum's stage 3, the paper's final privileged policy,
+which phase 2 distilled."""
 SHIPPED_NAMES: tuple[str, ...] = get_args(ShippedName)
-KIND_OF_NAME = {"shipped-privileged": "privileged", "shipped-deployable": "deployable"}
+KIND_OF_NAME = {
+  "shipped-privileged": "privileged",
+  "shipped-deployable": "deployable",
+  "shipped-stage3": "privileged",
+}
 """The policy kind each shipped name must hold (checked when shipping)."""
 INFERENCE_KEYS = ("actor_state_dict", "visual_state_dict", "iter", "infos")
 """What an inference checkpoint keeps; the critic and optimizer state are dropped."""
