@@ -156,3 +156,34 @@ def test_phase2_continues_under_the_fine_tuned_actor(robust_run, distilled_run):
   for key, value in robust["actor_state_dict"].items():
     assert torch.equal(paired["actor_state_dict"][key], value)
   assert paired["infos"]["dribblelab"]["stage3"]["stage"] == "robust"
+
+
+def test_phase2_continues_from_weights_without_optimizer_state(
+  robust_run, distilled_run, tmp_path
+):
+  """A shipped (inference-only) module seeds a continuation: Adam starts afresh."""
+  from dribblelab.shipped import INFERENCE_KEYS
+  from dribblelab.train.distill import distill
+
+  trained = load_checkpoint(distilled_run / "phase2" / "final.pt")
+  weights_only = tmp_path / "shipped-like.pt"
+  torch.save({k: trained[k] for k in INFERENCE_KEYS if k in trained}, weights_only)
+  first = int(trained["iter"]) + 1
+  continued = load_checkpoint(
+    distill(
+      DistillConfig(
+        checkpoint=robust_run / "robust" / "final.pt",
+        init_visual=weights_only,
+        out_dir=tmp_path / "phase2_more",
+        iterations=first + 1,
+        preset="smoke",
+        device="cpu",
+      )
+    )
+  )
+  assert continued["iter"] == first
+  assert "optimizer_state_dict" in continued
+  assert any(
+    not torch.equal(continued["visual_state_dict"][k], v)
+    for k, v in trained["visual_state_dict"].items()
+  ), "the continued iteration trained no weight of the module"

@@ -185,8 +185,10 @@ class DistillConfig:
   """Continue a finished phase-2 checkpoint under the actor of --checkpoint: its
   visual module, optimizer state, iteration count and totals are the start, so
   --iterations counts from its first iteration (the same number adds none: the
-  module is paired with the new actor as it is). Refused unless the two actors
-  share the privileged encoder, whose latent the module was trained to produce."""
+  module is paired with the new actor as it is). A shipped policy's weights
+  (models/shipped-deployable.pt) work too; Adam then starts afresh. Refused
+  unless the two actors share the privileged encoder, whose latent the module
+  was trained to produce."""
   preset: DistillPresetName = "auto"
   """smoke (CPU, minutes), cpu (real training on a 2-core CPU, hours) or paper (GPU
   scale); auto picks paper on CUDA and smoke otherwise."""

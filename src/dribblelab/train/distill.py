@@ -281,7 +281,15 @@ def distill(cfg: DistillConfig) -> Path:
       assert seed_path is not None
       visual = load_visual(seed_data, seed_path, device)
       optimizer = torch.optim.Adam(visual.parameters(), lr=cfg.learning_rate)
-      optimizer.load_state_dict(seed_data["optimizer_state_dict"])
+      if "optimizer_state_dict" in seed_data:
+        optimizer.load_state_dict(seed_data["optimizer_state_dict"])
+      else:
+        # An inference checkpoint (a shipped policy, or one carried without
+        # Adam's moments to keep the repository small) still seeds the module.
+        print(
+          f"[distill] '{seed_path}' holds no optimizer state: Adam's moments "
+          "start afresh."
+        )
       start = int(seed_data["iter"]) + 1
     if cfg.overwrite and out_dir.exists():
       shutil.rmtree(out_dir)
