@@ -8,7 +8,7 @@ import json
 import pytest
 
 from dribblelab.errors import DribbleError
-from dribblelab.eval.curves import write_curves
+from dribblelab.eval.curves import PHASE2_FOLDERS, write_curves
 
 
 def _log(folder, iterations, reward_of, wall_offset: float) -> None:
@@ -57,10 +57,11 @@ def test_a_resumed_stage_merges_into_one_curve(tmp_path):
   assert written[1].stat().st_size > 10_000  # a real plot
 
 
-def test_phase2_curve_reads_what_distillation_logs(tmp_path):
+@pytest.mark.parametrize("folder_name", PHASE2_FOLDERS)
+def test_phase2_curve_reads_what_distillation_logs(tmp_path, folder_name):
   from torch.utils.tensorboard import SummaryWriter
 
-  folder = tmp_path / "run" / "phase2"
+  folder = tmp_path / "run" / folder_name
   folder.mkdir(parents=True)
   (folder / "distill_config.json").write_text(
     json.dumps({"num_envs": 16, "num_steps_per_env": 32})
@@ -94,6 +95,7 @@ def test_phase2_curve_reads_what_distillation_logs(tmp_path):
   assert float(rows[1]["student_fall_share"]) == pytest.approx(0.25)
   assert float(rows[1]["student_ball_lost_share"]) == 0.0
   assert float(rows[2]["student_ball_in_view"]) == pytest.approx(0.6)
+  assert written[0].name == f"curves_{folder_name}.csv"
   assert written[1].stat().st_size > 10_000  # a real plot
 
 

@@ -17,7 +17,17 @@ from pathlib import Path
 
 from dribblelab.errors import DribbleError
 
-STAGE_FOLDERS = ("walk", "stage0", "stage1", "stage2", "stage3", "robust", "phase2")
+PHASE2_FOLDERS = ("phase2", "phase2_robust")
+"""Phase 2 and its module continued under the robust fine-tune's actor."""
+STAGE_FOLDERS = (
+  "walk",
+  "stage0",
+  "stage1",
+  "stage2",
+  "stage3",
+  "robust",
+  *PHASE2_FOLDERS,
+)
 TERMINATIONS = ("success", "fall", "ball_lost", "time_out")
 TERMINATION_PREFIX = "Episode_Termination/"
 """rsl_rl's tag of each termination: per iteration, a mean over the steps where
@@ -118,7 +128,7 @@ def logged_collection_size(
 def stage_curve(folder: Path) -> Curve:
   """The curve of one stage folder (phase 1 or phase 2)."""
   scalars = _scalars(folder)
-  phase2 = folder.name == "phase2"
+  phase2 = folder.name in PHASE2_FOLDERS
   columns = PHASE2_COLUMNS if phase2 else PHASE1_COLUMNS
   anchor = "Distill/latent" if phase2 else "Train/mean_reward"
   iterations = sorted(scalars.get(anchor, {}))
@@ -232,7 +242,7 @@ def plot(curve: Curve, path: Path) -> None:
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt
 
-  if curve.stage == "phase2":
+  if curve.stage in PHASE2_FOLDERS:
     panels = [
       ("latent loss and spread", ["latent_loss", "latent_spread"]),
       ("ball position error [m]", ["ball_pos_error_m"]),
@@ -309,8 +319,8 @@ def write_curves(run_dir: Path, out: Path) -> list[Path]:
     written += [csv_path, png_path]
   if not written:
     raise DribbleError(
-      f"'{run_dir}' holds no training logs (walk/, stage0-3/, robust/, phase2/ with "
-      "tensorboard event files): train something first."
+      f"'{run_dir}' holds no training logs (walk/, stage0-3/, robust/, phase2/, "
+      "phase2_robust/ with tensorboard event files): train something first."
     )
   return written
 
@@ -336,7 +346,7 @@ plus the imitation loss."""
 def compare_columns(stage: str) -> tuple[str, ...]:
   if stage in ("stage1", "stage2", "stage3"):
     return (*COMPARE_COLUMNS["stage0"][:-1], "imitation")
-  return COMPARE_COLUMNS[stage]
+  return COMPARE_COLUMNS["phase2" if stage in PHASE2_FOLDERS else stage]
 
 
 def window_means(curve: Curve, column: str, window: int) -> dict[int, float | None]:
@@ -507,6 +517,7 @@ def write_comparison(run_dirs: list[Path], out: Path) -> list[Path]:
   if not written:
     raise DribbleError(
       "no stage was logged by two of the compared runs: --compare needs a run "
-      "with the same stage folder (walk/, stage0-3/, robust/, phase2/) as --run-dir."
+      "with the same stage folder (walk/, stage0-3/, robust/, phase2/, phase2_robust/) as "
+      "--run-dir."
     )
   return written
