@@ -162,12 +162,12 @@ def test_phase2_continues_from_weights_without_optimizer_state(
   robust_run, distilled_run, tmp_path
 ):
   """A shipped (inference-only) module seeds a continuation: Adam starts afresh."""
-  from dribblelab.shipped import INFERENCE_KEYS
+  from dribblelab.shipped import inference_only
   from dribblelab.train.distill import distill
 
   trained = load_checkpoint(distilled_run / "phase2" / "final.pt")
   weights_only = tmp_path / "shipped-like.pt"
-  torch.save({k: trained[k] for k in INFERENCE_KEYS if k in trained}, weights_only)
+  torch.save(inference_only(trained), weights_only)
   first = int(trained["iter"]) + 1
   continued = load_checkpoint(
     distill(

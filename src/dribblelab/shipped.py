@@ -117,7 +117,8 @@ def shipped_checkpoint(name: str, directory: Path | None = None) -> Path:
   return path
 
 
-def _inference_only(data: dict[str, Any]) -> dict[str, Any]:
+def inference_only(data: dict[str, Any]) -> dict[str, Any]:
+  """The parts of a checkpoint that a shipped file keeps (``INFERENCE_KEYS``)."""
   return {k: data[k] for k in INFERENCE_KEYS if k in data}
 
 
@@ -163,7 +164,7 @@ def ship(
     )
   meta = checkpoint_meta(data)
   target = directory / f"{name}.pt"
-  atomic_save(_inference_only(data), target)
+  atomic_save(inference_only(data), target)
   exported = export_onnx(target, name, directory) if export_onnx else None
   if exported is None:
     # A file of an earlier version of this name would no longer match its weights.
