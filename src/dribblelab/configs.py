@@ -15,7 +15,7 @@ import tyro
 from dribblelab.errors import DribbleError
 from dribblelab.shipped import ShippedName
 from dribblelab.sim import SimBackend
-from dribblelab.spec import CONDITIONS, Condition
+from dribblelab.spec import CONDITIONS, AvoidanceName, Condition
 
 StageId = Literal["walk", 0, 1, 2, 3, "robust"]
 PresetName = Literal["auto", "smoke", "cpu", "paper"]
@@ -107,6 +107,11 @@ class TrainConfig:
   """PPO's entropy bonus (default: the preset's; 0.01, or 0.001 on cpu)."""
   imitation_coef: float = IMITATION_COEF_DEFAULT
   """lambda_imit of the DAgger term in stages 1-3 (ignored in stage 0)."""
+  avoidance: AvoidanceName = "paper"
+  """Obstacle-avoidance variant (tasks/dribble/avoidance.py): paper (the paper's
+  reward terms and our imitation term, the reference), gated (no imitation near an
+  obstacle) or detour (gated, tracking rewards bent around a blocker, dense
+  proximity costs). Only stages with obstacles (2, 3, robust) feel it."""
   init: Path | None = None
   """Checkpoint to start from; default for stage N>0: the run's stage N-1 final.pt,
   for stage 0: the run's walk/final.pt when it exists (see --from-scratch), for
@@ -154,6 +159,8 @@ class CurriculumConfig:
   cpu)."""
   imitation_coef: float = IMITATION_COEF_DEFAULT
   """lambda_imit of the DAgger term in stages 1-3."""
+  avoidance: AvoidanceName = "paper"
+  """Obstacle-avoidance variant of every stage (see `dribble train --help`)."""
   from_scratch: bool = False
   """No walking stage: stage 0 from random weights (the paper's path)."""
   overwrite: bool = False

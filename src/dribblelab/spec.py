@@ -19,6 +19,11 @@ HORIZON_S = 30.0
 SUCCESS_RADIUS_M = 0.75
 """Ball-target distance that counts as reaching the target (the paper)."""
 
+AvoidanceName = Literal["paper", "gated", "detour"]
+"""Named obstacle-avoidance variants of stages 2-3 (``tasks.dribble.avoidance``):
+``paper`` is the paper's 25 reward terms and our imitation term, unchanged."""
+AVOIDANCE_NAMES: tuple[AvoidanceName, ...] = get_args(AvoidanceName)
+
 ObstacleMode = Literal["absent", "static", "attacker"]
 OBSTACLE_MODE_IDS: dict[str, int] = {"absent": 0, "static": 1, "attacker": 2}
 """Integer id of each obstacle mode, as the scene sampler stores it."""

@@ -21,13 +21,60 @@ from tensordict import TensorDict
 
 from dribblelab.configs import IMITATION_COEF_DEFAULT
 from dribblelab.policy.actor import OBSTACLE_TERMS, PRIVILEGED_GROUP, privileged_slice
+from dribblelab.spec import OBSTACLE_POS, OBSTACLE_PRESENT
+
+SENSITIVITY_SHIFT_M = 0.3
+"""How far the obstacle probe moves the obstacle's privileged position."""
+SENSITIVITY_NEAR_M = 1.2
+"""The probe reads only samples whose obstacle is this near the robot."""
+SENSITIVITY_SAMPLES = 4096
+"""At most this many of a rollout's near-obstacle samples enter the probe."""
 
 
 def imitation_loss(
-  student_mean: torch.Tensor, teacher_mean: torch.Tensor
+  student_mean: torch.Tensor,
+  teacher_mean: torch.Tensor,
+  weight: torch.Tensor | None = None,
 ) -> torch.Tensor:
-  """E over the batch of the squared L2 distance between action means."""
-  return torch.sum((student_mean - teacher_mean.detach()) ** 2, dim=-1).mean()
+  """E over the batch of the squared L2 distance between action means; with
+  ``weight`` [B] (0 or 1), the mean over the samples it keeps (0 if none)."""
+  error = torch.sum((student_mean - teacher_mean.detach()) ** 2, dim=-1)
+  if weight is None:
+    return error.mean()
+  return torch.sum(error * weight) / weight.sum().clamp(min=1.0)
+
+
+def obstacle_near(privileged: torch.Tensor, within_m: float) -> torch.Tensor:
+  """[...] bool: the privileged observation [..., 11] has an obstacle present
+  within ``within_m`` of the robot (planar, its robot-frame position)."""
+  present = privileged[..., OBSTACLE_PRESENT].squeeze(-1) > 0.5
+  distance = torch.norm(privileged[..., OBSTACLE_POS], dim=-1)
+  return present & (distance < within_m)
+
+
+def obstacle_sensitivity(
+  actor: MLPModel, observations: TensorDict, generator: torch.Generator | None = None
+) -> float:
+  """Mean norm of the change in the actor's action mean when the obstacle's
+  privileged position moves :data:`SENSITIVITY_SHIFT_M` in a random planar
+  direction, over the samples [B] of ``observations`` whose obstacle is within
+  :data:`SENSITIVITY_NEAR_M` of the robot (NaN if none is).
+
+  Issue 25's measure of whether a policy sees the obstacle: about 0.08 after stage
+  1, 0.007 after stage 2 of the reference recipe, against 0.5 for the ball."""
+  privileged = observations[PRIVILEGED_GROUP]
+  near = torch.nonzero(obstacle_near(privileged, SENSITIVITY_NEAR_M)).squeeze(-1)
+  if near.numel() == 0:
+    return float("nan")
+  keep = torch.randperm(near.numel(), generator=generator)[:SENSITIVITY_SAMPLES]
+  rows = observations[near[keep]]
+  angle = 2.0 * torch.pi * torch.rand(len(keep), generator=generator)
+  shift = SENSITIVITY_SHIFT_M * torch.stack([angle.cos(), angle.sin()], dim=-1)
+  moved = rows.clone()
+  moved[PRIVILEGED_GROUP][:, OBSTACLE_POS] += shift.to(privileged.device)
+  with torch.no_grad():
+    change = actor(moved) - actor(rows)
+  return float(torch.norm(change, dim=-1).mean())
 
 
 def without_obstacle(observations: TensorDict) -> TensorDict:
@@ -51,9 +98,12 @@ class ImitationTerm:
 
   use_mirror_loss = True
 
-  def __init__(self, teacher: MLPModel, coef: float) -> None:
+  def __init__(
+    self, teacher: MLPModel, coef: float, gate_m: float | None = None
+  ) -> None:
     self.teacher = teacher
     self.mirror_loss_coeff = coef
+    self.gate_m = gate_m
     self.teacher.eval()
     for parameter in self.teacher.parameters():
       parameter.requires_grad_(False)
@@ -67,26 +117,50 @@ class ImitationTerm:
     observations: TensorDict = batch.observations[:original_batch_size]
     with torch.no_grad():
       teacher_mean = self.teacher(without_obstacle(observations))
-    return imitation_loss(actor.output_mean[:original_batch_size], teacher_mean)
+    weight = None
+    if self.gate_m is not None:
+      # The teacher never saw an obstacle: near one, imitating it teaches the
+      # student to ignore the obstacle, so those samples are left to PPO alone.
+      near = obstacle_near(observations[PRIVILEGED_GROUP], self.gate_m)
+      weight = (~near).float()
+    return imitation_loss(
+      actor.output_mean[:original_batch_size], teacher_mean, weight
+    )
 
 
 class DaggerPPO(PPO):
   """PPO with an optional frozen teacher. Without one it is plain PPO (stage 0)."""
 
   def __init__(
-    self, *args, imitation_coef: float = IMITATION_COEF_DEFAULT, **kwargs
+    self,
+    *args,
+    imitation_coef: float = IMITATION_COEF_DEFAULT,
+    imitation_gate_m: float | None = None,
+    **kwargs,
   ) -> None:
     super().__init__(*args, **kwargs)
     self.imitation_coef = imitation_coef
+    self.imitation_gate_m = imitation_gate_m
     self.teacher: MLPModel | None = None
+    self._probe_generator = torch.Generator().manual_seed(0)
 
   def set_teacher(self, teacher: MLPModel) -> None:
     """Attach the frozen stage-0 policy; its parameters never change."""
     self.teacher = teacher.to(self.device)
-    self.symmetry = ImitationTerm(self.teacher, self.imitation_coef)  # type: ignore[assignment]
+    self.symmetry = ImitationTerm(  # type: ignore[assignment]
+      self.teacher, self.imitation_coef, self.imitation_gate_m
+    )
 
   def update(self) -> dict[str, float]:
+    # The rollout's observations, before the update: the policy that acted on them.
+    sensitivity = obstacle_sensitivity(
+      self.get_policy(),
+      self.storage.observations.flatten(0, 1),
+      self._probe_generator,
+    )
     losses = super().update()
+    if sensitivity == sensitivity:  # NaN where no obstacle came near (stages 0-1)
+      losses["obstacle_sensitivity"] = sensitivity
     if "symmetry" in losses:
       losses["imitation"] = losses.pop("symmetry")
     return losses

@@ -22,6 +22,7 @@ from dribblelab.device import resolve_device
 from dribblelab.errors import require_positive
 from dribblelab.policy.build import check_matches
 from dribblelab.sim import resolve_backend
+from dribblelab.spec import AVOIDANCE_NAMES
 from dribblelab.train.checkpoints import (
   DribbleError,
   checkpoint_meta,
@@ -119,6 +120,7 @@ class ResolvedStage:
   init_std: float
   entropy_coef: float
   imitation_coef: float
+  avoidance: str
   device: str
   seed: int
   init: Path | None
@@ -159,6 +161,10 @@ def resolve_stage(cfg: TrainConfig) -> ResolvedStage:
     raise DribbleError(f"--entropy-coef must be >= 0, got {cfg.entropy_coef}.")
   if cfg.imitation_coef < 0:
     raise DribbleError(f"--imitation-coef must be >= 0, got {cfg.imitation_coef}.")
+  if cfg.avoidance not in AVOIDANCE_NAMES:
+    raise DribbleError(
+      f"--avoidance {cfg.avoidance}: choose one of {', '.join(AVOIDANCE_NAMES)}."
+    )
   run_dir = cfg.run_dir if cfg.run_dir is not None else default_run_dir()
   here = stage_dir(run_dir, cfg.stage)
   resume_from = resume_point(here, cfg.resume, cfg.overwrite, f"stage {cfg.stage}")
@@ -207,6 +213,7 @@ def resolve_stage(cfg: TrainConfig) -> ResolvedStage:
       preset.entropy_coef if cfg.entropy_coef is None else cfg.entropy_coef
     ),
     imitation_coef=cfg.imitation_coef,
+    avoidance=cfg.avoidance,
     device=device,
     seed=cfg.seed,
     init=init,
@@ -231,6 +238,7 @@ def inherited_learning_rate(init: dict[str, Any]) -> float | None:
 
 def runner_cfg_dict(stage: ResolvedStage) -> dict[str, Any]:
   """The rsl_rl runner configuration, as the dict rsl_rl consumes."""
+  from dribblelab.tasks.dribble.avoidance import avoidance_variant
   from dribblelab.tasks.dribble.rl_cfg import dribble_runner_cfg
 
   cfg = dribble_runner_cfg()
@@ -243,6 +251,7 @@ def runner_cfg_dict(stage: ResolvedStage) -> dict[str, Any]:
   assert cfg.actor.distribution_cfg is not None
   cfg.actor.distribution_cfg["init_std"] = stage.init_std
   cfg.algorithm.imitation_coef = stage.imitation_coef
+  cfg.algorithm.imitation_gate_m = avoidance_variant(stage.avoidance).imitation_gate_m
   cfg.upload_model = False
   return asdict(cfg)
 
@@ -254,15 +263,19 @@ def build_vec_env(
   seed: int,
   play: bool = False,
   sim: str = "auto",
+  avoidance: str = "paper",
 ):
-  """An mjlab env of ``task_id`` on backend ``sim``, wrapped for rsl_rl."""
+  """An mjlab env of ``task_id`` on backend ``sim`` with the rewards of avoidance
+  variant ``avoidance``, wrapped for rsl_rl."""
   import mjlab.tasks  # noqa: F401  (registers the tasks of every installed package)
   from mjlab.rl import RslRlVecEnvWrapper
   from mjlab.tasks.registry import load_env_cfg
 
   from dribblelab.sim.env import make_env
+  from dribblelab.tasks.dribble.avoidance import apply_avoidance
 
   env_cfg = load_env_cfg(task_id, play=play)
+  apply_avoidance(env_cfg, avoidance)
   env_cfg.scene.num_envs = num_envs
   env_cfg.seed = seed
   return RslRlVecEnvWrapper(make_env(env_cfg, device, sim))
@@ -327,12 +340,26 @@ def train_stage(cfg: TrainConfig) -> Path:
     else None
   )
 
+  if resume_data is not None:
+    trained_with = (checkpoint_meta(resume_data).get("config") or {}).get(
+      "avoidance", "paper"
+    )
+    if trained_with != stage.avoidance:
+      raise DribbleError(
+        f"{stage.resume_from} was trained with --avoidance {trained_with}: resume "
+        f"with --avoidance {trained_with}, or train afresh into another --run-dir."
+      )
   here = stage_dir(stage.run_dir, stage.stage)
   # Quiet, the env's manager tables and the runner's model printout are kept for
   # train.log, written once the stage's folder exists.
   with captured_stdout(cfg.verbose) as env_tables:
     env = build_vec_env(
-      task_id, stage.num_envs, stage.device, stage.seed, sim=stage.sim
+      task_id,
+      stage.num_envs,
+      stage.device,
+      stage.seed,
+      sim=stage.sim,
+      avoidance=stage.avoidance,
     )
   meta = {
     "stage": stage.stage,

@@ -407,6 +407,11 @@ def _terminations(scene: stages.SceneParams) -> dict[str, TerminationTermCfg]:
 def _metrics() -> dict[str, MetricsTermCfg]:
   return {
     "robot_obstacle_contact": MetricsTermCfg(func=metrics.robot_obstacle_contact),
+    # The share of episodes in which the robot touched the obstacle at all (the
+    # paper's contact figure is per trial); the line above is per step.
+    "robot_obstacle_touched": MetricsTermCfg(
+      func=metrics.robot_obstacle_contact, reduce="max"
+    ),
     "ball_obstacle_contact": MetricsTermCfg(func=metrics.ball_obstacle_contact),
     "ball_obstacle_clearance": MetricsTermCfg(
       func=metrics.finite_clearance, reduce="max"

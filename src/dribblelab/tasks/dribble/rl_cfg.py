@@ -31,6 +31,9 @@ class PrivilegedActorCfg(RslRlModelCfg):
 class DaggerPpoCfg(RslRlPpoAlgorithmCfg):
   imitation_coef: float = IMITATION_COEF_DEFAULT
   """lambda_imit: weight of the imitation term toward the stage-0 teacher."""
+  imitation_gate_m: float | None = None
+  """The imitation term is off on samples with an obstacle this near the robot
+  (an avoidance variant, ``tasks.dribble.avoidance``); None: on everywhere."""
   class_name: str = "dribblelab.train.dagger:DaggerPPO"
 
 

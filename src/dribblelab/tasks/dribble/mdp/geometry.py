@@ -13,6 +13,7 @@ from mjlab.entity import Entity
 from mjlab.utils.lab_api.math import quat_apply_inverse, yaw_quat
 
 from dribblelab.robots import t1
+from dribblelab.spec import is_blocked
 
 if TYPE_CHECKING:
   from mjlab.envs.manager_based_rl_env import ManagerBasedRlEnv
@@ -112,4 +113,54 @@ def ball_in_view(env: ManagerBasedRlEnv, max_depth: float) -> torch.Tensor:
     & (column < t1.DEPTH_WIDTH)
     & (row >= 0)
     & (row < t1.DEPTH_HEIGHT)
+  )
+
+
+def detour_velocity(
+  cmd_w: torch.Tensor,
+  ball_xy: torch.Tensor,
+  target_xy: torch.Tensor,
+  obstacle_xy: torch.Tensor,
+  present: torch.Tensor,
+  clearance: float,
+) -> torch.Tensor:
+  """The commanded ball velocity [B, 2] bent around a blocking obstacle.
+
+  While the obstacle blocks the ball's way (:func:`dribblelab.spec.is_blocked`), the
+  velocity keeps its speed but points at a waypoint ``clearance`` metres beside the
+  obstacle, across the ball-to-target line, on the side away from the obstacle's own
+  offset (the shorter way round). Once the ball is that far to the side the obstacle
+  no longer blocks and the velocity points at the target again. Unblocked rows are
+  returned unchanged.
+  """
+  to_target = target_xy - ball_xy
+  along = to_target / torch.norm(to_target, dim=-1, keepdim=True).clamp(min=1e-6)
+  across = torch.stack([-along[:, 1], along[:, 0]], dim=-1)
+  offset = torch.sum((obstacle_xy - ball_xy) * across, dim=-1, keepdim=True)
+  # An obstacle dead on the line is passed on the left (+across).
+  side = torch.where(offset > 0, -1.0, 1.0)
+  waypoint = obstacle_xy + side * clearance * across
+  to_waypoint = waypoint - ball_xy
+  direction = to_waypoint / torch.norm(to_waypoint, dim=-1, keepdim=True).clamp(
+    min=1e-6
+  )
+  bent = direction * torch.norm(cmd_w, dim=-1, keepdim=True)
+  blocked = is_blocked(ball_xy, target_xy, obstacle_xy, present)
+  return torch.where(blocked[:, None], bent, cmd_w)
+
+
+def reward_ball_cmd_w(env: ManagerBasedRlEnv, detour_clearance: float) -> torch.Tensor:
+  """The ball velocity [B, 2] the tracking rewards pay for: the command itself, or,
+  with ``detour_clearance`` > 0, the command bent around a blocking obstacle
+  (:func:`detour_velocity`). The actor still observes the straight command."""
+  term = target_term(env)
+  if detour_clearance <= 0.0:
+    return term.ball_cmd_w
+  return detour_velocity(
+    term.ball_cmd_w,
+    ball(env).data.root_link_pos_w[:, :2],
+    term.target_w,
+    term.obstacle_xy_w,
+    term.obstacle_present,
+    detour_clearance,
   )

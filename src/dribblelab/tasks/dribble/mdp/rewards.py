@@ -36,9 +36,13 @@ def _contact(env: ManagerBasedRlEnv, sensor_name: str) -> torch.Tensor:
   return sensor.data.found > 0  # [B, N]
 
 
-def ball_velocity_tracking(env: ManagerBasedRlEnv, std: float) -> torch.Tensor:
-  """exp(-|v_ball - v_cmd|^2 / std^2), planar, world frame."""
-  error = _ball_vel_xy(env) - geometry.target_term(env).ball_cmd_w
+def ball_velocity_tracking(
+  env: ManagerBasedRlEnv, std: float, detour_clearance: float = 0.0
+) -> torch.Tensor:
+  """exp(-|v_ball - v_cmd|^2 / std^2), planar, world frame. With
+  ``detour_clearance`` > 0 (an avoidance variant, not the paper) v_cmd is bent
+  around a blocking obstacle (:func:`geometry.reward_ball_cmd_w`)."""
+  error = _ball_vel_xy(env) - geometry.reward_ball_cmd_w(env, detour_clearance)
   return torch.exp(-torch.sum(error**2, dim=-1) / std**2)
 
 
@@ -49,11 +53,13 @@ def ball_speed_tracking(env: ManagerBasedRlEnv, std: float) -> torch.Tensor:
   return torch.exp(-((speed - speed_cmd) ** 2) / std**2)
 
 
-def ball_heading_tracking(env: ManagerBasedRlEnv, std: float) -> torch.Tensor:
+def ball_heading_tracking(
+  env: ManagerBasedRlEnv, std: float, detour_clearance: float = 0.0
+) -> torch.Tensor:
   """exp(-angle(v_ball, v_cmd)^2 / std^2) while the ball moves and a command is
-  active, else 0."""
+  active, else 0. ``detour_clearance`` as in :func:`ball_velocity_tracking`."""
   vel = _ball_vel_xy(env)
-  cmd = geometry.target_term(env).ball_cmd_w
+  cmd = geometry.reward_ball_cmd_w(env, detour_clearance)
   angle = wrap_to_pi(
     torch.atan2(vel[:, 1], vel[:, 0]) - torch.atan2(cmd[:, 1], cmd[:, 0])
   )
@@ -242,3 +248,22 @@ class foot_swing_height:
 
   def reset(self, env_ids: torch.Tensor | slice | None = None) -> None:
     self._peak[env_ids if env_ids is not None else slice(None)] = 0.0
+
+
+def obstacle_proximity(
+  env: ManagerBasedRlEnv, subject: str, inner: float, outer: float
+) -> torch.Tensor:
+  """A dense cost in [0, 1] for ``subject``'s ("robot" or "ball") planar centre
+  distance d to the obstacle's: 0 beyond ``outer``, rising linearly to 1 at
+  ``inner`` (about touching) and held there; 0 while no obstacle is present.
+
+  An avoidance variant, not the paper's (which pays obstacles on contact only):
+  a contact indicator gives no slope before the touch, so nothing tells a policy
+  that passing wider is better until it is too late to steer."""
+  term = geometry.target_term(env)
+  entity = geometry.robot(env) if subject == "robot" else geometry.ball(env)
+  distance = torch.norm(
+    entity.data.root_link_pos_w[:, :2] - term.obstacle_xy_w, dim=-1
+  )
+  ramp = ((outer - distance) / (outer - inner)).clamp(min=0.0, max=1.0)
+  return ramp * term.obstacle_present.float()

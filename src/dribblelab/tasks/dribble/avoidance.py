@@ -1,0 +1,86 @@
+"""Named obstacle-avoidance variants of the obstacle stages, as rows of one table.
+
+The paper's 25 reward terms and our imitation term (``paper``) stay the reference.
+Measured on it (issue 25): the actor's action barely moves when the blocker's
+privileged position moves 0.3 m (0.007 after stage 2, against 0.08 after stage
+1), because the imitation term pulls it on every state toward a stage-0 teacher
+that reads the obstacle as absent, and the reward pays obstacles on contact only,
+while the three ball-tracking terms point straight at the target, through the
+blocker. Each variant changes one or both of those causes:
+
+- ``gated``: the imitation term is switched off on the samples where an obstacle
+  is near the robot, so the teacher is imitated only where it knows what to do;
+- ``detour``: ``gated``, and the reward pays for going around: the tracking terms
+  reward the commanded ball velocity bent around a blocking obstacle (the actor
+  still observes the straight command, so only its obstacle inputs tell it where
+  the bend is), and dense proximity costs on robot and ball, of the size of what
+  the tracking terms pay, give a slope before any contact.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from mjlab.envs import ManagerBasedRlEnvCfg
+from mjlab.managers.reward_manager import RewardTermCfg
+
+from dribblelab.scene import BALL_RADIUS, OBSTACLE_RADIUS
+from dribblelab.spec import AVOIDANCE_NAMES, AvoidanceName
+from dribblelab.tasks.dribble.mdp import rewards
+
+ROBOT_HALF_WIDTH_M = 0.25
+"""About the T1's trunk-and-arms half width: a robot centre this far outside the
+obstacle's surface is about touching it."""
+
+
+@dataclass(frozen=True)
+class AvoidanceVariant:
+  imitation_gate_m: float | None = None
+  """The imitation term is off on samples whose obstacle is present and within this
+  planar distance of the robot; None: on everywhere (the reference)."""
+  detour_clearance_m: float = 0.0
+  """> 0: the ball-velocity and heading tracking terms pay for the command bent to
+  pass this far beside a blocking obstacle's centre."""
+  proximity_weight: float = 0.0
+  """Weight (< 0) of the robot-obstacle and ball-obstacle proximity costs, each a
+  ramp from 0 (0.5 m, ball 0.4 m, outside touching) to 1 (touching). For scale:
+  the three tracking terms pay at most 7 per second."""
+
+
+AVOIDANCE_VARIANTS: dict[str, AvoidanceVariant] = {
+  "paper": AvoidanceVariant(),
+  "gated": AvoidanceVariant(imitation_gate_m=1.5),
+  "detour": AvoidanceVariant(
+    imitation_gate_m=1.5, detour_clearance_m=0.9, proximity_weight=-4.0
+  ),
+}
+assert tuple(AVOIDANCE_VARIANTS) == AVOIDANCE_NAMES, "one row per name of spec"
+
+
+def avoidance_variant(name: AvoidanceName | str) -> AvoidanceVariant:
+  if name not in AVOIDANCE_VARIANTS:
+    raise KeyError(
+      f"unknown avoidance variant '{name}': choose one of {list(AVOIDANCE_VARIANTS)}."
+    )
+  return AVOIDANCE_VARIANTS[name]
+
+
+def apply_avoidance(cfg: ManagerBasedRlEnvCfg, name: AvoidanceName | str) -> None:
+  """Change ``cfg``'s reward table, in place, to variant ``name``'s."""
+  variant = avoidance_variant(name)
+  if variant.detour_clearance_m > 0.0:
+    for term in ("ball_velocity_tracking", "ball_heading_tracking"):
+      cfg.rewards[term].params["detour_clearance"] = variant.detour_clearance_m
+  if variant.proximity_weight != 0.0:
+    robot_touch = OBSTACLE_RADIUS + ROBOT_HALF_WIDTH_M
+    ball_touch = OBSTACLE_RADIUS + BALL_RADIUS
+    cfg.rewards["robot_obstacle_proximity"] = RewardTermCfg(
+      func=rewards.obstacle_proximity,
+      weight=variant.proximity_weight,
+      params={"subject": "robot", "inner": robot_touch, "outer": robot_touch + 0.5},
+    )
+    cfg.rewards["ball_obstacle_proximity"] = RewardTermCfg(
+      func=rewards.obstacle_proximity,
+      weight=variant.proximity_weight,
+      params={"subject": "ball", "inner": ball_touch, "outer": ball_touch + 0.4},
+    )

@@ -1,0 +1,150 @@
+"""Obstacle-avoidance variants (issue 25): the detour, the proximity cost, the gated
+imitation term and the obstacle-sensitivity probe, on states built by hand."""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from dribblelab.spec import OBSTACLE_POS, OBSTACLE_PRESENT
+from dribblelab.tasks.dribble import stages
+from dribblelab.tasks.dribble.avoidance import (
+  AVOIDANCE_VARIANTS,
+  ROBOT_HALF_WIDTH_M,
+  apply_avoidance,
+)
+from dribblelab.tasks.dribble.env_cfg import make_dribble_env_cfg
+from dribblelab.tasks.dribble.mdp.geometry import detour_velocity
+from dribblelab.tasks.dribble.mdp.rewards import obstacle_proximity
+from dribblelab.train.dagger import (
+  ImitationTerm,
+  obstacle_near,
+  obstacle_sensitivity,
+  without_obstacle,
+)
+from test_phase1 import NUM_ENVS, make_models
+
+
+def _rows(*values: tuple[float, float]) -> torch.Tensor:
+  return torch.tensor(values, dtype=torch.float32)
+
+
+def test_the_detour_bends_only_blocked_commands_and_keeps_their_speed():
+  ball = _rows((0.0, 0.0), (0.0, 0.0), (0.0, 0.0), (0.0, 0.0))
+  target = _rows((4.0, 0.0), (4.0, 0.0), (4.0, 0.0), (4.0, 0.0))
+  obstacle = _rows((1.5, 0.2), (1.5, 2.0), (1.5, 0.2), (1.5, -0.1))
+  present = torch.tensor([True, True, False, True])
+  cmd = _rows((0.6, 0.0), (0.6, 0.0), (0.6, 0.0), (0.6, 0.0))
+  bent = detour_velocity(cmd, ball, target, obstacle, present, clearance=0.9)
+  # Row 0: blocked, obstacle 0.2 m to the left of the line: pass it on the right,
+  # toward (1.5, 0.2 - 0.9), at the commanded 0.6 m/s.
+  way = torch.tensor([1.5, -0.7])
+  assert torch.allclose(bent[0], 0.6 * way / way.norm(), atol=1e-6)
+  # Row 1: 2 m to the side, not blocking; row 2: no obstacle. Both unchanged.
+  assert torch.equal(bent[1], cmd[1]) and torch.equal(bent[2], cmd[2])
+  # Row 3: obstacle to the right: pass it on the left.
+  assert bent[3, 1] > 0 and math.isclose(bent[3].norm().item(), 0.6, rel_tol=1e-6)
+
+
+def _proximity_env(robot_xy, ball_xy, obstacle_xy, present):
+  def entity(xy):
+    pos = torch.cat([torch.tensor(xy), torch.zeros(len(xy), 1)], dim=-1)
+    return SimpleNamespace(data=SimpleNamespace(root_link_pos_w=pos))
+
+  target = SimpleNamespace(
+    obstacle_xy_w=torch.tensor(obstacle_xy), obstacle_present=torch.tensor(present)
+  )
+  return SimpleNamespace(
+    command_manager=SimpleNamespace(get_term=lambda name: target),
+    scene={"robot": entity(robot_xy), "ball": entity(ball_xy)},
+  )
+
+
+def test_the_proximity_cost_ramps_from_outer_to_inner_and_ignores_absent_obstacles():
+  env = _proximity_env(
+    robot_xy=[[0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]],
+    ball_xy=[[5.0, 5.0]] * 4,
+    obstacle_xy=[[2.0, 0.0], [0.75, 0.0], [0.3, 0.0], [0.75, 0.0]],
+    present=[True, True, True, False],
+  )
+  cost = obstacle_proximity(env, "robot", inner=0.5, outer=1.0)
+  # 2 m: outside; 0.75 m: halfway; 0.3 m: inside inner, held at 1; absent: 0.
+  assert torch.allclose(cost, torch.tensor([0.0, 0.5, 1.0, 0.0]))
+  assert torch.equal(obstacle_proximity(env, "ball", 0.5, 1.0), torch.zeros(4))
+
+
+def test_the_paper_variant_leaves_the_rewards_as_they_are_and_detour_adds_its_terms():
+  paper = make_dribble_env_cfg(stages.STAGES[2])
+  reference = {name: (t.weight, dict(t.params)) for name, t in paper.rewards.items()}
+  apply_avoidance(paper, "paper")
+  assert {n: (t.weight, dict(t.params)) for n, t in paper.rewards.items()} == reference
+  assert len(reference) == 25
+
+  detour = make_dribble_env_cfg(stages.STAGES[2])
+  apply_avoidance(detour, "detour")
+  variant = AVOIDANCE_VARIANTS["detour"]
+  for term in ("ball_velocity_tracking", "ball_heading_tracking"):
+    assert detour.rewards[term].params["detour_clearance"] == variant.detour_clearance_m
+  robot = detour.rewards["robot_obstacle_proximity"]
+  assert robot.weight == variant.proximity_weight < 0
+  assert robot.params["inner"] > ROBOT_HALF_WIDTH_M
+  assert "ball_obstacle_proximity" in detour.rewards
+  with pytest.raises(KeyError, match="unknown avoidance variant"):
+    apply_avoidance(detour, "around")
+
+
+def _with_obstacles(obs: TensorDict, distances: list[float]) -> TensorDict:
+  """``obs`` with obstacle i present at ``distances[i]`` ahead (inf: absent)."""
+  obs = obs.clone()
+  privileged = obs["privileged"]
+  for row, distance in enumerate(distances):
+    present = math.isfinite(distance)
+    privileged[row, OBSTACLE_POS] = torch.tensor([distance if present else 0.0, 0.0])
+    privileged[row, OBSTACLE_PRESENT] = 1.0 if present else 0.0
+  return obs
+
+
+def test_obstacle_near_reads_presence_and_distance():
+  obs, _, _ = make_models()
+  distances = [0.5, 1.4, 3.0, math.inf, 0.1, 2.0, 1.0, math.inf]
+  near = obstacle_near(_with_obstacles(obs, distances)["privileged"], 1.5)
+  assert near.tolist() == [True, True, False, False, True, False, True, False]
+
+
+def test_the_gated_imitation_term_skips_samples_near_an_obstacle():
+  obs, student, _ = make_models(seed=0)
+  _, teacher, _ = make_models(seed=1)
+  distances = [0.5, 3.0, 1.0, math.inf, 0.2, 2.5, 1.2, math.inf]
+  obs = _with_obstacles(obs, distances)
+  student(obs, stochastic_output=True)
+
+  class Batch:
+    observations = obs
+
+  loss = ImitationTerm(teacher, coef=1.0, gate_m=1.5).compute_loss(
+    student, Batch(), NUM_ENVS
+  )
+  far = torch.tensor([not (d < 1.5) for d in distances])
+  with torch.no_grad():
+    error = ((student(obs) - teacher(without_obstacle(obs))) ** 2).sum(-1)
+  assert loss.item() == pytest.approx(error[far].mean().item(), rel=1e-6)
+  ungated = ImitationTerm(teacher, coef=1.0).compute_loss(student, Batch(), NUM_ENVS)
+  assert ungated.item() == pytest.approx(error.mean().item(), rel=1e-6)
+
+
+def test_the_sensitivity_probe_is_zero_for_an_actor_blind_to_the_obstacle():
+  obs, actor, _ = make_models(seed=0)
+  obs = _with_obstacles(obs, [0.5, 0.8, 1.0, 0.3, 0.6, 0.9, 0.4, 0.7])
+  seeing = obstacle_sensitivity(actor, obs, torch.Generator().manual_seed(0))
+  assert seeing > 1e-4
+  with torch.no_grad():
+    first = actor.encoder[0]
+    first.weight[:, OBSTACLE_POS] = 0.0  # the encoder no longer reads its position
+  blind = obstacle_sensitivity(actor, obs, torch.Generator().manual_seed(0))
+  assert blind == pytest.approx(0.0, abs=1e-7)
+  far = _with_obstacles(obs, [5.0] * NUM_ENVS)
+  assert math.isnan(obstacle_sensitivity(actor, far))
