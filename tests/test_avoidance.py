@@ -9,6 +9,7 @@ from types import SimpleNamespace
 import pytest
 import torch
 from tensordict import TensorDict
+from test_phase1 import NUM_ENVS, make_models
 
 from dribblelab.spec import OBSTACLE_POS, OBSTACLE_PRESENT
 from dribblelab.tasks.dribble import stages
@@ -26,7 +27,6 @@ from dribblelab.train.dagger import (
   obstacle_sensitivity,
   without_obstacle,
 )
-from test_phase1 import NUM_ENVS, make_models
 
 
 def _rows(*values: tuple[float, float]) -> torch.Tensor:

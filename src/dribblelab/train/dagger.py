@@ -123,9 +123,7 @@ class ImitationTerm:
       # student to ignore the obstacle, so those samples are left to PPO alone.
       near = obstacle_near(observations[PRIVILEGED_GROUP], self.gate_m)
       weight = (~near).float()
-    return imitation_loss(
-      actor.output_mean[:original_batch_size], teacher_mean, weight
-    )
+    return imitation_loss(actor.output_mean[:original_batch_size], teacher_mean, weight)
 
 
 class DaggerPPO(PPO):

@@ -262,8 +262,6 @@ def obstacle_proximity(
   that passing wider is better until it is too late to steer."""
   term = geometry.target_term(env)
   entity = geometry.robot(env) if subject == "robot" else geometry.ball(env)
-  distance = torch.norm(
-    entity.data.root_link_pos_w[:, :2] - term.obstacle_xy_w, dim=-1
-  )
+  distance = torch.norm(entity.data.root_link_pos_w[:, :2] - term.obstacle_xy_w, dim=-1)
   ramp = ((outer - distance) / (outer - inner)).clamp(min=0.0, max=1.0)
   return ramp * term.obstacle_present.float()
