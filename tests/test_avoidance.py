@@ -21,12 +21,14 @@ from dribblelab.tasks.dribble.avoidance import (
 from dribblelab.tasks.dribble.env_cfg import make_dribble_env_cfg
 from dribblelab.tasks.dribble.mdp.geometry import detour_velocity
 from dribblelab.tasks.dribble.mdp.rewards import obstacle_proximity
-from dribblelab.train.dagger import (
-  ImitationTerm,
+from dribblelab.policy.probe import (
+  action_response,
+  move_ball,
   obstacle_near,
   obstacle_sensitivity,
-  without_obstacle,
+  remove_obstacle,
 )
+from dribblelab.train.dagger import ImitationTerm, without_obstacle
 
 
 def _rows(*values: tuple[float, float]) -> torch.Tensor:
@@ -136,15 +138,18 @@ def test_the_gated_imitation_term_skips_samples_near_an_obstacle():
   assert ungated.item() == pytest.approx(error.mean().item(), rel=1e-6)
 
 
-def test_the_sensitivity_probe_is_zero_for_an_actor_blind_to_the_obstacle():
+def test_the_probes_are_zero_for_an_actor_blind_to_the_obstacle():
   obs, actor, _ = make_models(seed=0)
   obs = _with_obstacles(obs, [0.5, 0.8, 1.0, 0.3, 0.6, 0.9, 0.4, 0.7])
   seeing = obstacle_sensitivity(actor, obs, torch.Generator().manual_seed(0))
   assert seeing > 1e-4
+  assert action_response(actor, obs, remove_obstacle) > 1e-4
   with torch.no_grad():
-    first = actor.encoder[0]
-    first.weight[:, OBSTACLE_POS] = 0.0  # the encoder no longer reads its position
+    # The encoder no longer reads any obstacle input.
+    actor.encoder[0].weight[:, OBSTACLE_POS.start :] = 0.0
   blind = obstacle_sensitivity(actor, obs, torch.Generator().manual_seed(0))
   assert blind == pytest.approx(0.0, abs=1e-7)
+  assert action_response(actor, obs, remove_obstacle) == pytest.approx(0.0, abs=1e-7)
+  assert action_response(actor, obs, move_ball) > 1e-4
   far = _with_obstacles(obs, [5.0] * NUM_ENVS)
   assert math.isnan(obstacle_sensitivity(actor, far))

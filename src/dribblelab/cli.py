@@ -19,6 +19,7 @@ from dribblelab.configs import (
   DistillConfig,
   EvalConfig,
   PipelineConfig,
+  ProbeConfig,
   ReportConfig,
   ShipConfig,
   TrainConfig,
@@ -31,6 +32,7 @@ __all__ = [
   "CurriculumConfig",
   "CurvesConfig",
   "PipelineConfig",
+  "ProbeConfig",
   "ReportConfig",
   "WalkCheckConfig",
   "main",
@@ -84,6 +86,30 @@ def _walk_check(cfg: WalkCheckConfig) -> None:
     cfg.verbose,
   )
   print(f"[dribble] wrote {path}")
+
+
+def _probe(cfg: ProbeConfig) -> None:
+  from dribblelab.device import resolve_device
+  from dribblelab.eval.probe import probe_policy, write_probe
+  from dribblelab.sim import resolve_backend
+
+  device = resolve_device(cfg.device)
+  result = probe_policy(
+    cfg.checkpoint,
+    cfg.policy,
+    cfg.condition,
+    cfg.num_envs,
+    cfg.steps,
+    device,
+    resolve_backend(cfg.sim, device),
+    cfg.seed,
+    cfg.verbose,
+  )
+  for key, value in result.items():
+    shown = f"{value:.4f}" if isinstance(value, float) else value
+    print(f"[dribble] {key}: {shown}")
+  if path := write_probe(result, cfg.out):
+    print(f"[dribble] wrote {path}")
 
 
 def _ablate(cfg: AblateConfig) -> None:
@@ -149,6 +175,7 @@ def _commands() -> dict[str, tuple[type, Any]]:
     "report": (ReportConfig, _report),
     "curves": (CurvesConfig, _curves),
     "walk-check": (WalkCheckConfig, _walk_check),
+    "probe": (ProbeConfig, _probe),
     "ship": (ShipConfig, _ship),
     "pipeline": (PipelineConfig, _pipeline),
     **deploy_commands(),

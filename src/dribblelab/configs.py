@@ -355,6 +355,36 @@ class WalkCheckConfig:
 
 
 @dataclass
+class ProbeConfig:
+  """Measure how much a policy's actor responds to the obstacle: on a condition's
+  scenes, steps with the obstacle within 1.2 m of the robot, the norm of the
+  action's change when the obstacle's privileged position moves 0.3 m, when the
+  obstacle is set absent, and when the ball moves 0.3 m (issue 25's table)."""
+
+  checkpoint: Annotated[Path | None, tyro.conf.Positional] = None
+  """A phase-1 checkpoint, or a distilled one (its frozen actor is probed); omit
+  for a shipped --policy."""
+  policy: PolicyKind = "auto"
+  """auto (from the checkpoint), privileged, deployable, or a shipped policy."""
+  condition: Condition = "static"
+  """The scenes the actor drives."""
+  num_envs: int = 16
+  """Parallel envs (issue 25's table: 16)."""
+  steps: int = 150
+  """Control steps of 20 ms (issue 25's table: 150)."""
+  out: Path | None = None
+  """Also write the figures as JSON to this file."""
+  seed: int = 0
+  """Seed of the probes' random directions."""
+  device: str = "auto"
+  """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
+  sim: SimBackend = "auto"
+  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
+  verbose: bool = False
+  """Print the env's manager tables."""
+
+
+@dataclass
 class AblateConfig:
   """Evaluate the stage-1, -2 and -3 checkpoints of a run on every condition and
   write Table 4 (success rate per stage and condition)."""

@@ -21,14 +21,7 @@ from tensordict import TensorDict
 
 from dribblelab.configs import IMITATION_COEF_DEFAULT
 from dribblelab.policy.actor import OBSTACLE_TERMS, PRIVILEGED_GROUP, privileged_slice
-from dribblelab.spec import OBSTACLE_POS, OBSTACLE_PRESENT
-
-SENSITIVITY_SHIFT_M = 0.3
-"""How far the obstacle probe moves the obstacle's privileged position."""
-SENSITIVITY_NEAR_M = 1.2
-"""The probe reads only samples whose obstacle is this near the robot."""
-SENSITIVITY_SAMPLES = 4096
-"""At most this many of a rollout's near-obstacle samples enter the probe."""
+from dribblelab.policy.probe import obstacle_near, obstacle_sensitivity
 
 
 def imitation_loss(
@@ -42,39 +35,6 @@ def imitation_loss(
   if weight is None:
     return error.mean()
   return torch.sum(error * weight) / weight.sum().clamp(min=1.0)
-
-
-def obstacle_near(privileged: torch.Tensor, within_m: float) -> torch.Tensor:
-  """[...] bool: the privileged observation [..., 11] has an obstacle present
-  within ``within_m`` of the robot (planar, its robot-frame position)."""
-  present = privileged[..., OBSTACLE_PRESENT].squeeze(-1) > 0.5
-  distance = torch.norm(privileged[..., OBSTACLE_POS], dim=-1)
-  return present & (distance < within_m)
-
-
-def obstacle_sensitivity(
-  actor: MLPModel, observations: TensorDict, generator: torch.Generator | None = None
-) -> float:
-  """Mean norm of the change in the actor's action mean when the obstacle's
-  privileged position moves :data:`SENSITIVITY_SHIFT_M` in a random planar
-  direction, over the samples [B] of ``observations`` whose obstacle is within
-  :data:`SENSITIVITY_NEAR_M` of the robot (NaN if none is).
-
-  Issue 25's measure of whether a policy sees the obstacle: about 0.08 after stage
-  1, 0.007 after stage 2 of the reference recipe, against 0.5 for the ball."""
-  privileged = observations[PRIVILEGED_GROUP]
-  near = torch.nonzero(obstacle_near(privileged, SENSITIVITY_NEAR_M)).squeeze(-1)
-  if near.numel() == 0:
-    return float("nan")
-  keep = torch.randperm(near.numel(), generator=generator)[:SENSITIVITY_SAMPLES]
-  rows = observations[near[keep]]
-  angle = 2.0 * torch.pi * torch.rand(len(keep), generator=generator)
-  shift = SENSITIVITY_SHIFT_M * torch.stack([angle.cos(), angle.sin()], dim=-1)
-  moved = rows.clone()
-  moved[PRIVILEGED_GROUP][:, OBSTACLE_POS] += shift.to(privileged.device)
-  with torch.no_grad():
-    change = actor(moved) - actor(rows)
-  return float(torch.norm(change, dim=-1).mean())
 
 
 def without_obstacle(observations: TensorDict) -> TensorDict:
