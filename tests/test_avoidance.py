@@ -11,6 +11,13 @@ import torch
 from tensordict import TensorDict
 from test_phase1 import NUM_ENVS, make_models
 
+from dribblelab.policy.probe import (
+  action_response,
+  move_ball,
+  obstacle_near,
+  obstacle_sensitivity,
+  remove_obstacle,
+)
 from dribblelab.spec import OBSTACLE_POS, OBSTACLE_PRESENT
 from dribblelab.tasks.dribble import stages
 from dribblelab.tasks.dribble.avoidance import (
@@ -21,13 +28,6 @@ from dribblelab.tasks.dribble.avoidance import (
 from dribblelab.tasks.dribble.env_cfg import make_dribble_env_cfg
 from dribblelab.tasks.dribble.mdp.geometry import detour_velocity
 from dribblelab.tasks.dribble.mdp.rewards import obstacle_proximity
-from dribblelab.policy.probe import (
-  action_response,
-  move_ball,
-  obstacle_near,
-  obstacle_sensitivity,
-  remove_obstacle,
-)
 from dribblelab.train.dagger import ImitationTerm, without_obstacle
 
 
