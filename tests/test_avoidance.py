@@ -153,3 +153,26 @@ def test_the_probes_are_zero_for_an_actor_blind_to_the_obstacle():
   assert action_response(actor, obs, move_ball) > 1e-4
   far = _with_obstacles(obs, [5.0] * NUM_ENVS)
   assert math.isnan(obstacle_sensitivity(actor, far))
+
+
+def test_the_masked_imitation_term_ignores_how_the_student_answers_an_obstacle():
+  obs, student, _ = make_models(seed=0)
+  _, teacher, _ = make_models(seed=1)
+  near = _with_obstacles(obs, [0.5, 3.0, 1.0, math.inf, 0.2, 2.5, 1.2, math.inf])
+  moved = _with_obstacles(obs, [0.9, 0.4, 2.0, math.inf, 1.1, 0.3, 0.6, math.inf])
+
+  def loss(observations: TensorDict) -> torch.Tensor:
+    class Batch:
+      pass
+
+    Batch.observations = observations
+    student(observations, stochastic_output=True)
+    term = ImitationTerm(teacher, coef=1.0, student_masked=True)
+    return term.compute_loss(student, Batch(), NUM_ENVS)
+
+  with torch.no_grad():
+    masked = without_obstacle(near)
+    expected = ((student(masked) - teacher(masked)) ** 2).sum(-1).mean()
+  assert loss(near).item() == pytest.approx(expected.item(), rel=1e-6)
+  # Wherever the obstacle is, the term is the same: no gradient toward ignoring it.
+  assert loss(moved).item() == pytest.approx(loss(near).item(), rel=1e-6)

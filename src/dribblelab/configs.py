@@ -110,8 +110,10 @@ class TrainConfig:
   avoidance: AvoidanceName = "paper"
   """Obstacle-avoidance variant (tasks/dribble/avoidance.py): paper (the paper's
   reward terms and our imitation term, the reference), gated (no imitation near an
-  obstacle) or detour (gated, tracking rewards bent around a blocker, dense
-  proximity costs). Only stages with obstacles (2, 3, robust) feel it."""
+  obstacle), detour (gated, tracking rewards bent around a blocker, dense
+  proximity costs) or masked (detour's rewards, the imitation term on the state
+  with the obstacle absent for student and teacher alike). Only stages with
+  obstacles (2, 3, robust) feel it."""
   init: Path | None = None
   """Checkpoint to start from; default for stage N>0: the run's stage N-1 final.pt,
   for stage 0: the run's walk/final.pt when it exists (see --from-scratch), for

@@ -59,11 +59,16 @@ class ImitationTerm:
   use_mirror_loss = True
 
   def __init__(
-    self, teacher: MLPModel, coef: float, gate_m: float | None = None
+    self,
+    teacher: MLPModel,
+    coef: float,
+    gate_m: float | None = None,
+    student_masked: bool = False,
   ) -> None:
     self.teacher = teacher
     self.mirror_loss_coeff = coef
     self.gate_m = gate_m
+    self.student_masked = student_masked
     self.teacher.eval()
     for parameter in self.teacher.parameters():
       parameter.requires_grad_(False)
@@ -75,8 +80,14 @@ class ImitationTerm:
     self, actor: MLPModel, batch, original_batch_size: int
   ) -> torch.Tensor:
     observations: TensorDict = batch.observations[:original_batch_size]
+    masked = without_obstacle(observations)
     with torch.no_grad():
-      teacher_mean = self.teacher(without_obstacle(observations))
+      teacher_mean = self.teacher(masked)
+    if self.student_masked:
+      # Both read the state with the obstacle absent: the term asks the student to
+      # dribble like the teacher where there is no obstacle, and says nothing of how
+      # it should answer one, so matching it no longer pays for ignoring obstacles.
+      return imitation_loss(actor(masked), teacher_mean)
     weight = None
     if self.gate_m is not None:
       # The teacher never saw an obstacle: near one, imitating it teaches the
@@ -94,11 +105,13 @@ class DaggerPPO(PPO):
     *args,
     imitation_coef: float = IMITATION_COEF_DEFAULT,
     imitation_gate_m: float | None = None,
+    imitation_student_masked: bool = False,
     **kwargs,
   ) -> None:
     super().__init__(*args, **kwargs)
     self.imitation_coef = imitation_coef
     self.imitation_gate_m = imitation_gate_m
+    self.imitation_student_masked = imitation_student_masked
     self.teacher: MLPModel | None = None
     self._probe_generator = torch.Generator().manual_seed(0)
 
@@ -106,7 +119,10 @@ class DaggerPPO(PPO):
     """Attach the frozen stage-0 policy; its parameters never change."""
     self.teacher = teacher.to(self.device)
     self.symmetry = ImitationTerm(  # type: ignore[assignment]
-      self.teacher, self.imitation_coef, self.imitation_gate_m
+      self.teacher,
+      self.imitation_coef,
+      self.imitation_gate_m,
+      self.imitation_student_masked,
     )
 
   def update(self) -> dict[str, float]:

@@ -251,7 +251,9 @@ def runner_cfg_dict(stage: ResolvedStage) -> dict[str, Any]:
   assert cfg.actor.distribution_cfg is not None
   cfg.actor.distribution_cfg["init_std"] = stage.init_std
   cfg.algorithm.imitation_coef = stage.imitation_coef
-  cfg.algorithm.imitation_gate_m = avoidance_variant(stage.avoidance).imitation_gate_m
+  variant = avoidance_variant(stage.avoidance)
+  cfg.algorithm.imitation_gate_m = variant.imitation_gate_m
+  cfg.algorithm.imitation_student_masked = variant.imitation_student_masked
   cfg.upload_model = False
   return asdict(cfg)
 

@@ -14,7 +14,15 @@ blocker. Each variant changes one or both of those causes:
   reward the commanded ball velocity bent around a blocking obstacle (the actor
   still observes the straight command, so only its obstacle inputs tell it where
   the bend is), and dense proximity costs on robot and ball, of the size of what
-  the tracking terms pay, give a slope before any contact.
+  the tracking terms pay, give a slope before any contact;
+- ``masked``: ``detour``'s rewards, and the imitation term on every sample, but with
+  the student too reading the state with the obstacle absent: it asks the student
+  to dribble as the teacher does where there is no obstacle and puts no pull at
+  all on how the student answers one. Measured (``dribble probe``, training's
+  logged sensitivity): under ``detour`` the sensitivity still fell 0.055 to 0.009
+  in 30 iterations, the gate notwithstanding: most samples of a stage-2 episode
+  have the blocker farther than the gate, ahead or already passed, and there the
+  term still teaches that the obstacle does not matter.
 """
 
 from __future__ import annotations
@@ -38,6 +46,9 @@ class AvoidanceVariant:
   imitation_gate_m: float | None = None
   """The imitation term is off on samples whose obstacle is present and within this
   planar distance of the robot; None: on everywhere (the reference)."""
+  imitation_student_masked: bool = False
+  """The imitation term compares the student's action on the state with the
+  obstacle absent (not on the state it acts on) with the teacher's."""
   detour_clearance_m: float = 0.0
   """> 0: the ball-velocity and heading tracking terms pay for the command bent to
   pass this far beside a blocking obstacle's centre."""
@@ -52,6 +63,9 @@ AVOIDANCE_VARIANTS: dict[str, AvoidanceVariant] = {
   "gated": AvoidanceVariant(imitation_gate_m=1.5),
   "detour": AvoidanceVariant(
     imitation_gate_m=1.5, detour_clearance_m=0.9, proximity_weight=-4.0
+  ),
+  "masked": AvoidanceVariant(
+    imitation_student_masked=True, detour_clearance_m=0.9, proximity_weight=-4.0
   ),
 }
 assert tuple(AVOIDANCE_VARIANTS) == AVOIDANCE_NAMES, "one row per name of spec"

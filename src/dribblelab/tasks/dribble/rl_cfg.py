@@ -34,6 +34,9 @@ class DaggerPpoCfg(RslRlPpoAlgorithmCfg):
   imitation_gate_m: float | None = None
   """The imitation term is off on samples with an obstacle this near the robot
   (an avoidance variant, ``tasks.dribble.avoidance``); None: on everywhere."""
+  imitation_student_masked: bool = False
+  """The student, like the teacher, reads the state with the obstacle absent in
+  the imitation term (an avoidance variant)."""
   class_name: str = "dribblelab.train.dagger:DaggerPPO"
 
 
