@@ -100,7 +100,9 @@ def test_every_config_field_has_a_docstring():
   """tyro shows a field's docstring as its --help text: none may be missing."""
   source = Path(dribblelab.configs.__file__).read_text()
   configs = {
-    name for name, value in vars(dribblelab.configs).items() if is_dataclass(value)
+    name
+    for name, value in vars(dribblelab.configs).items()
+    if is_dataclass(value) and isinstance(value, type)  # classes, not role markers
   }
   missing = []
   for node in ast.parse(source).body:
@@ -116,7 +118,7 @@ def test_every_config_field_has_a_docstring():
         if not documented:
           missing.append(f"{node.name}.{statement.target.id}")
   assert not missing, missing
-  assert len(configs) == 14
+  assert len(configs) == 15
 
 
 def test_the_run_directory_is_a_flag_everywhere():

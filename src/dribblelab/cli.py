@@ -3,12 +3,16 @@ the train, eval and deploy modules."""
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
 import sys
 import warnings
 from typing import Any
 
 import tyro
+
+from dribblelab.arguments import check_arguments
 
 # Only configs are imported up here (no torch, no mjlab): `dribble --help` and the
 # parsing of every command answer at once; each handler imports its work.
@@ -182,6 +186,48 @@ def _commands() -> dict[str, tuple[type, Any]]:
   }
 
 
+BOX_CHARACTERS = "│╭╮╰╯─"
+
+
+def one_line(tyro_message: str) -> str:
+  """tyro's boxed parse error as one line: its first paragraph (what is wrong)
+  and its last line (where the help is), the box drawing dropped."""
+  paragraphs: list[list[str]] = [[]]
+  for raw in tyro_message.splitlines():
+    line = raw.strip(BOX_CHARACTERS + " ")
+    if line:
+      paragraphs[-1].append(line)
+    elif "─" in raw:  # a rule inside the box (or its bottom edge)
+      paragraphs.append([])
+  parts = [p for p in paragraphs if p]
+  if not parts:
+    return "could not parse the command line; run dribble --help."
+  what = " ".join(parts[0][1:] if len(parts[0]) > 1 else parts[0])
+  where = parts[-1][-1] if len(parts) > 1 else ""
+  return f"{what} {where}".strip()
+
+
+def _parse(commands: dict[str, tuple[type, Any]], argv: list[str] | None):
+  """tyro's parse of ``argv``; a parse error becomes one ``dribble: error:`` line
+  on stderr and SystemExit(2) (help and its exit 0 pass through unchanged)."""
+  captured = io.StringIO()
+  try:
+    with contextlib.redirect_stderr(captured):
+      return tyro.extras.subcommand_cli_from_dict(
+        {name: config for name, (config, _) in commands.items()},
+        args=argv,
+        prog="dribble",
+        description="Train, evaluate and deploy a vision-based dribbling policy "
+        "for the Booster T1.",
+      )
+  except SystemExit as exc:
+    if exc.code in (0, None):
+      sys.stderr.write(captured.getvalue())
+      raise
+    print(f"dribble: error: {one_line(captured.getvalue())}", file=sys.stderr)
+    raise SystemExit(2) from None
+
+
 MULTICCD_PREFIX = "MULTICCD is enabled"
 
 
@@ -222,14 +268,10 @@ def main(argv: list[str] | None = None) -> int:
   )
   _explain_known_warnings()
   commands = _commands()
-  cfg = tyro.extras.subcommand_cli_from_dict(
-    {name: config for name, (config, _) in commands.items()},
-    args=argv,
-    prog="dribble",
-    description="Train, evaluate and deploy a vision-based dribbling policy for the Booster T1.",
-  )
+  cfg = _parse(commands, argv)  # a parse error exits with status 2, as argparse's
   handler = next(run for config, run in commands.values() if type(cfg) is config)
   try:
+    check_arguments(cfg)  # every path and number, before any work
     handler(cfg)
   except DribbleError as exc:
     print(f"dribble: error: {exc}", file=sys.stderr)

@@ -12,6 +12,19 @@ from typing import Annotated, Literal, get_args
 
 import tyro
 
+from dribblelab.arguments import (
+  COUNT,
+  FRACTION,
+  INPUT_DIR,
+  INPUT_FILE,
+  INPUT_OUTPUT_DIR,
+  INPUT_PATH,
+  NON_NEGATIVE,
+  OUTPUT_DIR,
+  OUTPUT_FILE,
+  PORT,
+  POSITIVE,
+)
 from dribblelab.errors import DribbleError
 from dribblelab.shipped import ShippedName
 from dribblelab.sim import SimBackend
@@ -85,27 +98,27 @@ class TrainConfig:
   2 (static blocker), 3 (attacker); or robust, our addition: stage 3 fine-tuned
   on all three conditions with the visual module's kind of errors in its
   privileged inputs and its encoder frozen (RUN/robust, from RUN/stage3)."""
-  run_dir: Path | None = None
+  run_dir: Annotated[Path | None, OUTPUT_DIR] = None
   """Run directory; default: a fresh timestamped folder under runs/."""
   preset: PresetName = "auto"
   """smoke (CPU, minutes), cpu (real training on a CPU) or paper (GPU scale);
   auto picks paper on CUDA and smoke otherwise."""
   sim: SimBackend = "auto"
   """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
-  num_envs: int | None = None
+  num_envs: Annotated[int | None, COUNT] = None
   """Parallel environments (default: the preset's)."""
-  iterations: int | None = None
+  iterations: Annotated[int | None, COUNT] = None
   """PPO iterations for this stage (default: the preset's budget for the stage)."""
-  learning_rate: float | None = None
+  learning_rate: Annotated[float | None, POSITIVE] = None
   """Initial Adam learning rate (PPO's adaptive KL schedule adjusts it); default:
   1e-3 from random weights, and from --init (the walker, the previous stage) the
   rate that checkpoint's schedule had reached."""
-  init_std: float = ACTION_INIT_STD
+  init_std: Annotated[float, POSITIVE] = ACTION_INIT_STD
   """Initial std of the Gaussian over actions (a fresh stage 0 only; later stages
   inherit the std they are initialised from)."""
-  entropy_coef: float | None = None
+  entropy_coef: Annotated[float | None, NON_NEGATIVE] = None
   """PPO's entropy bonus (default: the preset's; 0.01, or 0.001 on cpu)."""
-  imitation_coef: float = IMITATION_COEF_DEFAULT
+  imitation_coef: Annotated[float, NON_NEGATIVE] = IMITATION_COEF_DEFAULT
   """lambda_imit of the DAgger term in stages 1-3 (ignored in stage 0)."""
   avoidance: AvoidanceName = "paper"
   """Obstacle-avoidance variant (tasks/dribble/avoidance.py): paper (the paper's
@@ -114,14 +127,14 @@ class TrainConfig:
   proximity costs) or masked (detour's rewards, the imitation term on the state
   with the obstacle absent for student and teacher alike). Only stages with
   obstacles (2, 3, robust) feel it."""
-  init: Path | None = None
+  init: Annotated[Path | None, INPUT_FILE] = None
   """Checkpoint to start from; default for stage N>0: the run's stage N-1 final.pt,
   for stage 0: the run's walk/final.pt when it exists (see --from-scratch), for
   robust: the run's stage3/final.pt."""
   from_scratch: bool = False
   """Stage 0 from random weights even if the run has a trained walker (the
   paper's path)."""
-  teacher: Path | None = None
+  teacher: Annotated[Path | None, INPUT_FILE] = None
   """Frozen teacher for stages 1-3; default: the run's stage-0 final.pt."""
   resume: bool = False
   """Continue this stage from its last interval checkpoint."""
@@ -129,11 +142,11 @@ class TrainConfig:
   """Replace this stage's existing checkpoints and logs."""
   device: str = "auto"
   """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
-  seed: int = 42
+  seed: Annotated[int, NON_NEGATIVE] = 42
   """Seed of the environments and of the policy's initialisation."""
-  save_interval: int | None = None
+  save_interval: Annotated[int | None, COUNT] = None
   """Iterations between checkpoints (default: the preset's)."""
-  num_steps_per_env: int | None = None
+  num_steps_per_env: Annotated[int | None, COUNT] = None
   """Rollout length per iteration (default: the preset's)."""
   verbose: bool = False
   """Print rsl_rl's full block every iteration and the env's manager tables; by
@@ -144,22 +157,22 @@ class TrainConfig:
 class CurriculumConfig:
   """Train stages 0-3 in order into one run directory, skipping finished stages."""
 
-  run_dir: Path | None = None
+  run_dir: Annotated[Path | None, OUTPUT_DIR] = None
   """Run directory; default: a fresh timestamped folder under runs/."""
   preset: PresetName = "auto"
   """smoke (CPU, minutes), cpu (real training on a CPU, with the walking stage
   first) or paper (GPU scale); auto picks paper on CUDA and smoke otherwise."""
   sim: SimBackend = "auto"
   """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
-  num_envs: int | None = None
+  num_envs: Annotated[int | None, COUNT] = None
   """Parallel environments (default: the preset's)."""
-  learning_rate: float | None = None
+  learning_rate: Annotated[float | None, POSITIVE] = None
   """Initial Adam learning rate of every stage; default: 1e-3 from random weights,
   and for a stage started from the one before, the rate that one ended at."""
-  entropy_coef: float | None = None
+  entropy_coef: Annotated[float | None, NON_NEGATIVE] = None
   """PPO's entropy bonus of every stage (default: the preset's; 0.01, or 0.001 on
   cpu)."""
-  imitation_coef: float = IMITATION_COEF_DEFAULT
+  imitation_coef: Annotated[float, NON_NEGATIVE] = IMITATION_COEF_DEFAULT
   """lambda_imit of the DAgger term in stages 1-3."""
   avoidance: AvoidanceName = "paper"
   """Obstacle-avoidance variant of every stage (see `dribble train --help`)."""
@@ -169,7 +182,7 @@ class CurriculumConfig:
   """Retrain every stage, replacing what the run directory holds."""
   device: str = "auto"
   """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
-  seed: int = 42
+  seed: Annotated[int, NON_NEGATIVE] = 42
   """Seed of the environments and of the policy's initialisation."""
   verbose: bool = False
   """Print rsl_rl's full block every iteration and the env's manager tables; by
@@ -183,14 +196,14 @@ class CurriculumConfig:
 class DistillConfig:
   """Phase 2: distil the privileged latent into the depth-based visual module."""
 
-  run_dir: Path | None = None
+  run_dir: Annotated[Path | None, OUTPUT_DIR] = None
   """Run directory of phase 1; phase 2 writes into RUN/phase2."""
-  checkpoint: Path | None = None
+  checkpoint: Annotated[Path | None, INPUT_FILE] = None
   """Frozen stage-3 policy; default: RUN/stage3/final.pt. A robust fine-tune of it
   (RUN/robust/final.pt) works too: its encoder is stage 3's."""
-  out_dir: Path | None = None
+  out_dir: Annotated[Path | None, OUTPUT_DIR] = None
   """Phase 2's folder; default: RUN/phase2."""
-  init_visual: Path | None = None
+  init_visual: Annotated[Path | None, INPUT_FILE] = None
   """Continue a finished phase-2 checkpoint under the actor of --checkpoint: its
   visual module, optimizer state, iteration count and totals are the start, so
   --iterations counts from its first iteration (the same number adds none: the
@@ -201,39 +214,39 @@ class DistillConfig:
   preset: DistillPresetName = "auto"
   """smoke (CPU, minutes), cpu (real training on a 2-core CPU, hours) or paper (GPU
   scale); auto picks paper on CUDA and smoke otherwise."""
-  num_envs: int | None = None
+  num_envs: Annotated[int | None, COUNT] = None
   """Parallel environments (default: the preset's)."""
-  iterations: int | None = None
+  iterations: Annotated[int | None, COUNT] = None
   """Training iterations (default: the preset's)."""
-  num_steps_per_env: int | None = None
+  num_steps_per_env: Annotated[int | None, COUNT] = None
   """Rollout length per iteration."""
-  seq_len: int | None = None
+  seq_len: Annotated[int | None, COUNT] = None
   """Truncated-BPTT window (frames); divides the rollout length."""
-  num_mini_batches: int | None = None
+  num_mini_batches: Annotated[int | None, COUNT] = None
   """Groups the envs of each window are split into, one optimizer step each
   (default: the preset's; 8 on cpu and paper)."""
-  learning_rate: float = 5.0e-4
+  learning_rate: Annotated[float, POSITIVE] = 5.0e-4
   """Adam learning rate of the visual module."""
-  lambda_ball_pos: float = 1.0
+  lambda_ball_pos: Annotated[float, NON_NEGATIVE] = 1.0
   """Weight of the ball-position auxiliary loss (m^2)."""
-  lambda_ball_vel: float = 0.5
+  lambda_ball_vel: Annotated[float, NON_NEGATIVE] = 0.5
   """Weight of the ball-velocity auxiliary loss ((m/s)^2)."""
-  lambda_obs_pos: float = 0.5
+  lambda_obs_pos: Annotated[float, NON_NEGATIVE] = 0.5
   """Weight of the obstacle-position auxiliary loss (m^2), counted while present."""
-  lambda_obs_vel: float = 0.25
+  lambda_obs_vel: Annotated[float, NON_NEGATIVE] = 0.25
   """Weight of the obstacle-velocity auxiliary loss, counted while present."""
-  lambda_obs_present: float = 0.5
+  lambda_obs_present: Annotated[float, NON_NEGATIVE] = 0.5
   """Weight of the obstacle-presence classification loss (binary cross-entropy)."""
-  lambda_ball_visible: float = 0.5
+  lambda_ball_visible: Annotated[float, NON_NEGATIVE] = 0.5
   """Weight of the ball-in-view classification loss (binary cross-entropy): the
   head searches for the ball when this head says it is out of view."""
-  teacher_mix: float | None = None
+  teacher_mix: Annotated[float | None, FRACTION] = None
   """Initial probability that an episode acts on the teacher's latent throughout
   (default: the preset's; 1.0 on cpu, 0.5 at paper scale)."""
-  teacher_hold_iterations: int | None = None
+  teacher_hold_iterations: Annotated[int | None, NON_NEGATIVE] = None
   """Iterations during which that probability stays at its initial value
   (default: the preset's; 60 on cpu, 0 at paper scale)."""
-  teacher_mix_iterations: int | None = None
+  teacher_mix_iterations: Annotated[int | None, NON_NEGATIVE] = None
   """Iterations after the hold over which that probability falls linearly to 0
   (default: the preset's; 100 on cpu, 200 at paper scale)."""
   out_of_view: OutOfView = "ground-truth"
@@ -249,9 +262,9 @@ class DistillConfig:
   """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
   sim: SimBackend = "auto"
   """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
-  seed: int = 42
+  seed: Annotated[int, NON_NEGATIVE] = 42
   """Seed of the environments and of the visual module's initialisation."""
-  save_interval: int | None = None
+  save_interval: Annotated[int | None, COUNT] = None
   """Iterations between checkpoints (default: the preset's)."""
   verbose: bool = False
   """Print a line every iteration and the env's manager tables; by default one
@@ -262,22 +275,22 @@ class DistillConfig:
 class EvalConfig:
   """Evaluate a policy under the paper's protocol."""
 
-  checkpoint: Annotated[Path | None, tyro.conf.Positional] = None
+  checkpoint: Annotated[Path | None, tyro.conf.Positional, INPUT_FILE] = None
   """A stage checkpoint (privileged) or a distilled one (deployable); omit for
   --policy random or zero."""
-  out: Path | None = None
+  out: Annotated[Path | None, OUTPUT_DIR] = None
   """Output folder; default: an eval/ folder beside the checkpoint."""
   # One flag name for a condition in every command; eval takes several.
   conditions: Annotated[tuple[Condition, ...], tyro.conf.arg(name="condition")] = (
     CONDITIONS
   )
   """One or more of no_obstacle, static, attacker."""
-  seeds: int = 5
+  seeds: Annotated[int, COUNT] = 5
   """Seeds per condition (the paper: 5)."""
-  first_seed: int = 0
+  first_seed: Annotated[int, NON_NEGATIVE] = 0
   """First seed: the scenes of seeds K, K+1, ... (above the protocol's 0-4 for
   fresh, held-out scenes)."""
-  trials: int = 10
+  trials: Annotated[int, COUNT] = 10
   """Trials per seed (the paper: 10)."""
   policy: PolicyKind = "auto"
   """auto (from the checkpoint), privileged, deployable, random, zero, or a
@@ -293,15 +306,15 @@ class EvalConfig:
   phase-1 encoder maps the estimate to the latent (e.g. --oracle ball_pos ball_vel).
   --oracle none replaces no term: the latent alone comes from the encoder on the
   module's estimate instead of the module, the control for the other runs."""
-  num_envs: int = 50
+  num_envs: Annotated[int, COUNT] = 50
   """Most trials run in parallel (one env per trial)."""
   device: str = "auto"
   """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
   sim: SimBackend = "auto"
   """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
-  trajectories: int = 3
+  trajectories: Annotated[int, NON_NEGATIVE] = 3
   """Trials per condition whose top-down trajectories are saved for plots."""
-  video: int = 0
+  video: Annotated[int, NON_NEGATIVE] = 0
   """Write an MP4 of the first N trials per condition."""
   verbose: bool = False
   """Print the env's manager tables; by default they go to OUT/env.log."""
@@ -311,9 +324,9 @@ class EvalConfig:
 class ReportConfig:
   """Write Tables 1-3 (md, tex, csv), summary.json and plots from an eval folder."""
 
-  eval_dir: Annotated[Path, tyro.conf.Positional]
+  eval_dir: Annotated[Path, tyro.conf.Positional, INPUT_OUTPUT_DIR]
   """A folder written by `dribble eval` (trials.jsonl, protocol.json)."""
-  strict: Path | None = None
+  strict: Annotated[Path | None, INPUT_DIR] = None
   """A second folder: the same checkpoint evaluated with --out-of-view none, shown
   as labelled "ours, strict" rows beneath the main ones."""
 
@@ -322,11 +335,11 @@ class ReportConfig:
 class CurvesConfig:
   """Write learning curves (CSV + PNG per stage) from a run's training logs."""
 
-  run_dir: Path
+  run_dir: Annotated[Path, INPUT_DIR]
   """Run directory (walk/, stage0-3/, robust/, phase2/ with tensorboard event files)."""
-  out: Path | None = None
+  out: Annotated[Path | None, OUTPUT_DIR] = None
   """Output folder; default: RUN/curves."""
-  compare: tuple[Path, ...] = ()
+  compare: Annotated[tuple[Path, ...], INPUT_DIR] = ()
   """Other run directories to set beside --run-dir, stage by stage: smoothed curves
   (compare_<stage>.png) and 50-iteration means (compare_<stage>.md) in the output
   folder."""
@@ -338,13 +351,13 @@ class WalkCheckConfig:
   directions near forward per speed, fall rate and tracking error, and an MP4 of the
   fastest."""
 
-  checkpoint: Annotated[Path, tyro.conf.Positional]
+  checkpoint: Annotated[Path, tyro.conf.Positional, INPUT_FILE]
   """A checkpoint of the walking stage (RUN/walk/model_<it>.pt or final.pt)."""
-  out: Path | None = None
+  out: Annotated[Path | None, OUTPUT_DIR] = None
   """Output folder; default: a walk_check/ folder beside the checkpoint."""
-  speeds: tuple[float, ...] = (0.0, 0.3, 0.6)
+  speeds: Annotated[tuple[float, ...], NON_NEGATIVE] = (0.0, 0.3, 0.6)
   """Commanded speeds in m/s."""
-  seconds: float = 10.0
+  seconds: Annotated[float, POSITIVE] = 10.0
   """Length of the check; errors count after the first 2 s."""
   video: bool = True
   """Also render walk.mp4 (one env at the fastest speed)."""
@@ -363,20 +376,20 @@ class ProbeConfig:
   action's change when the obstacle's privileged position moves 0.3 m, when the
   obstacle is set absent, and when the ball moves 0.3 m (issue 25's table)."""
 
-  checkpoint: Annotated[Path | None, tyro.conf.Positional] = None
+  checkpoint: Annotated[Path | None, tyro.conf.Positional, INPUT_FILE] = None
   """A phase-1 checkpoint, or a distilled one (its frozen actor is probed); omit
   for a shipped --policy."""
   policy: PolicyKind = "auto"
   """auto (from the checkpoint), privileged, deployable, or a shipped policy."""
   condition: Condition = "static"
   """The scenes the actor drives."""
-  num_envs: int = 16
+  num_envs: Annotated[int, COUNT] = 16
   """Parallel envs (issue 25's table: 16)."""
-  steps: int = 150
+  steps: Annotated[int, COUNT] = 150
   """Control steps of 20 ms (issue 25's table: 150)."""
-  out: Path | None = None
+  out: Annotated[Path | None, OUTPUT_FILE] = None
   """Also write the figures as JSON to this file."""
-  seed: int = 0
+  seed: Annotated[int, NON_NEGATIVE] = 0
   """Seed of the probes' random directions."""
   device: str = "auto"
   """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
@@ -391,13 +404,13 @@ class AblateConfig:
   """Evaluate the stage-1, -2 and -3 checkpoints of a run on every condition and
   write Table 4 (success rate per stage and condition)."""
 
-  run_dir: Path
+  run_dir: Annotated[Path, INPUT_OUTPUT_DIR]
   """Run directory with stage1-3/final.pt; results go to RUN/ablation."""
-  seeds: int = 5
+  seeds: Annotated[int, COUNT] = 5
   """Seeds per condition (the paper: 5)."""
-  trials: int = 10
+  trials: Annotated[int, COUNT] = 10
   """Trials per seed (the paper: 10)."""
-  num_envs: int = 50
+  num_envs: Annotated[int, COUNT] = 50
   """Most trials run in parallel (one env per trial)."""
   device: str = "auto"
   """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
@@ -410,7 +423,7 @@ class PipelineConfig:
   """Everything: stages 0-3, phase 2, evaluation of the deployable policy (the
   paper's protocol into RUN/eval, depth only into RUN/eval_strict), report."""
 
-  run_dir: Path | None = None
+  run_dir: Annotated[Path | None, OUTPUT_DIR] = None
   """Run directory; default: a fresh timestamped folder under runs/."""
   preset: DistillPresetName = "auto"
   """smoke (CPU, minutes), cpu (a 2-core CPU, days: the walking stage first) or
@@ -419,9 +432,9 @@ class PipelineConfig:
   """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
   sim: SimBackend = "auto"
   """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
-  seeds: int | None = None
+  seeds: Annotated[int | None, COUNT] = None
   """Evaluation seeds (default: 5 at paper scale, 1 at smoke scale)."""
-  trials: int | None = None
+  trials: Annotated[int | None, COUNT] = None
   """Trials per seed (default: 10 at paper scale, 2 at smoke scale)."""
 
 
@@ -430,9 +443,9 @@ class ExportConfig:
   """Export a run's deployable policy (RUN/phase2/final.pt) and its stage-3
   policy as ONNX, each with a sidecar JSON."""
 
-  run_dir: Path
+  run_dir: Annotated[Path, INPUT_PATH]
   """A run directory (or a checkpoint file to export just that one)."""
-  out: Path | None = None
+  out: Annotated[Path | None, OUTPUT_DIR] = None
   """Output folder; default: RUN/export."""
 
 
@@ -440,7 +453,7 @@ class ExportConfig:
 class PlayConfig:
   """Watch a policy in mjlab's viewer on one evaluation condition."""
 
-  checkpoint: Annotated[Path | None, tyro.conf.Positional] = None
+  checkpoint: Annotated[Path | None, tyro.conf.Positional, INPUT_FILE] = None
   """A stage or distilled checkpoint; omit with --policy random or zero."""
   policy: PolicyKind = "auto"
   """auto (from the checkpoint), privileged, deployable, random, zero, or a
@@ -448,7 +461,7 @@ class PlayConfig:
   CHECKPOINT)."""
   condition: Condition = "attacker"
   """no_obstacle, static or attacker."""
-  num_envs: int = 1
+  num_envs: Annotated[int, COUNT] = 1
   """Environments shown side by side."""
   viewer: ViewerKind = "auto"
   """auto (native with a display, else viser), native or viser."""
@@ -457,13 +470,13 @@ class PlayConfig:
   this machine: it has no authentication. To watch from another machine, tunnel
   it (`ssh -L 8080:127.0.0.1:8080 user@machine`, then open http://127.0.0.1:8080
   there) rather than pass 0.0.0.0, which opens it to the whole network."""
-  port: int = DEFAULT_PORT
+  port: Annotated[int, PORT] = DEFAULT_PORT
   """Port of the viser web viewer (the next free one if it is taken; 0: any)."""
   device: str = "auto"
   """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
   sim: SimBackend = "auto"
   """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
-  num_steps: int | None = None
+  num_steps: Annotated[int | None, COUNT] = None
   """Stop after this many steps (default: run until closed)."""
 
 
@@ -471,7 +484,7 @@ class PlayConfig:
 class VideoConfig:
   """Render one evaluation trial to MP4 (chase camera, head depth inset)."""
 
-  checkpoint: Annotated[Path | None, tyro.conf.Positional] = None
+  checkpoint: Annotated[Path | None, tyro.conf.Positional, INPUT_FILE] = None
   """A stage or distilled checkpoint; omit with --policy random or zero."""
   policy: PolicyKind = "auto"
   """auto (from the checkpoint), privileged, deployable, random, zero, or a
@@ -479,13 +492,13 @@ class VideoConfig:
   CHECKPOINT)."""
   condition: Condition = "attacker"
   """no_obstacle, static or attacker."""
-  seed: int = 0
+  seed: Annotated[int, NON_NEGATIVE] = 0
   """Protocol seed of the trial's scene."""
-  trial: int = 0
+  trial: Annotated[int, NON_NEGATIVE] = 0
   """Trial index within the seed."""
-  seconds: float = 30.0
+  seconds: Annotated[float, POSITIVE] = 30.0
   """Longest video; it stops earlier when the trial ends."""
-  out: Path = Path("videos")
+  out: Annotated[Path, OUTPUT_DIR] = Path("videos")
   """Output folder of the MP4."""
   device: str = "auto"
   """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
@@ -498,9 +511,9 @@ class BenchConfig:
   """Measure env-steps/s of our tasks on each physics backend side by side, where a
   step's time goes, PPO training throughput and the deployable policy's latency."""
 
-  env_counts: list[int] = field(default_factory=lambda: [64, 256])
+  env_counts: Annotated[list[int], COUNT] = field(default_factory=lambda: [64, 256])
   """Parallel env counts to time each task at."""
-  steps: int = 20
+  steps: Annotated[int, COUNT] = 20
   """Timed steps per task and env count (after 3 warm-up steps)."""
   sims: list[str] = field(default_factory=lambda: ["warp", "mujoco"])
   """Backends to compare in the same run (warp, mujoco)."""
@@ -512,20 +525,20 @@ class BenchConfig:
     ]
   )
   """Registered task ids to time (mjlab's Mjlab-Velocity-Flat-Unitree-G1 works too)."""
-  train_envs: int | None = None
+  train_envs: Annotated[int | None, COUNT] = None
   """Also time stage-0 PPO training at this many envs on each backend."""
-  train_iterations: int = 3
+  train_iterations: Annotated[int, COUNT] = 3
   """Timed PPO iterations (after one warm-up iteration)."""
-  distill_envs: int | None = None
+  distill_envs: Annotated[int | None, COUNT] = None
   """Also time phase-2 training (depth rollout and TBPTT update) at this many envs
   on each backend, and the visual CNN in both memory layouts."""
-  distill_iterations: int = 2
+  distill_iterations: Annotated[int, COUNT] = 2
   """Timed phase-2 iterations (after one warm-up iteration)."""
-  repeats: int = 200
+  repeats: Annotated[int, COUNT] = 200
   """Timed policy calls for the latency percentiles."""
   device: str = "auto"
   """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
-  out: Path | None = None
+  out: Annotated[Path | None, OUTPUT_FILE] = None
   """Markdown file to append the table to (default: print only)."""
 
 
@@ -536,7 +549,7 @@ class ShipConfig:
   iterations, samples, training time, backend, sha256 and the command that made
   it, for `--policy shipped-...`."""
 
-  checkpoint: Annotated[Path, tyro.conf.Positional]
+  checkpoint: Annotated[Path, tyro.conf.Positional, INPUT_FILE]
   """A privileged checkpoint (shipped-privileged, shipped-stage3) or a distilled
   one (shipped-deployable)."""
   name: ShippedName

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any, Callable, Literal, get_args
 
 from dribblelab.errors import DribbleError, MissingInputError
+from dribblelab.files import atomic_write_text
 
 SHIPPED_DIR = Path(__file__).parent / "models"
 MANIFEST_NAME = "manifest.json"
@@ -92,7 +93,7 @@ def write_manifest(entries: dict[str, ShippedModel], directory: Path) -> Path:
   directory.mkdir(parents=True, exist_ok=True)
   path = directory / MANIFEST_NAME
   rows = [asdict(e) for _, e in sorted(entries.items())]
-  path.write_text(json.dumps(rows, indent=2) + "\n")
+  atomic_write_text(path, json.dumps(rows, indent=2) + "\n")
   return path
 
 

@@ -15,6 +15,8 @@ from pathlib import Path
 
 import torch
 
+from dribblelab.files import atomic_append_text
+
 REFERENCE_TASK = "Mjlab-Velocity-Flat-Unitree-G1"
 CONTROL_PERIOD_MS = 20.0
 
@@ -518,7 +520,5 @@ def bench(
   )
   print(text)
   if out is not None:
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with out.open("a") as f:
-      f.write("\n" + text)
+    atomic_append_text(out, "\n" + text)
   return text

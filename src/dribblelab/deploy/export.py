@@ -15,6 +15,7 @@ import torch.nn as nn
 
 from dribblelab.configs import ExportConfig
 from dribblelab.console import captured_stdout
+from dribblelab.files import atomic_output, atomic_write_text
 from dribblelab.train.checkpoints import (
   DribbleError,
   file_sha256,
@@ -56,15 +57,16 @@ def _onnx_export(
   with warnings.catch_warnings():
     warnings.simplefilter("ignore")
     # The legacy (TorchScript) exporter, as mjlab uses: no dynamo graph breaks.
-    torch.onnx.export(
-      module,
-      inputs,
-      str(path),
-      input_names=list(names_in),
-      output_names=list(names_out),
-      opset_version=OPSET,
-      dynamo=False,
-    )
+    with atomic_output(path) as tmp:
+      torch.onnx.export(
+        module,
+        inputs,
+        str(tmp),
+        input_names=list(names_in),
+        output_names=list(names_out),
+        opset_version=OPSET,
+        dynamo=False,
+      )
 
 
 def head_controller(env, kind: str) -> dict[str, Any]:
@@ -229,7 +231,7 @@ def export_checkpoint(path: Path, out: Path) -> list[Path]:
     meta = sidecar(env, kind)
     meta["source_checkpoint"] = str(path)
     json_path = out / f"{stem}.json"
-    json_path.write_text(json.dumps(meta, indent=2) + "\n")
+    atomic_write_text(json_path, json.dumps(meta, indent=2) + "\n")
     return [onnx_path, json_path]
   finally:
     env.close()
@@ -266,7 +268,7 @@ def export_shipped(weights: Path, name: str, directory: Path) -> Path:
     sidecar = json.loads(sidecar_path.read_text())
     sidecar["source_checkpoint"] = weights.name
     sidecar["source_sha256"] = file_sha256(weights)
-    sidecar_path.write_text(json.dumps(sidecar, indent=2) + "\n")
+    atomic_write_text(sidecar_path, json.dumps(sidecar, indent=2) + "\n")
     onnx_path.replace(directory / f"{name}.onnx")
     sidecar_path.replace(directory / f"{name}.json")
   return directory / f"{name}.onnx"

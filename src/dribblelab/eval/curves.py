@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from dribblelab.errors import DribbleError
+from dribblelab.files import atomic_output, atomic_write_text
 
 PHASE2_FOLDERS = ("phase2", "phase2_robust")
 """Phase 2 and its module continued under the robust fine-tune's actor."""
@@ -219,7 +220,7 @@ def _episode_ends(
 
 
 def write_csv(curve: Curve, path: Path) -> None:
-  with path.open("w", newline="") as f:
+  with atomic_output(path) as tmp, tmp.open("w", newline="") as f:
     writer = csv.DictWriter(f, fieldnames=curve.columns, extrasaction="ignore")
     writer.writeheader()
     for row in curve.rows:
@@ -296,7 +297,8 @@ def plot(curve: Curve, path: Path) -> None:
       f"{curve.stage}: {len(curve.rows)} iterations, {samples[-1] / 1e6:.1f} M samples, "
       f"{hours[-1]:.2f} h of training"
     )
-  fig.savefig(path, dpi=110)
+  with atomic_output(path) as tmp:
+    fig.savefig(tmp, dpi=110)
   plt.close(fig)
 
 
@@ -467,7 +469,8 @@ def plot_comparison(
     if ax.lines:
       ax.legend(fontsize=8)
   fig.suptitle(f"{stage}: runs compared (trailing mean over {window} iterations)")
-  fig.savefig(path, dpi=110)
+  with atomic_output(path) as tmp:
+    fig.savefig(tmp, dpi=110)
   plt.close(fig)
 
 
@@ -512,7 +515,7 @@ def write_comparison(run_dirs: list[Path], out: Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     png_path, md_path = out / f"compare_{name}.png", out / f"compare_{name}.md"
     plot_comparison(curves, png_path)
-    md_path.write_text(comparison_table(curves))
+    atomic_write_text(md_path, comparison_table(curves))
     written += [png_path, md_path]
   if not written:
     raise DribbleError(

@@ -18,6 +18,7 @@ from dribblelab.console import captured_stdout
 from dribblelab.errors import DribbleError, require_positive
 from dribblelab.eval.policies import describe_policy
 from dribblelab.eval.rollout import build_eval_env
+from dribblelab.files import atomic_write_text
 from dribblelab.policy.actor import PRIVILEGED_GROUP, PROPRIO_GROUP
 from dribblelab.policy.build import actor_from_checkpoint
 from dribblelab.policy.probe import NEAR_M, PROBES, action_response, obstacle_near
@@ -91,6 +92,5 @@ def probe_policy(
 def write_probe(result: dict, out: Path | None) -> Path | None:
   if out is None:
     return None
-  out.parent.mkdir(parents=True, exist_ok=True)
-  out.write_text(json.dumps(result, indent=2) + "\n")
+  atomic_write_text(out, json.dumps(result, indent=2) + "\n")
   return out

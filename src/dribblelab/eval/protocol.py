@@ -24,6 +24,7 @@ from dribblelab.eval.policies import load_policy
 from dribblelab.eval.records import Outcome, read_records
 from dribblelab.eval.rollout import TrialObserver, build_eval_env, run_trials
 from dribblelab.eval.trials import RecordWriter, TrialAccumulator
+from dribblelab.files import OutputLock, atomic_write_text
 from dribblelab.sim import resolve_backend
 from dribblelab.spec import CONDITIONS as ALL_CONDITIONS
 from dribblelab.spec import PRIVILEGED_LAYOUT
@@ -150,26 +151,29 @@ def evaluate(cfg: EvalConfig) -> Path:
     )
   identity = protocol_identity(cfg, description, sim)
   check_protocol(out, identity)  # before anything is written
-  run = _Evaluation(cfg, out, data, description, identity, device, sim)
-  filmed = set(filmed_trials(cfg))
-  for condition in cfg.conditions:
-    pending = pending_trials(cfg, condition, records_path)
-    if not pending:
-      print(
-        f"[dribble] {condition}: all {cfg.seeds * cfg.trials} trials already in "
-        f"{records_path}"
-      )
-      continue
-    progress = tqdm(total=len(pending), desc=condition, unit="trial")
-    # The filmed trials get an env of their own: Warp renders the video camera of
-    # every env of a batch, on one CPU thread a few tenths of a second per frame.
-    for trials, video in (
-      ([p for p in pending if p not in filmed], False),
-      ([p for p in pending if p in filmed], True),
-    ):
-      if trials:
-        _run_batch(run, condition, trials, video, progress)
-    progress.close()
+  # One evaluation per folder: a second one started into it refuses here, and the
+  # first one's records stay as it writes them.
+  with OutputLock(out, "--out"):
+    run = _Evaluation(cfg, out, data, description, identity, device, sim)
+    filmed = set(filmed_trials(cfg))
+    for condition in cfg.conditions:
+      pending = pending_trials(cfg, condition, records_path)
+      if not pending:
+        print(
+          f"[dribble] {condition}: all {cfg.seeds * cfg.trials} trials already in "
+          f"{records_path}"
+        )
+        continue
+      progress = tqdm(total=len(pending), desc=condition, unit="trial")
+      # The filmed trials get an env of their own: Warp renders the video camera of
+      # every env of a batch, on one CPU thread a few tenths of a second per frame.
+      for trials, video in (
+        ([p for p in pending if p not in filmed], False),
+        ([p for p in pending if p in filmed], True),
+      ):
+        if trials:
+          _run_batch(run, condition, trials, video, progress)
+      progress.close()
   return out
 
 
@@ -253,4 +257,4 @@ def write_protocol(
       c: CONDITIONS[c].ball_lost_distance for c in cfg.conditions
     },
   }
-  (out / "protocol.json").write_text(json.dumps(protocol, indent=2) + "\n")
+  atomic_write_text(out / "protocol.json", json.dumps(protocol, indent=2) + "\n")

@@ -8,11 +8,11 @@ tests. Pure Python: the report reads records without torch or a simulator.
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 from typing import Literal, NotRequired, TypedDict, get_args
 
 from dribblelab.errors import BadRecordsError
+from dribblelab.files import atomic_append_text, atomic_write_bytes
 from dribblelab.spec import SEGMENTS
 
 Outcome = Literal["success", "fall", "ball_lost", "timeout"]
@@ -121,13 +121,12 @@ def read_records(path: Path, repair: bool = False) -> list[TrialRecord]:
     if good and not good.endswith(b"\n"):
       good += b"\n"
     if good != raw:
-      path.write_bytes(good)
+      atomic_write_bytes(path, good)
   return records
 
 
 def append_record(path: Path, record: TrialRecord) -> None:
-  """Append one record and make it durable before returning."""
-  with path.open("a") as f:
-    f.write(json.dumps(record) + "\n")
-    f.flush()
-    os.fsync(f.fileno())
+  """Append one record and make it durable before returning; the file is written
+  whole (:func:`atomic_append_text`), so a kill leaves it with or without the
+  record, never with half of it."""
+  atomic_append_text(path, json.dumps(record) + "\n")

@@ -39,6 +39,7 @@ from dribblelab.eval.paper import (
   SEGMENT_LABELS,
 )
 from dribblelab.eval.records import TrialRecord, read_records
+from dribblelab.files import atomic_output, atomic_write_text
 
 NOT_VISUAL_MODE = "not-applicable"
 OUT_OF_VIEW_MODES: dict[str, str] = {
@@ -196,7 +197,7 @@ def _tex_lines(table: _Table) -> list[str]:
 
 def _write_csv(table: _Table, path: Path) -> None:
   """The table as CSV with machine keys; full precision, empty cells for None."""
-  with path.open("w", newline="") as f:
+  with atomic_output(path) as tmp, tmp.open("w", newline="") as f:
     writer = csv.writer(f)
     writer.writerow([*table.csv_label_keys, *(c.key for c in table.columns)])
     for row in table.rows:
@@ -210,8 +211,8 @@ def _write_table(table: _Table, out_dir: Path) -> list[Path]:
   md = out_dir / f"{table.stem}.md"
   tex = out_dir / f"{table.stem}.tex"
   csv_path = out_dir / f"{table.stem}.csv"
-  md.write_text("\n".join(_md_lines(table)) + "\n")
-  tex.write_text("\n".join(_tex_lines(table)) + "\n")
+  atomic_write_text(md, "\n".join(_md_lines(table)) + "\n")
+  atomic_write_text(tex, "\n".join(_tex_lines(table)) + "\n")
   _write_csv(table, csv_path)
   return [md, tex, csv_path]
 
@@ -473,8 +474,8 @@ def _new_figure(width: float, height: float) -> Figure:
 def _save(fig: Figure, path: Path) -> Path:
   """Writes ``fig`` as PNG at ``path`` (creating its folder)."""
   path = Path(path)
-  path.parent.mkdir(parents=True, exist_ok=True)
-  fig.savefig(path, format="png", dpi=120)
+  with atomic_output(path) as tmp:
+    fig.savefig(tmp, format="png", dpi=120)
   return path
 
 
@@ -721,11 +722,11 @@ def build_report(eval_dir: Path, strict_dir: Path | None = None) -> list[Path]:
     strict = _read_evaluation(Path(strict_dir))
     _check_strict(main, strict, Path(strict_dir))
   summary_path = eval_dir / "summary.json"
-  summary_path.write_text(json.dumps(main.summaries, indent=2) + "\n")
+  atomic_write_text(summary_path, json.dumps(main.summaries, indent=2) + "\n")
   written = [summary_path]
   if strict is not None:
     strict_path = eval_dir / "summary_strict.json"
-    strict_path.write_text(json.dumps(strict.summaries, indent=2) + "\n")
+    atomic_write_text(strict_path, json.dumps(strict.summaries, indent=2) + "\n")
     written.append(strict_path)
   written += write_tables(
     main.summaries,

@@ -17,6 +17,7 @@ import torch
 
 from dribblelab.console import EVAL_LOG_NAME, append_log, captured_stdout
 from dribblelab.errors import DribbleError
+from dribblelab.files import atomic_output, atomic_write_text
 
 SETTLE_S = 2.0
 """Seconds allowed to get going before errors count."""
@@ -184,7 +185,8 @@ def check_walker(
       fps = round(1.0 / env.step_dt)
     finally:
       env.close()
-    imageio.mimwrite(out / "walk.mp4", frames, fps=fps, macro_block_size=8)
+    with atomic_output(out / "walk.mp4") as tmp:
+      imageio.mimwrite(tmp, frames, fps=fps, macro_block_size=8)
   path = out / "walk_check.json"
   report = {
     "checkpoint": str(checkpoint),
@@ -193,7 +195,7 @@ def check_walker(
     "sim": sim,
     "results": [asdict(r) for r in results],
   }
-  path.write_text(json.dumps(report, indent=2) + "\n")
+  atomic_write_text(path, json.dumps(report, indent=2) + "\n")
   for r in results:
     print(f"[walk] {r.summary()}")
   return path

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import hashlib
-import os
 import pickle
 import re
 import warnings
@@ -13,6 +12,7 @@ from typing import Any
 import torch
 
 from dribblelab.errors import DribbleError, MissingInputError
+from dribblelab.files import atomic_output
 
 META_KEY = "dribblelab"
 """Key under a checkpoint's ``infos`` that holds our metadata."""
@@ -45,10 +45,8 @@ def interval_checkpoints(directory: Path) -> list[Path]:
 def atomic_save(obj: dict[str, Any], path: Path) -> None:
   """Write to a temporary file, then rename: a kill mid-write never leaves a torn
   checkpoint under the real name."""
-  path.parent.mkdir(parents=True, exist_ok=True)
-  tmp = path.with_name(path.name + ".tmp")
-  torch.save(obj, tmp)
-  os.replace(tmp, path)
+  with atomic_output(path) as tmp:
+    torch.save(obj, tmp)
 
 
 def load_checkpoint(path: Path, what: str = "checkpoint") -> dict[str, Any]:

@@ -37,6 +37,7 @@ from dribblelab.eval.curves import (
   STUDENT_ENDS_PREFIX,
   TERMINATIONS,
 )
+from dribblelab.files import atomic_write_text
 from dribblelab.policy.build import actor_from_checkpoint, load_visual
 from dribblelab.sim import resolve_backend
 from dribblelab.train.checkpoints import (
@@ -296,7 +297,9 @@ def distill(cfg: DistillConfig) -> Path:
     out_dir.mkdir(parents=True, exist_ok=True)
     append_log(out_dir / LOG_NAME, tables.getvalue())
     config = _run_config(cfg, budget, source, device, sim)
-    (out_dir / "distill_config.json").write_text(json.dumps(config, indent=2) + "\n")
+    atomic_write_text(
+      out_dir / "distill_config.json", json.dumps(config, indent=2) + "\n"
+    )
     trainer = DistillTrainer(
       cfg,
       env,

@@ -20,6 +20,7 @@ from dribblelab.configs import TrainConfig
 from dribblelab.console import LOG_NAME, append_log, captured_stdout
 from dribblelab.device import resolve_device
 from dribblelab.errors import require_positive
+from dribblelab.files import atomic_write_text
 from dribblelab.policy.build import check_matches
 from dribblelab.sim import resolve_backend
 from dribblelab.spec import AVOIDANCE_NAMES
@@ -400,7 +401,9 @@ def train_stage(cfg: TrainConfig) -> Path:
     if stage.overwrite and here.exists():
       shutil.rmtree(here)
     here.mkdir(parents=True, exist_ok=True)
-    (here / "train_config.json").write_text(json.dumps(meta["config"], indent=2) + "\n")
+    atomic_write_text(
+      here / "train_config.json", json.dumps(meta["config"], indent=2) + "\n"
+    )
     append_log(here / LOG_NAME, env_tables.getvalue() + runner_tables.getvalue())
 
     if teacher_data is not None:
