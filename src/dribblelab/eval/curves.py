@@ -51,6 +51,11 @@ PHASE1_COLUMNS = {
   "robot_ball_distance_m": "Episode_Metrics/robot_ball_distance",
   "ball_progress_m": "Episode_Metrics/ball_progress",
   "action_std": "Policy/mean_std",
+  # Issue 25: how much the actor's action moves when the obstacle moves 0.3 m
+  # (policy/probe.py), and the share of episodes that touched it.
+  "obstacle_sensitivity": "Loss/obstacle_sensitivity",
+  "robot_obstacle_touched": "Episode_Metrics/robot_obstacle_touched",
+  "robot_obstacle_contact_per_step": "Episode_Metrics/robot_obstacle_contact",
 }
 """CSV column -> tensorboard tag, for phase-1 stages (absent tags are left empty)."""
 PHASE2_COLUMNS = {
