@@ -8,7 +8,7 @@ import json
 import pytest
 
 from dribblelab.errors import DribbleError
-from dribblelab.eval.curves import PHASE2_FOLDERS, write_curves
+from dribblelab.report.curves import PHASE2_FOLDERS, write_curves
 
 
 def _log(folder, iterations, reward_of, wall_offset: float) -> None:
@@ -107,7 +107,7 @@ def test_a_run_without_logs_is_refused(tmp_path):
 
 
 def test_samples_follow_the_logged_rate_across_an_env_count_change():
-  from dribblelab.eval.curves import logged_collection_size
+  from dribblelab.report.curves import logged_collection_size
 
   # rsl_rl logs int(samples / seconds): 6,144 samples in 5.8 s log 1059.
   assert logged_collection_size(1059.0, 5.8, 24) == 6144
@@ -143,7 +143,7 @@ def _log_stage0(
 
 
 def test_two_runs_are_compared_block_by_block(tmp_path):
-  from dribblelab.eval.curves import write_comparison
+  from dribblelab.report.curves import write_comparison
 
   # One success in even iterations, three time-outs in odd ones: a quarter of the
   # episode ends are successes (the mean of the per-iteration shares is a half).
@@ -184,7 +184,7 @@ def test_two_runs_are_compared_block_by_block(tmp_path):
 
 
 def test_a_comparison_needs_a_shared_stage(tmp_path):
-  from dribblelab.eval.curves import write_comparison
+  from dribblelab.report.curves import write_comparison
 
   _log_stage0(tmp_path / "a" / "stage0", 5, lambda it: (0.0, 1.0), distance=1.0)
   (tmp_path / "b").mkdir()

@@ -11,11 +11,11 @@ import onnxruntime as ort
 import pytest
 import torch
 
+from dribblelab.checkpoints import load_checkpoint
 from dribblelab.cli import main
 from dribblelab.deploy.export import DEPLOYABLE_INPUTS, ExportConfig, export
 from dribblelab.policy.deployable import DeployablePolicy
 from dribblelab.robots import t1
-from dribblelab.train.checkpoints import load_checkpoint
 
 pytestmark = pytest.mark.slow
 
@@ -212,7 +212,7 @@ def test_play_starts_the_headless_viser_viewer(monkeypatch):
 
 
 def test_bench_runs_at_its_smallest_size(tmp_path):
-  from dribblelab.deploy.bench import bench
+  from dribblelab.bench import bench
 
   out = tmp_path / "bench.md"
   text = bench(

@@ -11,6 +11,7 @@ import pytest
 import torch
 from test_phase1 import make_models
 
+from dribblelab.checkpoints import DribbleError, load_checkpoint
 from dribblelab.configs import DistillConfig
 from dribblelab.policy.deployable import DeployablePolicy
 from dribblelab.policy.visual import (
@@ -20,7 +21,6 @@ from dribblelab.policy.visual import (
   VisualAdaptationModule,
   cnn_cost,
 )
-from dribblelab.train.checkpoints import DribbleError, load_checkpoint
 from dribblelab.train.distill import (
   DistillTrainer,
   distill,
@@ -553,7 +553,7 @@ def test_distill_smoke_writes_a_deployable_checkpoint(distilled_run):
     assert torch.equal(data["actor_state_dict"][key], value)
   assert list((distilled_run / "phase2").glob("events.out.tfevents.*"))
   # The curves read phase 2's training time and losses from these logs.
-  from dribblelab.eval.curves import stage_curve
+  from dribblelab.report.curves import stage_curve
 
   rows = stage_curve(distilled_run / "phase2").rows
   assert rows and rows[-1]["hours"] > 0.0

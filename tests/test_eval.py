@@ -8,12 +8,12 @@ import shutil
 import pytest
 import torch
 
+from dribblelab.checkpoints import DribbleError, final_checkpoint
 from dribblelab.cli import main
 from dribblelab.configs import EvalConfig
-from dribblelab.eval.metrics import summarize
 from dribblelab.eval.protocol import evaluate
 from dribblelab.eval.records import read_records
-from dribblelab.train.checkpoints import DribbleError, final_checkpoint
+from dribblelab.report.metrics import summarize
 
 pytestmark = pytest.mark.slow
 

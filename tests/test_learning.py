@@ -154,7 +154,7 @@ def test_stage2_from_stage1_normalises_every_critic_input_sanely(
 ):
   """Stage 2 (a static blocker in every scene) from a stage-1 checkpoint whose
   critic normaliser has seen no obstacle, with a paper-scale sample count."""
-  from dribblelab.train.checkpoints import (
+  from dribblelab.checkpoints import (
     atomic_save,
     final_checkpoint,
     load_checkpoint,

@@ -7,8 +7,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from dribblelab.eval.metrics import is_blocked, summarize
 from dribblelab.eval.records import VelocitySums
+from dribblelab.report.metrics import is_blocked, summarize
 
 
 def _segment(

@@ -12,8 +12,8 @@ from rsl_rl.algorithms import PPO
 from rsl_rl.storage import RolloutStorage
 from tensordict import TensorDict
 
+from dribblelab.checkpoints import DribbleError, final_checkpoint, load_checkpoint
 from dribblelab.policy.actor import PrivilegedEncoderModel
-from dribblelab.train.checkpoints import DribbleError, final_checkpoint, load_checkpoint
 from dribblelab.train.dagger import (
   DaggerPPO,
   ImitationTerm,

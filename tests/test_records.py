@@ -7,7 +7,6 @@ import json
 import pytest
 
 from dribblelab.errors import BadRecordsError
-from dribblelab.eval.metrics import summarize
 from dribblelab.eval.records import (
   PerceptionSums,
   TrialRecord,
@@ -16,6 +15,7 @@ from dribblelab.eval.records import (
   read_records,
 )
 from dribblelab.eval.trials import TrialAccumulator
+from dribblelab.report.metrics import summarize
 from dribblelab.spec import SEGMENTS
 
 

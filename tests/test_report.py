@@ -10,9 +10,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from dribblelab.eval.metrics import summarize
 from dribblelab.eval.records import Outcome, TrialRecord, VelocitySums
-from dribblelab.eval.report import (
+from dribblelab.report.metrics import summarize
+from dribblelab.report.report import (
   build_report,
   format_value,
   load_trials,

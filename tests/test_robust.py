@@ -9,6 +9,7 @@ from types import SimpleNamespace
 import pytest
 import torch
 
+from dribblelab.checkpoints import DribbleError, load_checkpoint
 from dribblelab.configs import DistillConfig, TrainConfig
 from dribblelab.spec import (
   BALL_POS,
@@ -21,7 +22,6 @@ from dribblelab.tasks.dribble.mdp.privileged_errors import (
   PrivilegedErrors,
   perturbed_privileged,
 )
-from dribblelab.train.checkpoints import DribbleError, load_checkpoint
 
 NUM = 4000
 

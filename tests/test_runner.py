@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from types import SimpleNamespace
 
-from dribblelab.train.checkpoints import META_KEY
+from dribblelab.checkpoints import META_KEY
 from dribblelab.train.runner import DribbleRunner
 
 

@@ -14,16 +14,16 @@ import pytest
 import torch
 import tyro
 
-from dribblelab.cli import main
-from dribblelab.deploy import play as play_module
-from dribblelab.deploy.cli_configs import PlayConfig
-from dribblelab.errors import DribbleError, MissingInputError
-from dribblelab.train.checkpoints import (
+from dribblelab.checkpoints import (
   META_KEY,
   atomic_save,
   load_checkpoint,
   verify_sha256,
 )
+from dribblelab.cli import main
+from dribblelab.deploy import play as play_module
+from dribblelab.deploy.cli_configs import PlayConfig
+from dribblelab.errors import DribbleError, MissingInputError
 
 MARKER = "PWNED"
 

@@ -11,10 +11,10 @@ import pytest
 import torch
 
 from dribblelab import shipped
+from dribblelab.checkpoints import META_KEY
 from dribblelab.configs import PolicyKind
 from dribblelab.errors import DribbleError, MissingInputError
 from dribblelab.eval.policies import describe_policy
-from dribblelab.train.checkpoints import META_KEY
 
 
 def _checkpoint(path: Path, deployable: bool) -> Path:
@@ -106,8 +106,8 @@ def test_a_broken_manifest_names_the_file(tmp_path: Path) -> None:
 def test_shipping_with_onnx_writes_the_export_beside_the_weights(
   distilled_run, tmp_path: Path
 ) -> None:
+  from dribblelab.checkpoints import file_sha256
   from dribblelab.deploy.export import export_shipped
-  from dribblelab.train.checkpoints import file_sha256
 
   models = tmp_path / "models"
   stage3 = distilled_run / "stage3" / "final.pt"

@@ -65,10 +65,10 @@ def test_shipped_onnx_computes_what_the_shipped_weights_do(name: str) -> None:
   import onnxruntime as ort
   import torch
 
+  from dribblelab.checkpoints import load_checkpoint, verify_sha256
   from dribblelab.policy.build import actor_from_checkpoint, load_visual
   from dribblelab.policy.deployable import DeployablePolicy
   from dribblelab.shipped import SHIPPED_DIR, shipped_checkpoint
-  from dribblelab.train.checkpoints import load_checkpoint, verify_sha256
 
   entry = read_manifest().get(name)
   if entry is None or not entry.onnx:

@@ -134,3 +134,36 @@ def test_policy_imports_neither_train_eval_nor_tasks() -> None:
 
 def test_spec_imports_nothing_of_the_package() -> None:
   assert import_graph()[f"{PACKAGE}.spec"] == set()
+
+
+def test_train_and_eval_are_siblings() -> None:
+  """Neither imports the other; what both need (checkpoint reading, log tags, the
+  control step) lives below them."""
+  graph = import_graph()
+  assert _reaching(graph, "train", ("eval", "report")) == []
+  shim = f"{PACKAGE}.eval.metrics"  # the old home of summarize, kept importable
+  eval_up = [
+    edge
+    for edge in _reaching(graph, "eval", ("train", "report"))
+    if not edge.startswith(shim + " ")
+  ]
+  assert eval_up == []
+
+
+def test_reporting_reads_only_the_records_of_eval() -> None:
+  graph = import_graph()
+  assert _reaching(graph, "report", ("train",)) == []
+  reached = {
+    dep
+    for m, deps in graph.items()
+    if _within(m, "report")
+    for dep in deps
+    if _within(dep, "eval")
+  }
+  assert reached <= {f"{PACKAGE}.eval.records"}, reached
+
+
+def test_policy_and_configs_stay_low() -> None:
+  graph = import_graph()
+  assert _reaching(graph, "policy", ("configs",)) == []
+  assert f"{PACKAGE}.shipped" not in graph[f"{PACKAGE}.configs"]

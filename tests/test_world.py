@@ -14,6 +14,7 @@ from scenes import reset_with, scene
 from dribblelab.robots import t1
 from dribblelab.scene import BALL_RADIUS, OBSTACLE_PARK_XY
 from dribblelab.scene.ball import build_ball_spec
+from dribblelab.spec import CONTROL_DT_S, PRIVILEGED_DIM, PROPRIO_DIM
 from dribblelab.tasks.dribble import stages
 from dribblelab.tasks.dribble.mdp import geometry, metrics
 from dribblelab.tasks.dribble.mdp.scene_sampler import sample_scenes, trial_scene
@@ -249,8 +250,10 @@ def test_every_task_builds_resets_and_steps(task_id):
     for group, value in obs.items():
       assert torch.isfinite(value).all(), group
     assert torch.isfinite(reward).all()
-    assert obs["actor"].shape == (2, 73)
-    assert obs["privileged"].shape == (2, 11)
+    assert obs["actor"].shape == (2, PROPRIO_DIM)
+    assert obs["privileged"].shape == (2, PRIVILEGED_DIM)
+    # The control step the curves and logs use is the task's own.
+    assert env.step_dt == pytest.approx(CONTROL_DT_S)
     assert ("depth" in obs) == (task_id == stages.DEPTH_TASK_ID)
   finally:
     env.close()

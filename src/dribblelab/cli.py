@@ -45,7 +45,7 @@ __all__ = [
 
 def _eval(cfg: EvalConfig) -> None:
   from dribblelab.eval.protocol import evaluate
-  from dribblelab.eval.report import build_report
+  from dribblelab.report.report import build_report
 
   out = evaluate(cfg)
   for path in build_report(out):
@@ -53,14 +53,14 @@ def _eval(cfg: EvalConfig) -> None:
 
 
 def _report(cfg: ReportConfig) -> None:
-  from dribblelab.eval.report import build_report
+  from dribblelab.report.report import build_report
 
   for path in build_report(cfg.eval_dir, strict_dir=cfg.strict):
     print(f"[dribble] wrote {path}")
 
 
 def _curves(cfg: CurvesConfig) -> None:
-  from dribblelab.eval.curves import check_comparable, write_comparison, write_curves
+  from dribblelab.report.curves import check_comparable, write_comparison, write_curves
 
   out = cfg.out or cfg.run_dir / "curves"
   if cfg.compare:
@@ -117,7 +117,7 @@ def _probe(cfg: ProbeConfig) -> None:
 
 
 def _ablate(cfg: AblateConfig) -> None:
-  from dribblelab.eval.ablation import ablate
+  from dribblelab.ablation import ablate
 
   for path in ablate(
     cfg.run_dir, cfg.seeds, cfg.trials, cfg.num_envs, cfg.device, cfg.sim

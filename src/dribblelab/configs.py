@@ -26,9 +26,15 @@ from dribblelab.arguments import (
   POSITIVE,
 )
 from dribblelab.errors import DribbleError
-from dribblelab.shipped import ShippedName
 from dribblelab.sim import SimBackend
-from dribblelab.spec import CONDITIONS, AvoidanceName, Condition
+from dribblelab.spec import (
+  ACTION_INIT_STD,
+  CONDITIONS,
+  IMITATION_COEF_DEFAULT,
+  AvoidanceName,
+  Condition,
+  ShippedName,
+)
 
 StageId = Literal["walk", 0, 1, 2, 3, "robust"]
 PresetName = Literal["auto", "smoke", "cpu", "paper"]
@@ -66,23 +72,9 @@ OracleTerm = Literal[
 """A privileged term the deployable policy may be given (``dribble eval --oracle``),
 or ``none``: no term, only the phase-1 encoder's latent on the module's estimate,
 the control that separates the two changes an oracle run makes."""
-ORACLE_NONE = "none"
 
 ViewerKind = Literal["auto", "native", "viser"]
 
-ACTION_INIT_STD = 0.5
-"""Initial std of the action distribution, in units of the 0.25 rad action scale.
-
-Measured on the CPU (docs/benchmarks.md): with mjlab's usual 1.0, the exploration
-noise alone costs more action-rate penalty than the positive terms pay early on,
-the return per step is negative, and stage 0 learned to fall sooner (mean episode
-length 53 -> 39 steps over 150 iterations). With 0.5 the return is positive and
-episodes grew (62 -> 93 steps over the first 30 iterations)."""
-IMITATION_COEF_DEFAULT = 1.0
-"""lambda_imit. The squared error is summed over the 21 action dimensions, so at
-1.0 a 0.1 rad mean deviation on every joint costs 0.21, the order of PPO's
-surrogate and value losses early in a stage: strong enough to hold the stage-0 gait,
-weak enough for the new skill to move it."""
 DEFAULT_HOST = "127.0.0.1"
 """Loopback: the viewer has no authentication, and whoever reaches it can
 watch and drive the simulation."""

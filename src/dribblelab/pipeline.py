@@ -4,11 +4,11 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from dribblelab.checkpoints import FINAL_NAME, interval_checkpoints
 from dribblelab.configs import DistillConfig, EvalConfig
 from dribblelab.device import resolve_device
 from dribblelab.eval.protocol import evaluate
-from dribblelab.eval.report import build_report
-from dribblelab.train.checkpoints import FINAL_NAME, interval_checkpoints
+from dribblelab.report.report import build_report
 from dribblelab.train.distill import PHASE2_DIR, distill
 from dribblelab.train.phase1 import (
   TrainConfig,

@@ -14,19 +14,15 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Any, Callable, Literal, get_args
+from typing import Any, Callable
 
 from dribblelab.errors import DribbleError, MissingInputError
 from dribblelab.files import atomic_write_text
+from dribblelab.spec import SHIPPED_NAMES
 
 SHIPPED_DIR = Path(__file__).parent / "models"
 MANIFEST_NAME = "manifest.json"
-ShippedName = Literal["shipped-privileged", "shipped-deployable", "shipped-stage3"]
-"""shipped-privileged: the final privileged policy (the actor of shipped-deployable,
-on the simulator's state); shipped-deployable: camera and joints only;
-shipped-stage3: the curriculum's stage 3, the paper's final privileged policy,
-which phase 2 distilled."""
-SHIPPED_NAMES: tuple[str, ...] = get_args(ShippedName)
+
 KIND_OF_NAME = {
   "shipped-privileged": "privileged",
   "shipped-deployable": "deployable",
@@ -100,7 +96,7 @@ def write_manifest(entries: dict[str, ShippedModel], directory: Path) -> Path:
 def shipped_checkpoint(name: str, directory: Path | None = None) -> Path:
   """The verified file of a shipped policy, or a :class:`DribbleError` saying why
   it cannot be used (not shipped yet, missing, or not the file the manifest lists)."""
-  from dribblelab.train.checkpoints import verify_sha256
+  from dribblelab.checkpoints import verify_sha256
 
   if name not in SHIPPED_NAMES:
     raise DribbleError(
@@ -137,7 +133,7 @@ def ship(
   the ONNX file, as :func:`dribblelab.deploy.export.export_shipped`) also their
   ONNX export. Refuses a name already shipped unless ``overwrite`` (the old file
   would be lost), and a checkpoint of the wrong kind for the name."""
-  from dribblelab.train.checkpoints import (
+  from dribblelab.checkpoints import (
     atomic_save,
     checkpoint_meta,
     file_sha256,

@@ -54,6 +54,12 @@ def privileged_slice(name: str) -> slice:
   )
 
 
+PRIVILEGED_DIM = sum(PRIVILEGED_LAYOUT.values())
+"""Size of the privileged group (11)."""
+PROPRIO_DIM = 73
+"""Size of the actor's proprioceptive group (the task's ``_actor_terms``; a test
+holds the two together)."""
+
 BALL_POS = privileged_slice("ball_pos")
 BALL_VEL = privileged_slice("ball_vel")
 OBSTACLE_POS = privileged_slice("obstacle_pos")
@@ -100,3 +106,48 @@ def is_blocked(
   if present is not None:
     blocked = blocked & present
   return blocked
+
+
+CONTROL_DT_S = 0.02
+"""The policy's control step, s: the task's physics step times its decimation (the
+env config builds its decimation from this; a test holds the two together)."""
+
+TERMINATIONS = ("success", "fall", "ball_lost", "time_out")
+TERMINATION_PREFIX = "Episode_Termination/"
+"""rsl_rl's tag of each termination: per iteration, a mean over the steps where
+some episode ended, not a count."""
+ENDS_PREFIX = "Episode_Ends/"
+"""This project's runner's tag of each termination: per iteration, how many
+episodes it ended (written by ``dribblelab.train.runner.count_episode_ends``).
+Shares pooled over several iterations need these counts."""
+STUDENT_ENDS_PREFIX = "Student_Ends/"
+"""Phase 2's count of the ends of episodes that the student's latent drove, per
+termination (and ``episodes``, how many ended), written by
+``dribblelab.train.distill.EpisodeEnds``."""
+
+ACTION_INIT_STD = 0.5
+"""Initial std of the action distribution, in units of the 0.25 rad action scale.
+
+Measured on the CPU (docs/benchmarks.md): with mjlab's usual 1.0, the exploration
+noise alone costs more action-rate penalty than the positive terms pay early on,
+the return per step is negative, and stage 0 learned to fall sooner (mean episode
+length 53 -> 39 steps over 150 iterations). With 0.5 the return is positive and
+episodes grew (62 -> 93 steps over the first 30 iterations)."""
+
+IMITATION_COEF_DEFAULT = 1.0
+"""lambda_imit. The squared error is summed over the 21 action dimensions, so at
+1.0 a 0.1 rad mean deviation on every joint costs 0.21, the order of PPO's
+surrogate and value losses early in a stage: strong enough to hold the stage-0 gait,
+weak enough for the new skill to move it."""
+
+ORACLE_NONE = "none"
+"""``dribble eval --oracle none``: no privileged term given to the deployable
+policy, only the phase-1 encoder's latent on the module's estimate."""
+
+ShippedName = Literal["shipped-privileged", "shipped-deployable", "shipped-stage3"]
+"""The policies that ship in the package (``models/manifest.json``).
+shipped-privileged: the final privileged policy (the actor of shipped-deployable,
+on the simulator's state); shipped-deployable: camera and joints only;
+shipped-stage3: the curriculum's stage 3, the paper's final privileged policy,
+which phase 2 distilled."""
+SHIPPED_NAMES: tuple[ShippedName, ...] = get_args(ShippedName)

@@ -53,7 +53,7 @@ def _video(cfg: VideoConfig) -> None:
 
 
 def _bench(cfg: BenchConfig) -> None:
-  from dribblelab.deploy.bench import bench
+  from dribblelab.bench import bench
 
   bench(
     cfg.env_counts,

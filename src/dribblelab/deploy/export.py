@@ -13,15 +13,15 @@ from typing import Any
 import torch
 import torch.nn as nn
 
-from dribblelab.configs import ExportConfig
-from dribblelab.console import captured_stdout
-from dribblelab.files import atomic_output, atomic_write_text
-from dribblelab.train.checkpoints import (
+from dribblelab.checkpoints import (
   DribbleError,
   file_sha256,
   final_checkpoint,
   load_checkpoint,
 )
+from dribblelab.configs import ExportConfig
+from dribblelab.console import captured_stdout
+from dribblelab.files import atomic_output, atomic_write_text
 
 OPSET = 18
 DEPLOYABLE_INPUTS = ("proprio", "head_joint_pos", "depth", "hidden")
@@ -49,7 +49,7 @@ class _PrivilegedExport(nn.Module):
     return self.actor.action_mean(proprio, self.actor.encode(privileged))
 
 
-def _onnx_export(
+def onnx_export(
   module: nn.Module, inputs: tuple, path: Path, names_in, names_out
 ) -> None:
   module.eval()
@@ -200,10 +200,10 @@ def sidecar(env, kind: str) -> dict[str, Any]:
 
 def export_checkpoint(path: Path, out: Path) -> list[Path]:
   """Export one checkpoint (phase-1 or distilled) into ``out``."""
+  from dribblelab.checkpoints import infer_kind
   from dribblelab.eval.rollout import build_eval_env
   from dribblelab.policy.build import actor_from_checkpoint, load_visual
   from dribblelab.policy.deployable import DeployablePolicy
-  from dribblelab.train.checkpoints import infer_kind
 
   data = load_checkpoint(path, "checkpoint")
   kind = infer_kind(data)
@@ -227,7 +227,7 @@ def export_checkpoint(path: Path, out: Path) -> list[Path]:
       names_in, names_out = PRIVILEGED_INPUTS, ("action",)
       stem = "privileged"
     onnx_path = out / f"{stem}.onnx"
-    _onnx_export(module, inputs, onnx_path, names_in, names_out)
+    onnx_export(module, inputs, onnx_path, names_in, names_out)
     meta = sidecar(env, kind)
     meta["source_checkpoint"] = str(path)
     json_path = out / f"{stem}.json"

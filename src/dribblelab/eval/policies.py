@@ -9,12 +9,12 @@ from typing import Any, Protocol, get_args
 
 import torch
 
+from dribblelab.checkpoints import checkpoint_meta, infer_kind, load_checkpoint
 from dribblelab.configs import PolicyKind
 from dribblelab.errors import DribbleError
 from dribblelab.policy.build import actor_from_checkpoint, load_visual
 from dribblelab.shipped import KIND_OF_NAME, SHIPPED_NAMES, shipped_checkpoint
 from dribblelab.spec import BALL_POS
-from dribblelab.train.checkpoints import checkpoint_meta, infer_kind, load_checkpoint
 
 POLICY_KINDS: tuple[str, ...] = get_args(PolicyKind)
 

@@ -17,7 +17,8 @@ from typing import Any
 
 from tqdm import tqdm
 
-from dribblelab.configs import ORACLE_NONE, EvalConfig, require_out_of_view
+from dribblelab.checkpoints import file_sha256
+from dribblelab.configs import EvalConfig, require_out_of_view
 from dribblelab.console import EVAL_LOG_NAME, append_log, captured_stdout
 from dribblelab.errors import DribbleError
 from dribblelab.eval.policies import load_policy
@@ -27,9 +28,8 @@ from dribblelab.eval.trials import RecordWriter, TrialAccumulator
 from dribblelab.files import OutputLock, atomic_write_text
 from dribblelab.sim import resolve_backend
 from dribblelab.spec import CONDITIONS as ALL_CONDITIONS
-from dribblelab.spec import PRIVILEGED_LAYOUT
+from dribblelab.spec import ORACLE_NONE, PRIVILEGED_LAYOUT
 from dribblelab.tasks.dribble.stages import CONDITIONS, EPISODE_LENGTH_S, SUCCESS_RADIUS
-from dribblelab.train.checkpoints import file_sha256
 
 
 def resolve_out(cfg: EvalConfig) -> Path:

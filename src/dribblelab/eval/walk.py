@@ -137,9 +137,9 @@ def check_walker(
   """Write ``walk_check.json`` (and ``walk.mp4``, one env walking at the fastest
   speed: rendering every env would cost far more than the check) into ``out``;
   the env's manager tables go to ``out/env.log`` unless ``verbose``."""
+  from dribblelab.checkpoints import load_checkpoint
   from dribblelab.device import resolve_device
   from dribblelab.policy.build import actor_from_checkpoint
-  from dribblelab.train.checkpoints import load_checkpoint
 
   if seconds <= SETTLE_S:
     raise DribbleError(f"--seconds must exceed the {SETTLE_S} s settling time.")

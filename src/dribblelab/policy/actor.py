@@ -14,8 +14,12 @@ from rsl_rl.models import MLPModel
 from rsl_rl.modules import MLP, EmpiricalNormalization, HiddenState
 from tensordict import TensorDict
 
-from dribblelab.configs import ACTION_INIT_STD
-from dribblelab.spec import OBSTACLE_TERMS, PRIVILEGED_LAYOUT, privileged_slice
+from dribblelab.spec import (
+  ACTION_INIT_STD,
+  OBSTACLE_TERMS,
+  PRIVILEGED_LAYOUT,
+  privileged_slice,
+)
 
 __all__ = [
   "LATENT_DIM",

@@ -19,11 +19,11 @@ from dataclasses import dataclass
 import torch
 import torch.nn as nn
 
-from dribblelab.configs import ORACLE_NONE
 from dribblelab.robots.t1 import DEPTH_HEIGHT, DEPTH_WIDTH
 from dribblelab.spec import (
   BALL_POS,
   OBSTACLE_PRESENT,
+  ORACLE_NONE,
   PRIVILEGED_LAYOUT,
   privileged_slice,
 )

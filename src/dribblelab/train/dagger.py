@@ -19,9 +19,9 @@ from rsl_rl.algorithms import PPO
 from rsl_rl.models import MLPModel
 from tensordict import TensorDict
 
-from dribblelab.configs import IMITATION_COEF_DEFAULT
 from dribblelab.policy.actor import OBSTACLE_TERMS, PRIVILEGED_GROUP, privileged_slice
 from dribblelab.policy.probe import obstacle_near, obstacle_sensitivity
+from dribblelab.spec import IMITATION_COEF_DEFAULT
 
 
 def imitation_loss(

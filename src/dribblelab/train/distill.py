@@ -27,26 +27,26 @@ from typing import Any, TypeVar
 
 import torch
 
-from dribblelab.configs import DistillConfig, require_out_of_view
-from dribblelab.console import LOG_NAME, PROGRESS_EVERY, append_log, captured_stdout
-from dribblelab.device import resolve_device
-from dribblelab.errors import require_positive
-from dribblelab.eval.curves import (
-  ENDS_PREFIX,
-  STEP_DT_S,
-  STUDENT_ENDS_PREFIX,
-  TERMINATIONS,
-)
-from dribblelab.files import atomic_write_text
-from dribblelab.policy.build import actor_from_checkpoint, load_visual
-from dribblelab.sim import resolve_backend
-from dribblelab.train.checkpoints import (
+from dribblelab.checkpoints import (
   DribbleError,
   atomic_save,
   checkpoint_meta,
   final_checkpoint,
   load_checkpoint,
   resume_point,
+)
+from dribblelab.configs import DistillConfig, require_out_of_view
+from dribblelab.console import LOG_NAME, PROGRESS_EVERY, append_log, captured_stdout
+from dribblelab.device import resolve_device
+from dribblelab.errors import require_positive
+from dribblelab.files import atomic_write_text
+from dribblelab.policy.build import actor_from_checkpoint, load_visual
+from dribblelab.sim import resolve_backend
+from dribblelab.spec import (
+  CONTROL_DT_S,
+  ENDS_PREFIX,
+  STUDENT_ENDS_PREFIX,
+  TERMINATIONS,
 )
 from dribblelab.train.distill_algorithm import Frames, LatentDistillation
 from dribblelab.train.phase1 import resolve_preset
@@ -499,7 +499,7 @@ class EpisodeEnds:
     logs = dict(self.counts)
     episodes = logs.get(STUDENT_ENDS_PREFIX + "episodes", 0.0)
     if episodes:
-      logs["student_episode_length_s"] = self.student_steps / episodes * STEP_DT_S
+      logs["student_episode_length_s"] = self.student_steps / episodes * CONTROL_DT_S
     self.counts, self.student_steps = {}, 0.0
     return logs
 

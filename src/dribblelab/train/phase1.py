@@ -16,15 +16,7 @@ from typing import Any
 
 import torch
 
-from dribblelab.configs import TrainConfig
-from dribblelab.console import LOG_NAME, append_log, captured_stdout
-from dribblelab.device import resolve_device
-from dribblelab.errors import require_positive
-from dribblelab.files import atomic_write_text
-from dribblelab.policy.build import check_matches
-from dribblelab.sim import resolve_backend
-from dribblelab.spec import AVOIDANCE_NAMES
-from dribblelab.train.checkpoints import (
+from dribblelab.checkpoints import (
   DribbleError,
   checkpoint_meta,
   final_checkpoint,
@@ -33,6 +25,14 @@ from dribblelab.train.checkpoints import (
   resume_point,
   stage_dir,
 )
+from dribblelab.configs import TrainConfig
+from dribblelab.console import LOG_NAME, append_log, captured_stdout
+from dribblelab.device import resolve_device
+from dribblelab.errors import require_positive
+from dribblelab.files import atomic_write_text
+from dribblelab.policy.build import check_matches
+from dribblelab.sim import resolve_backend
+from dribblelab.spec import AVOIDANCE_NAMES
 
 FRESH_LEARNING_RATE = 1.0e-3
 """PPO's initial step size for a policy from random weights (rsl_rl's default)."""

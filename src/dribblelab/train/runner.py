@@ -11,11 +11,11 @@ from typing import Any
 
 from mjlab.rl.runner import MjlabOnPolicyRunner
 
+from dribblelab.checkpoints import META_KEY, atomic_save
 from dribblelab.console import LOG_NAME, PROGRESS_EVERY
-from dribblelab.eval.curves import ENDS_PREFIX, TERMINATION_PREFIX
 from dribblelab.sim.env import backend_of
 from dribblelab.sim.mujoco_c import on_all_cores
-from dribblelab.train.checkpoints import META_KEY, atomic_save
+from dribblelab.spec import ENDS_PREFIX, TERMINATION_PREFIX
 
 
 def _quietly(logger, log_path: Path) -> Callable[..., None]:

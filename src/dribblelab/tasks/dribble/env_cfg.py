@@ -25,6 +25,7 @@ from mjlab.viewer import ViewerConfig
 
 from dribblelab.robots import t1
 from dribblelab.scene import get_ball_cfg, get_obstacle_cfg
+from dribblelab.spec import CONTROL_DT_S
 from dribblelab.tasks.dribble import stages
 from dribblelab.tasks.dribble.mdp import (
   actions,
@@ -41,6 +42,8 @@ from dribblelab.tasks.dribble.mdp.privileged_errors import (
   perturbed_privileged,
 )
 
+PHYSICS_DT_S = 0.005
+"""MuJoCo's step; the policy acts every CONTROL_DT_S (4 physics steps)."""
 DEPTH_SENSOR = "head_depth"
 HEAD_GROUP = "head"
 """The head joint angles the visual module reads (the head's encoders)."""
@@ -526,9 +529,9 @@ def make_dribble_env_cfg(
     sim=SimulationCfg(
       nconmax=60,
       njmax=400,
-      mujoco=MujocoCfg(timestep=0.005, iterations=10, ls_iterations=20),
+      mujoco=MujocoCfg(timestep=PHYSICS_DT_S, iterations=10, ls_iterations=20),
     ),
-    decimation=4,
+    decimation=round(CONTROL_DT_S / PHYSICS_DT_S),
     episode_length_s=stages.EPISODE_LENGTH_S,
   )
   if play:

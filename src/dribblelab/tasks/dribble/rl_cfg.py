@@ -6,7 +6,6 @@ from dataclasses import dataclass
 from mjlab.rl import RslRlModelCfg, RslRlOnPolicyRunnerCfg, RslRlPpoAlgorithmCfg
 from mjlab.rl.runner import MjlabOnPolicyRunner
 
-from dribblelab.configs import IMITATION_COEF_DEFAULT
 from dribblelab.errors import DribbleError
 from dribblelab.policy.actor import (
   ACTIVATION,
@@ -16,6 +15,7 @@ from dribblelab.policy.actor import (
   LATENT_DIM,
   action_distribution_cfg,
 )
+from dribblelab.spec import IMITATION_COEF_DEFAULT
 
 
 @dataclass

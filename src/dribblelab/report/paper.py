@@ -4,7 +4,7 @@ Every value here is copied from the paper, not computed by this package. None
 stands for the paper's "--" (a metric that does not apply) and for rows the paper
 does not print (e.g. the blocked segment without obstacles). Keys follow this
 package's condition keys (``no_obstacle``, ``static``, ``attacker``) and metric
-keys (see :func:`dribblelab.eval.metrics.summarize`).
+keys (see :func:`dribblelab.report.metrics.summarize`).
 """
 
 from __future__ import annotations

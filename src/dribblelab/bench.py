@@ -7,15 +7,52 @@ with like; machines here are shared and noisy, so read ratios, not absolutes.
 
 from __future__ import annotations
 
+import os
 import platform
 import statistics
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
+import mjlab.tasks  # noqa: F401  (registers the tasks of every installed package)
+import onnxruntime as ort
 import torch
+from mjlab.tasks.registry import load_env_cfg
+from tensordict import TensorDict
 
+from dribblelab.configs import DistillConfig
+from dribblelab.deploy.export import (
+  DEPLOYABLE_INPUTS,
+  DEPLOYABLE_OUTPUTS,
+  onnx_export,
+)
+from dribblelab.device import resolve_device
+from dribblelab.errors import DribbleError
 from dribblelab.files import atomic_append_text
+from dribblelab.policy.actor import PRIVILEGED_GROUP, PROPRIO_GROUP
+from dribblelab.policy.build import build_actor
+from dribblelab.policy.deployable import DeployablePolicy
+from dribblelab.policy.visual import (
+  HEAD_DIM,
+  HIDDEN_DIM,
+  DepthCNN,
+  VisualAdaptationModule,
+)
+from dribblelab.robots.t1 import BODY_JOINTS, DEPTH_HEIGHT, DEPTH_WIDTH
+from dribblelab.sim import resolve_backend
+from dribblelab.sim.env import backend_of, make_env
+from dribblelab.sim.mujoco_c import physics_threads
+from dribblelab.spec import PRIVILEGED_DIM, PROPRIO_DIM
+from dribblelab.tasks.dribble.stages import DEPTH_TASK_ID
+from dribblelab.train.distill import DistillTrainer, resolve_budget
+from dribblelab.train.phase1 import (
+  TrainConfig,
+  build_vec_env,
+  resolve_stage,
+  runner_cfg_dict,
+)
+from dribblelab.train.runner import DribbleRunner
 
 REFERENCE_TASK = "Mjlab-Velocity-Flat-Unitree-G1"
 CONTROL_PERIOD_MS = 20.0
@@ -53,8 +90,6 @@ def _uncap_torch_threads() -> None:
   """Torch on every core before each measurement, as a fresh process starts: a
   MuJoCo C env built for an earlier one left it at one thread
   (``cap_torch_threads``), which would slow the Warp runs after it."""
-  from dribblelab.sim.mujoco_c import physics_threads
-
   torch.set_num_threads(physics_threads())
 
 
@@ -63,11 +98,6 @@ def _env_rate(
 ) -> BenchResult:
   """Env-steps per second over ``steps`` zero-action steps, after a warm-up, and
   the share of each phase of the step."""
-  import mjlab.tasks  # noqa: F401
-  from mjlab.tasks.registry import load_env_cfg
-
-  from dribblelab.sim.env import backend_of, make_env
-
   _uncap_torch_threads()
   cfg = load_env_cfg(task)
   cfg.scene.num_envs = num_envs
@@ -139,16 +169,6 @@ def training_rate(
 ) -> TrainingRate:
   """Stage-0 PPO at ``num_envs``: collection and update together, after one
   warm-up iteration, in the configuration `dribble train` uses."""
-  import tempfile
-
-  from dribblelab.train.phase1 import (
-    TrainConfig,
-    build_vec_env,
-    resolve_stage,
-    runner_cfg_dict,
-  )
-  from dribblelab.train.runner import DribbleRunner
-
   _uncap_torch_threads()
 
   with tempfile.TemporaryDirectory() as tmp:
@@ -212,15 +232,6 @@ def distill_rate(num_envs: int, iterations: int, device: str, sim: str) -> Disti
   """Phase 2 at ``num_envs``: rollout and update as `dribble distill` runs them,
   after one warm-up iteration, on a freshly initialised actor and visual module
   (the rate does not depend on the weights)."""
-  from tensordict import TensorDict
-
-  from dribblelab.configs import DistillConfig
-  from dribblelab.policy.build import build_actor
-  from dribblelab.policy.visual import VisualAdaptationModule
-  from dribblelab.tasks.dribble.stages import DEPTH_TASK_ID
-  from dribblelab.train.distill import DistillTrainer, resolve_budget
-  from dribblelab.train.phase1 import build_vec_env
-
   # The env groups per window of the preset that trains on this device (cpu on a
   # CPU, paper on CUDA), as `dribble distill` splits them.
   preset = "cpu" if torch.device(device).type == "cpu" else "paper"
@@ -272,10 +283,6 @@ def cnn_layouts(batch: int, repeats: int = 3) -> dict[str, tuple[float, float]]:
   """Milliseconds per frame of the visual module's CNN, forward and forward plus
   backward, on a batch of depth frames, in torch's default (contiguous) layout
   and in channels-last (the layout the module runs in), on every core."""
-  from dribblelab.policy.visual import DepthCNN
-  from dribblelab.robots.t1 import DEPTH_HEIGHT, DEPTH_WIDTH
-  from dribblelab.sim.mujoco_c import physics_threads
-
   threads = torch.get_num_threads()
   torch.set_num_threads(physics_threads())
   try:
@@ -315,27 +322,18 @@ def policy_latency(repeats: int) -> dict[str, tuple[float, float]]:
   """Median and p99 milliseconds of one deployable step at batch 1, one thread,
   in PyTorch and in onnxruntime (a freshly initialised network: latency does not
   depend on the weights)."""
-  import tempfile
-
-  import onnxruntime as ort
-
-  from dribblelab.deploy.export import (
-    DEPLOYABLE_INPUTS,
-    DEPLOYABLE_OUTPUTS,
-    _onnx_export,
-  )
-  from dribblelab.policy.build import build_actor
-  from dribblelab.policy.deployable import DeployablePolicy
-  from dribblelab.policy.visual import VisualAdaptationModule
-
   torch.set_num_threads(1)
-  obs = {"actor": torch.zeros(1, 73), "privileged": torch.zeros(1, 11)}
-  policy = DeployablePolicy(VisualAdaptationModule(), build_actor(obs, 21))
+  obs = {
+    PROPRIO_GROUP: torch.zeros(1, PROPRIO_DIM),
+    PRIVILEGED_GROUP: torch.zeros(1, PRIVILEGED_DIM),
+  }
+  actor = build_actor(obs, len(BODY_JOINTS))
+  policy = DeployablePolicy(VisualAdaptationModule(), actor)
   inputs = (
-    torch.zeros(1, 73),
-    torch.zeros(1, 2),
-    torch.rand(1, 1, 108, 192),
-    torch.zeros(1, 256),
+    torch.zeros(1, PROPRIO_DIM),
+    torch.zeros(1, HEAD_DIM),
+    torch.rand(1, 1, DEPTH_HEIGHT, DEPTH_WIDTH),
+    torch.zeros(1, HIDDEN_DIM),
   )
 
   def timed(fn) -> tuple[float, float]:
@@ -355,7 +353,7 @@ def policy_latency(repeats: int) -> dict[str, tuple[float, float]]:
     torch_ms = timed(lambda: policy(*inputs))
   with tempfile.TemporaryDirectory() as tmp:
     path = Path(tmp) / "policy.onnx"
-    _onnx_export(policy, inputs, path, DEPLOYABLE_INPUTS, DEPLOYABLE_OUTPUTS)
+    onnx_export(policy, inputs, path, DEPLOYABLE_INPUTS, DEPLOYABLE_OUTPUTS)
     options = ort.SessionOptions()
     options.intra_op_num_threads = 1
     options.inter_op_num_threads = 1
@@ -370,7 +368,6 @@ def policy_latency(repeats: int) -> dict[str, tuple[float, float]]:
 def machine() -> str:
   cpu = platform.processor() or platform.machine()
   gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
-  import os
 
   return f"{platform.system()} {cpu}, {os.cpu_count()} cores, {gpu}, torch {torch.__version__}"
 
@@ -447,7 +444,7 @@ def render_markdown(
   if layouts:
     lines += [
       "",
-      "The visual module's CNN per 108x192 depth frame (batch of "
+      f"The visual module's CNN per {DEPTH_HEIGHT}x{DEPTH_WIDTH} depth frame (batch of "
       f"{CNN_BENCH_BATCH}, every core):",
       "",
       "| layout | forward [ms/frame] | forward + backward [ms/frame] |",
@@ -482,10 +479,6 @@ def bench(
   distill_envs: int | None = None,
   distill_iterations: int = 2,
 ) -> str:
-  from dribblelab.device import resolve_device
-  from dribblelab.sim import resolve_backend
-  from dribblelab.train.checkpoints import DribbleError
-
   if not env_counts or min(env_counts) <= 0 or steps <= 0 or repeats <= 0:
     raise DribbleError("--env-counts, --steps and --repeats must all be positive.")
   if train_envs is not None and (train_envs <= 0 or train_iterations <= 0):

@@ -5,14 +5,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from dribblelab.checkpoints import final_checkpoint, load_checkpoint
 from dribblelab.configs import EvalConfig
 from dribblelab.errors import DribbleError
-from dribblelab.eval.metrics import summarize
 from dribblelab.eval.protocol import evaluate
 from dribblelab.eval.records import read_records
-from dribblelab.eval.report import plot_ablation_heatmap, write_ablation_table
+from dribblelab.report.metrics import summarize
+from dribblelab.report.report import plot_ablation_heatmap, write_ablation_table
 from dribblelab.spec import CONDITIONS as ALL_CONDITIONS
-from dribblelab.train.checkpoints import final_checkpoint, load_checkpoint
 
 ABLATION_STAGES = (1, 2, 3)
 """Stage 0 is left out, as in the paper: it only teaches the shared prerequisite."""

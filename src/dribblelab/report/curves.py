@@ -17,6 +17,13 @@ from pathlib import Path
 
 from dribblelab.errors import DribbleError
 from dribblelab.files import atomic_output, atomic_write_text
+from dribblelab.spec import (
+  CONTROL_DT_S,
+  ENDS_PREFIX,
+  STUDENT_ENDS_PREFIX,
+  TERMINATION_PREFIX,
+  TERMINATIONS,
+)
 
 PHASE2_FOLDERS = ("phase2", "phase2_robust")
 """Phase 2 and its module continued under the robust fine-tune's actor."""
@@ -29,18 +36,6 @@ STAGE_FOLDERS = (
   "robust",
   *PHASE2_FOLDERS,
 )
-TERMINATIONS = ("success", "fall", "ball_lost", "time_out")
-TERMINATION_PREFIX = "Episode_Termination/"
-"""rsl_rl's tag of each termination: per iteration, a mean over the steps where
-some episode ended, not a count."""
-ENDS_PREFIX = "Episode_Ends/"
-"""This project's runner's tag of each termination: per iteration, how many
-episodes it ended (written by ``dribblelab.train.runner.count_episode_ends``).
-Shares pooled over several iterations need these counts."""
-STUDENT_ENDS_PREFIX = "Student_Ends/"
-"""Phase 2's count of the ends of episodes that the student's latent drove, per
-termination (and ``episodes``, how many ended), written by
-``dribblelab.train.distill.EpisodeEnds``."""
 PHASE1_COLUMNS = {
   "return": "Train/mean_reward",
   "episode_length_steps": "Train/mean_episode_length",
@@ -71,7 +66,6 @@ PHASE2_COLUMNS = {
   "student_ball_in_view": "Distill/student_ball_in_view",
   "student_episode_length_s": "Distill/student_episode_length_s",
 }
-STEP_DT_S = 0.02
 
 
 @dataclass
@@ -167,7 +161,7 @@ def stage_curve(folder: Path) -> Curve:
       _add_shares(row, _student_ends(scalars, it), "student_")
     else:
       length = row["episode_length_steps"]
-      row["episode_length_s"] = None if length is None else length * STEP_DT_S
+      row["episode_length_s"] = None if length is None else length * CONTROL_DT_S
       counts, counted = _episode_ends(scalars, it)
       _add_shares(row, counts)
       row["ends_counted"] = counted

@@ -1,0 +1,1 @@
+"""Reporting: metrics (pure), the paper's tables and plots, learning curves."""
