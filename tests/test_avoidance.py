@@ -18,7 +18,7 @@ from dribblelab.policy.probe import (
   obstacle_sensitivity,
   remove_obstacle,
 )
-from dribblelab.spec import OBSTACLE_POS, OBSTACLE_PRESENT
+from dribblelab.spec import BALL_COMMAND, OBSTACLE_POS, OBSTACLE_PRESENT, PROPRIO_DIM
 from dribblelab.tasks.dribble import stages
 from dribblelab.tasks.dribble.avoidance import (
   AVOIDANCE_VARIANTS,
@@ -28,7 +28,11 @@ from dribblelab.tasks.dribble.avoidance import (
 from dribblelab.tasks.dribble.env_cfg import make_dribble_env_cfg
 from dribblelab.tasks.dribble.mdp.geometry import detour_velocity
 from dribblelab.tasks.dribble.mdp.rewards import obstacle_proximity
-from dribblelab.train.dagger import ImitationTerm, without_obstacle
+from dribblelab.train.dagger import (
+  ImitationTerm,
+  with_detour_command,
+  without_obstacle,
+)
 
 
 def _rows(*values: tuple[float, float]) -> torch.Tensor:
@@ -176,3 +180,40 @@ def test_the_masked_imitation_term_ignores_how_the_student_answers_an_obstacle()
   assert loss(near).item() == pytest.approx(expected.item(), rel=1e-6)
   # Wherever the obstacle is, the term is the same: no gradient toward ignoring it.
   assert loss(moved).item() == pytest.approx(loss(near).item(), rel=1e-6)
+
+
+def _observations_73(rows: list[dict]) -> TensorDict:
+  """Actor observations with the real layout: 73 proprio values (the command
+  last), 11 privileged; ``rows`` give command, ball and obstacle per sample."""
+  n = len(rows)
+  proprio = torch.randn(n, PROPRIO_DIM, generator=torch.Generator().manual_seed(3))
+  privileged = torch.zeros(n, 11)
+  for i, row in enumerate(rows):
+    proprio[i, BALL_COMMAND] = torch.tensor(row["command"])
+    privileged[i, 0:2] = torch.tensor(row["ball"])
+    if row.get("obstacle") is not None:
+      privileged[i, OBSTACLE_POS] = torch.tensor(row["obstacle"])
+      privileged[i, OBSTACLE_PRESENT] = 1.0
+  return TensorDict({"actor": proprio, "privileged": privileged}, batch_size=[n])
+
+
+def test_the_guided_teacher_is_told_the_command_bent_around_the_blocker():
+  obs = _observations_73(
+    [
+      {"command": (0.6, 0.0), "ball": (0.4, 0.0), "obstacle": (1.9, 0.2)},
+      {"command": (0.6, 0.0), "ball": (0.4, 0.0), "obstacle": (1.9, 2.0)},
+      {"command": (0.6, 0.0), "ball": (0.4, 0.0), "obstacle": None},
+      {"command": (0.0, 0.0), "ball": (0.4, 0.0), "obstacle": (1.0, 0.0)},
+    ]
+  )
+  told = with_detour_command(obs, clearance_m=0.9)
+  bent = told["actor"][:, BALL_COMMAND]
+  # Row 0 blocked: toward (1.9, 0.2 - 0.9) from the ball (0.4, 0), at 0.6 m/s.
+  way = torch.tensor([1.5, -0.7])
+  assert torch.allclose(bent[0], 0.6 * way / way.norm(), atol=1e-6)
+  # Not blocking, absent, or no command: told as it is.
+  assert torch.equal(bent[1:], obs["actor"][1:, BALL_COMMAND])
+  # Nothing else of the observation changes.
+  others = [i for i in range(PROPRIO_DIM) if i not in range(71, 73)]
+  assert torch.equal(told["actor"][:, others], obs["actor"][:, others])
+  assert torch.equal(told["privileged"], obs["privileged"])

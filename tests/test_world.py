@@ -14,7 +14,7 @@ from scenes import reset_with, scene
 from dribblelab.robots import t1
 from dribblelab.scene import BALL_RADIUS, OBSTACLE_PARK_XY
 from dribblelab.scene.ball import build_ball_spec
-from dribblelab.spec import CONTROL_DT_S, PRIVILEGED_DIM, PROPRIO_DIM
+from dribblelab.spec import BALL_COMMAND, CONTROL_DT_S, PRIVILEGED_DIM, PROPRIO_DIM
 from dribblelab.tasks.dribble import stages
 from dribblelab.tasks.dribble.mdp import geometry, metrics
 from dribblelab.tasks.dribble.mdp.scene_sampler import sample_scenes, trial_scene
@@ -254,6 +254,9 @@ def test_every_task_builds_resets_and_steps(task_id):
     assert obs["privileged"].shape == (2, PRIVILEGED_DIM)
     # The control step the curves and logs use is the task's own.
     assert env.step_dt == pytest.approx(CONTROL_DT_S)
+    # The imitation term's detour reads the command where spec says it lies.
+    command = env.command_manager.get_command("target")
+    assert torch.equal(obs["actor"][:, BALL_COMMAND], command)
     assert ("depth" in obs) == (task_id == stages.DEPTH_TASK_ID)
   finally:
     env.close()

@@ -19,7 +19,7 @@ HORIZON_S = 30.0
 SUCCESS_RADIUS_M = 0.75
 """Ball-target distance that counts as reaching the target (the paper)."""
 
-AvoidanceName = Literal["paper", "gated", "detour", "masked"]
+AvoidanceName = Literal["paper", "gated", "detour", "masked", "guided"]
 """Named obstacle-avoidance variants of stages 2-3 (``tasks.dribble.avoidance``):
 ``paper`` is the paper's 25 reward terms and our imitation term, unchanged."""
 AVOIDANCE_NAMES: tuple[AvoidanceName, ...] = get_args(AvoidanceName)
@@ -59,6 +59,10 @@ PRIVILEGED_DIM = sum(PRIVILEGED_LAYOUT.values())
 PROPRIO_DIM = 73
 """Size of the actor's proprioceptive group (the task's ``_actor_terms``; a test
 holds the two together)."""
+
+BALL_COMMAND = slice(PROPRIO_DIM - 2, PROPRIO_DIM)
+"""Where the commanded ball velocity (heading frame, m/s) lies in the actor's
+proprioceptive group: its last term (a test holds it to the task)."""
 
 BALL_POS = privileged_slice("ball_pos")
 BALL_VEL = privileged_slice("ball_vel")

@@ -19,9 +19,20 @@ from rsl_rl.algorithms import PPO
 from rsl_rl.models import MLPModel
 from tensordict import TensorDict
 
-from dribblelab.policy.actor import OBSTACLE_TERMS, PRIVILEGED_GROUP, privileged_slice
+from dribblelab.policy.actor import (
+  OBSTACLE_TERMS,
+  PRIVILEGED_GROUP,
+  PROPRIO_GROUP,
+  privileged_slice,
+)
 from dribblelab.policy.probe import obstacle_near, obstacle_sensitivity
-from dribblelab.spec import IMITATION_COEF_DEFAULT
+from dribblelab.spec import (
+  BALL_COMMAND,
+  BALL_POS,
+  IMITATION_COEF_DEFAULT,
+  OBSTACLE_POS,
+  OBSTACLE_PRESENT,
+)
 
 
 def imitation_loss(
@@ -35,6 +46,40 @@ def imitation_loss(
   if weight is None:
     return error.mean()
   return torch.sum(error * weight) / weight.sum().clamp(min=1.0)
+
+
+DETOUR_TARGET_M = 10.0
+"""The target's distance assumed when bending the command from observations alone
+(they give its direction, not its distance): beyond any blocker that counts."""
+
+
+def with_detour_command(observations: TensorDict, clearance_m: float) -> TensorDict:
+  """``observations`` with the commanded ball velocity bent around a blocking
+  obstacle (:func:`geometry.detour_velocity`), computed from the observations
+  alone: the ball and obstacle in the robot frame, the command's direction as the
+  target's. What a stage-0 teacher would be told to do to go around."""
+  from dribblelab.tasks.dribble.mdp.geometry import detour_velocity
+
+  proprio = observations[PROPRIO_GROUP]
+  privileged = observations[PRIVILEGED_GROUP]
+  command = proprio[..., BALL_COMMAND]
+  ball = privileged[..., BALL_POS][..., :2]
+  speed = torch.norm(command, dim=-1, keepdim=True)
+  target = ball + command / speed.clamp(min=1e-6) * DETOUR_TARGET_M * (speed > 0)
+  bent = detour_velocity(
+    command,
+    ball,
+    target,
+    privileged[..., OBSTACLE_POS],
+    privileged[..., OBSTACLE_PRESENT].squeeze(-1) > 0.5,
+    clearance_m,
+  )
+  guided = observations.clone(recurse=False)
+  guided[PROPRIO_GROUP] = torch.cat(
+    [proprio[..., : BALL_COMMAND.start], bent, proprio[..., BALL_COMMAND.stop :]],
+    dim=-1,
+  )
+  return guided
 
 
 def without_obstacle(observations: TensorDict) -> TensorDict:
@@ -64,11 +109,13 @@ class ImitationTerm:
     coef: float,
     gate_m: float | None = None,
     student_masked: bool = False,
+    detour_clearance_m: float | None = None,
   ) -> None:
     self.teacher = teacher
     self.mirror_loss_coeff = coef
     self.gate_m = gate_m
     self.student_masked = student_masked
+    self.detour_clearance_m = detour_clearance_m
     self.teacher.eval()
     for parameter in self.teacher.parameters():
       parameter.requires_grad_(False)
@@ -81,8 +128,15 @@ class ImitationTerm:
   ) -> torch.Tensor:
     observations: TensorDict = batch.observations[:original_batch_size]
     masked = without_obstacle(observations)
+    told = masked
+    if self.detour_clearance_m is not None:
+      # The teacher is told the command bent around the blocker: its answer then
+      # depends on where the obstacle is, and matching it means reading it.
+      told = without_obstacle(
+        with_detour_command(observations, self.detour_clearance_m)
+      )
     with torch.no_grad():
-      teacher_mean = self.teacher(masked)
+      teacher_mean = self.teacher(told)
     if self.student_masked:
       # Both read the state with the obstacle absent: the term asks the student to
       # dribble like the teacher where there is no obstacle, and says nothing of how
@@ -106,12 +160,14 @@ class DaggerPPO(PPO):
     imitation_coef: float = IMITATION_COEF_DEFAULT,
     imitation_gate_m: float | None = None,
     imitation_student_masked: bool = False,
+    imitation_detour_m: float | None = None,
     **kwargs,
   ) -> None:
     super().__init__(*args, **kwargs)
     self.imitation_coef = imitation_coef
     self.imitation_gate_m = imitation_gate_m
     self.imitation_student_masked = imitation_student_masked
+    self.imitation_detour_m = imitation_detour_m
     self.teacher: MLPModel | None = None
     self._probe_generator = torch.Generator().manual_seed(0)
 
@@ -123,6 +179,7 @@ class DaggerPPO(PPO):
       self.imitation_coef,
       self.imitation_gate_m,
       self.imitation_student_masked,
+      self.imitation_detour_m,
     )
 
   def update(self) -> dict[str, float]:

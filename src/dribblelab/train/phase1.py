@@ -255,6 +255,9 @@ def runner_cfg_dict(stage: ResolvedStage) -> dict[str, Any]:
   variant = avoidance_variant(stage.avoidance)
   cfg.algorithm.imitation_gate_m = variant.imitation_gate_m
   cfg.algorithm.imitation_student_masked = variant.imitation_student_masked
+  cfg.algorithm.imitation_detour_m = (
+    variant.detour_clearance_m if variant.imitation_detour else None
+  )
   cfg.upload_model = False
   return asdict(cfg)
 

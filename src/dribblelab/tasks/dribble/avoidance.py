@@ -22,7 +22,15 @@ blocker. Each variant changes one or both of those causes:
   logged sensitivity): under ``detour`` the sensitivity still fell 0.055 to 0.009
   in 30 iterations, the gate notwithstanding: most samples of a stage-2 episode
   have the blocker farther than the gate, ahead or already passed, and there the
-  term still teaches that the obstacle does not matter.
+  term still teaches that the obstacle does not matter. Under ``masked`` it fell
+  more slowly (0.055 to 0.047 in 40 iterations) but episodes ended in falls more
+  often (49% against 32%): the term had protected balance near the blocker;
+- ``guided``: ``detour``'s rewards, the imitation term on every sample, and the
+  teacher told the command bent around the blocker (the same bend the rewards pay
+  for, computed from the observations): its answer depends on where the obstacle
+  is, so matching it means reading the obstacle, and the student learns the way
+  round by imitation of a dribbler that can already follow a bent command, with
+  the balance the term protects.
 """
 
 from __future__ import annotations
@@ -49,6 +57,9 @@ class AvoidanceVariant:
   imitation_student_masked: bool = False
   """The imitation term compares the student's action on the state with the
   obstacle absent (not on the state it acts on) with the teacher's."""
+  imitation_detour: bool = False
+  """The teacher is told the command bent by ``detour_clearance_m`` around a
+  blocking obstacle."""
   detour_clearance_m: float = 0.0
   """> 0: the ball-velocity and heading tracking terms pay for the command bent to
   pass this far beside a blocking obstacle's centre."""
@@ -66,6 +77,9 @@ AVOIDANCE_VARIANTS: dict[str, AvoidanceVariant] = {
   ),
   "masked": AvoidanceVariant(
     imitation_student_masked=True, detour_clearance_m=0.9, proximity_weight=-4.0
+  ),
+  "guided": AvoidanceVariant(
+    imitation_detour=True, detour_clearance_m=0.9, proximity_weight=-4.0
   ),
 }
 assert tuple(AVOIDANCE_VARIANTS) == AVOIDANCE_NAMES, "one row per name of spec"

@@ -37,6 +37,9 @@ class DaggerPpoCfg(RslRlPpoAlgorithmCfg):
   imitation_student_masked: bool = False
   """The student, like the teacher, reads the state with the obstacle absent in
   the imitation term (an avoidance variant)."""
+  imitation_detour_m: float | None = None
+  """The teacher reads the command bent to pass this far beside a blocking
+  obstacle (an avoidance variant); None: the command as it is."""
   class_name: str = "dribblelab.train.dagger:DaggerPPO"
 
 
