@@ -217,3 +217,27 @@ def test_the_guided_teacher_is_told_the_command_bent_around_the_blocker():
   others = [i for i in range(PROPRIO_DIM) if i not in range(71, 73)]
   assert torch.equal(told["actor"][:, others], obs["actor"][:, others])
   assert torch.equal(told["privileged"], obs["privileged"])
+
+
+@pytest.mark.slow
+def test_the_probe_reads_a_shipped_actor_on_a_real_rollout():
+  """`dribble probe`'s measurement end to end: the shipped privileged actor drives
+  static scenes on MuJoCo C; its action answers the ball far more than today's
+  blind obstacle response (issue 25 measured 0.53 and 0.005), and the figures
+  come from near-obstacle steps of the rollout."""
+  from dribblelab.eval.probe import probe_policy
+
+  result = probe_policy(
+    None,
+    "shipped-privileged",
+    "static",
+    num_envs=8,
+    steps=120,
+    device="cpu",
+    sim="mujoco",
+  )
+  assert result["near_samples"] > 20
+  assert 2.0 < result["action_norm"] < 10.0
+  assert result["ball_moved"] > 0.2
+  assert 0.0 <= result["obstacle_moved"] < result["ball_moved"]
+  assert result["obstacle_absent"] > result["obstacle_moved"]
