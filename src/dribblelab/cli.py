@@ -25,6 +25,7 @@ from dribblelab.configs import (
   PipelineConfig,
   ProbeConfig,
   ReportConfig,
+  RobotConfig,
   ShipConfig,
   TrainConfig,
   WalkCheckConfig,
@@ -116,6 +117,14 @@ def _probe(cfg: ProbeConfig) -> None:
     print(f"[dribble] wrote {path}")
 
 
+def _robot(cfg: RobotConfig) -> None:
+  # Only the runtime's own modules: this process imports no torch and no mjlab.
+  from dribblelab.robot.launch import run_robot
+
+  for line in run_robot(cfg):
+    print(f"[dribble] {line}")
+
+
 def _ablate(cfg: AblateConfig) -> None:
   from dribblelab.ablation import ablate
 
@@ -180,6 +189,7 @@ def _commands() -> dict[str, tuple[type, Any]]:
     "curves": (CurvesConfig, _curves),
     "walk-check": (WalkCheckConfig, _walk_check),
     "probe": (ProbeConfig, _probe),
+    "robot": (RobotConfig, _robot),
     "ship": (ShipConfig, _ship),
     "pipeline": (PipelineConfig, _pipeline),
     **deploy_commands(),

@@ -556,3 +556,54 @@ class ShipConfig:
   onnx: bool = True
   """Also ship its ONNX export (`dribble export`) and sidecar JSON as
   models/<name>.onnx and .json, with the ONNX file's sha256 in the manifest."""
+
+
+RobotTransport = Literal["sim", "booster"]
+
+
+@dataclass
+class RobotConfig:
+  """Run a shipped deployable policy on a robot: the runtime (onnxruntime, no
+  torch) on Booster's SDK, or on a simulated T1 in another process."""
+
+  transport: RobotTransport = "sim"
+  """sim: a simulated T1 (MuJoCo C, the protocol's scenes) in its own process over
+  loopback; booster: a Booster T1 through Booster's SDK."""
+  policy: ShippedName = "shipped-deployable"
+  """The shipped policy whose ONNX and sidecar run (models/manifest.json)."""
+  onnx: Annotated[Path | None, INPUT_FILE] = None
+  """Run this ONNX export instead (its sidecar .json beside it)."""
+  conditions: Annotated[tuple[Condition, ...], tyro.conf.arg(name="condition")] = (
+    "no_obstacle",
+  )
+  """sim: the protocol's conditions to play."""
+  seeds: Annotated[int, COUNT] = 1
+  """sim: seeds per condition."""
+  first_seed: Annotated[int, NON_NEGATIVE] = 1000
+  """sim: the first seed (default 1000: scenes no decision of this project used)."""
+  trials: Annotated[int, COUNT] = 10
+  """sim: trials per seed."""
+  out: Annotated[Path | None, OUTPUT_DIR] = None
+  """Output folder (records as dribble eval writes them, the runtime's log and
+  summary); default runs/robot/<transport>."""
+  latency_steps: Annotated[int, NON_NEGATIVE] = 0
+  """sim: control steps between a reading and its delivery."""
+  joint_noise_rad: Annotated[float, NON_NEGATIVE] = 0.0
+  """sim: std of the joint encoders' noise."""
+  gyro_noise: Annotated[float, NON_NEGATIVE] = 0.0
+  """sim: std of the gyro's noise, rad/s."""
+  depth_noise: Annotated[float, NON_NEGATIVE] = 0.0
+  """sim: relative per-pixel depth noise."""
+  odom_drift: Annotated[float, NON_NEGATIVE] = 1.0
+  """sim: the odometry's drift, 1 a legged robot's (see docs/deployment.md), 0 none."""
+  iface: str = "127.0.0.1"
+  """booster: the network interface (or its address) that reaches the robot, e.g.
+  eth0."""
+  target: tuple[float, float] = (3.0, 0.0)
+  """booster: the target in the robot's start frame, m (x ahead, y left)."""
+  speed: Annotated[float, POSITIVE] = 0.6
+  """booster: the commanded ball speed, m/s (training drew 0.5-0.8)."""
+  max_steps: Annotated[int | None, COUNT] = None
+  """Stop after this many control steps (50 per second)."""
+  dry_run: bool = False
+  """booster: compute and log every command, send none (the robot stays as it is)."""

@@ -109,7 +109,7 @@ def head_controller(env, kind: str) -> dict[str, Any]:
 def sidecar(env, kind: str) -> dict[str, Any]:
   """Everything a robot-side runner needs besides the network."""
   from dribblelab.robots import t1
-  from dribblelab.tasks.dribble import env_cfg
+  from dribblelab.tasks.dribble import env_cfg, stages
   from dribblelab.tasks.dribble.mdp import geometry
 
   robot = env.scene["robot"]
@@ -159,6 +159,25 @@ def sidecar(env, kind: str) -> dict[str, Any]:
       "order": list(t1.ALL_JOINTS),
       "default_pos_rad": {name: default_by_name[name] for name in t1.ALL_JOINTS},
       "pd_gains": gains,
+      # The robot runtime clamps every target into these (the model's joint
+      # ranges, which the simulator enforced in training).
+      "limits_rad": {
+        name: [float(v) for v in model.joint(f"robot/{name}").range]
+        for name in t1.ALL_JOINTS
+      },
+    },
+    "safety": {
+      "max_tilt_rad": stages.FALL_TILT_RAD,
+      "min_trunk_height_m": stages.FALL_HEIGHT,
+      "stale_state_periods": 3,
+    },
+    "task": {
+      "success_radius_m": stages.SUCCESS_RADIUS,
+      "ball_speed_command_mps": list(
+        stages.CONDITIONS["no_obstacle"].ball_speed_command
+      ),
+      "command": "ball velocity toward the target at the commanded speed, 0 within "
+      "the success radius",
     },
     "observation": {
       "proprio_dim": offset,

@@ -45,16 +45,18 @@ def build_eval_env(
   vision: bool,
   video: bool = False,
   sim: str = "auto",
+  head_mode: str | None = None,
 ):
   """The play variant of a condition (no observation noise), with manual resets and
-  no reward or metric terms, on physics backend ``sim``."""
+  no reward or metric terms, on physics backend ``sim``; ``head_mode`` as
+  :func:`make_dribble_env_cfg`'s."""
   import mjlab.tasks  # noqa: F401
 
   from dribblelab.sim.env import make_env
   from dribblelab.tasks.dribble.env_cfg import make_dribble_env_cfg
 
   cfg = make_dribble_env_cfg(
-    CONDITIONS[condition], vision=vision, play=True, video=video
+    CONDITIONS[condition], vision=vision, play=True, video=video, head_mode=head_mode
   )
   cfg.scene.num_envs = num_envs
   cfg.auto_reset = False  # the step that ends a trial is measured before any reset

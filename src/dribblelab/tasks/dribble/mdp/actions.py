@@ -24,7 +24,7 @@ from dribblelab.tasks.dribble.mdp import geometry
 if TYPE_CHECKING:
   from mjlab.envs.manager_based_rl_env import ManagerBasedRlEnv
 
-HeadMode = Literal["track_ball", "estimate", "fixed"]
+HeadMode = Literal["track_ball", "estimate", "fixed", "commanded"]
 
 
 class HeadController(ActionTerm):
@@ -43,6 +43,7 @@ class HeadController(ActionTerm):
     self._estimate_b = torch.zeros(self.num_envs, 3, device=self.device)
     self._visible = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
     self._search_phase = torch.zeros(self.num_envs, device=self.device)
+    self._commanded = self._fixed.repeat(self.num_envs, 1)
 
   @property
   def action_dim(self) -> int:
@@ -62,6 +63,11 @@ class HeadController(ActionTerm):
     trunk frame (as the privileged ``ball_pos``), trusted where ``visible`` [B]."""
     self._estimate_b = ball_pos_b.detach().to(self.device)
     self._visible = visible.to(device=self.device, dtype=torch.bool)
+
+  def set_commanded(self, target: torch.Tensor) -> None:
+    """What ``commanded`` mode drives the head to from the next step on: (yaw,
+    pitch) [B, 2] from outside, e.g. a robot runtime running its own head law."""
+    self._commanded = target.detach().to(self.device)
 
   def desired_angles(self) -> torch.Tensor:
     """[B, 2] (yaw, pitch) that point the head's x axis at the true ball."""
@@ -99,6 +105,8 @@ class HeadController(ActionTerm):
       goal = self._fixed.expand(self.num_envs, 2)
     elif self.cfg.mode == "estimate":
       goal = self._estimate_goal()
+    elif self.cfg.mode == "commanded":
+      goal = self._commanded
     else:
       goal = self.desired_angles()
     max_step = self.cfg.max_rate * self._env.step_dt
@@ -125,7 +133,8 @@ class HeadControllerCfg(ActionTermCfg):
   """``track_ball`` aims the camera at the true ball (phase 1: no image is used);
   ``estimate`` aims it at the estimate given to ``set_ball_estimate`` and searches
   while that is not trusted (the deployable policy); ``fixed`` holds
-  ``fixed_pitch``."""
+  ``fixed_pitch``; ``commanded`` follows the targets given to ``set_commanded``
+  (a robot runtime's own head law, ``dribblelab.robot``)."""
   max_rate: float = 4.0
   """Head joint speed limit in rad/s (well within what 7 N m moves a 0.6 kg head)."""
   fixed_pitch: float = math.radians(30.0)

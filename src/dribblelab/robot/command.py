@@ -1,0 +1,63 @@
+"""The commanded ball velocity, from what a robot knows: the target in its start
+frame, its odometry and the visual module's own ball estimate.
+
+In training and in `dribble eval` the simulator computes this command from the
+true ball and robot pose; here nothing of the simulator enters."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from dribblelab.robot.observation import quat_rotate_inverse
+
+INITIAL_BALL_AHEAD_M = 0.45
+"""Where the ball is assumed before the module's first estimate (one control step):
+ahead of the feet, as the protocol's scenes place it (0.35-0.6 m)."""
+
+
+def _yaw(quat_wxyz: np.ndarray) -> float:
+  w, x, y, z = quat_wxyz
+  return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def _rotate(xy: np.ndarray, angle: float) -> np.ndarray:
+  c, s = math.cos(angle), math.sin(angle)
+  return np.array([c * xy[0] - s * xy[1], s * xy[0] + c * xy[1]])
+
+
+def trunk_to_heading(quat_wxyz: np.ndarray, vec_b: np.ndarray) -> np.ndarray:
+  """A trunk-frame vector [3] in the heading frame (yaw only), planar [2]: the
+  trunk's roll and pitch removed, as the simulator's heading frame does."""
+  # R v, then undo the yaw: the planar part in the heading frame.
+  world = quat_rotate_inverse(
+    np.array([quat_wxyz[0], -quat_wxyz[1], -quat_wxyz[2], -quat_wxyz[3]]), vec_b
+  )
+  return _rotate(world[:2], -_yaw(quat_wxyz))
+
+
+class TargetTracker:
+  """The ball velocity command toward a target given in the robot's start frame."""
+
+  def __init__(self, target_xy: np.ndarray, speed_mps: float, success_radius_m: float):
+    self.target_xy = np.asarray(target_xy, dtype=np.float64)
+    self.speed = speed_mps
+    self.radius = success_radius_m
+    self.ball_b = np.array([INITIAL_BALL_AHEAD_M, 0.0, 0.0])
+    self.ball_xy: np.ndarray | None = None
+
+  def update_ball(self, ball_pos_b: np.ndarray) -> None:
+    """The module's latest ball estimate (trunk frame)."""
+    self.ball_b = np.asarray(ball_pos_b, dtype=np.float64)
+
+  def command(self, quat_wxyz: np.ndarray, odom_xy_yaw: np.ndarray) -> np.ndarray:
+    """[2] the commanded ball velocity in the robot's heading frame."""
+    x, y, yaw = odom_xy_yaw
+    ball_heading = trunk_to_heading(quat_wxyz, self.ball_b)
+    self.ball_xy = np.array([x, y]) + _rotate(ball_heading, yaw)
+    to_target = self.target_xy - self.ball_xy
+    distance = float(np.linalg.norm(to_target))
+    if distance <= self.radius:
+      return np.zeros(2)
+    return _rotate(to_target / distance * self.speed, -yaw)
