@@ -241,3 +241,19 @@ def test_the_probe_reads_a_shipped_actor_on_a_real_rollout():
   assert result["ball_moved"] > 0.2
   assert 0.0 <= result["obstacle_moved"] < result["ball_moved"]
   assert result["obstacle_absent"] > result["obstacle_moved"]
+
+
+def test_the_detour_near_an_obstacle_holds_while_the_ball_is_beside_it():
+  # The ball beside the obstacle (lateral 0.3 m, level with it): the blocked
+  # predicate reads false (forward 0), but with near_m the bend still holds.
+  ball, target = _rows((1.5, -0.3)), _rows((4.0, -0.3))
+  obstacle, present = _rows((1.5, 0.0)), torch.tensor([True])
+  cmd = _rows((0.6, 0.0))
+  assert torch.equal(detour_velocity(cmd, ball, target, obstacle, present, 0.9), cmd)
+  bent = detour_velocity(cmd, ball, target, obstacle, present, 0.9, near_m=0.9)
+  assert bent[0, 1] < 0 and math.isclose(bent.norm().item(), 0.6, rel_tol=1e-6)
+  # Once past it (0.5 m beyond), the command is the command again.
+  past = _rows((2.0, -0.3))
+  assert torch.equal(
+    detour_velocity(cmd, past, target, obstacle, present, 0.9, 0.9), cmd
+  )

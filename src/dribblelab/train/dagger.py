@@ -53,7 +53,9 @@ DETOUR_TARGET_M = 10.0
 (they give its direction, not its distance): beyond any blocker that counts."""
 
 
-def with_detour_command(observations: TensorDict, clearance_m: float) -> TensorDict:
+def with_detour_command(
+  observations: TensorDict, clearance_m: float, near_m: float = 0.0
+) -> TensorDict:
   """``observations`` with the commanded ball velocity bent around a blocking
   obstacle (:func:`geometry.detour_velocity`), computed from the observations
   alone: the ball and obstacle in the robot frame, the command's direction as the
@@ -73,6 +75,7 @@ def with_detour_command(observations: TensorDict, clearance_m: float) -> TensorD
     privileged[..., OBSTACLE_POS],
     privileged[..., OBSTACLE_PRESENT].squeeze(-1) > 0.5,
     clearance_m,
+    near_m,
   )
   guided = observations.clone(recurse=False)
   guided[PROPRIO_GROUP] = torch.cat(
@@ -110,12 +113,14 @@ class ImitationTerm:
     gate_m: float | None = None,
     student_masked: bool = False,
     detour_clearance_m: float | None = None,
+    detour_near_m: float = 0.0,
   ) -> None:
     self.teacher = teacher
     self.mirror_loss_coeff = coef
     self.gate_m = gate_m
     self.student_masked = student_masked
     self.detour_clearance_m = detour_clearance_m
+    self.detour_near_m = detour_near_m
     self.teacher.eval()
     for parameter in self.teacher.parameters():
       parameter.requires_grad_(False)
@@ -133,7 +138,7 @@ class ImitationTerm:
       # The teacher is told the command bent around the blocker: its answer then
       # depends on where the obstacle is, and matching it means reading it.
       told = without_obstacle(
-        with_detour_command(observations, self.detour_clearance_m)
+        with_detour_command(observations, self.detour_clearance_m, self.detour_near_m)
       )
     with torch.no_grad():
       teacher_mean = self.teacher(told)
@@ -161,6 +166,7 @@ class DaggerPPO(PPO):
     imitation_gate_m: float | None = None,
     imitation_student_masked: bool = False,
     imitation_detour_m: float | None = None,
+    imitation_detour_near_m: float = 0.0,
     **kwargs,
   ) -> None:
     super().__init__(*args, **kwargs)
@@ -168,6 +174,7 @@ class DaggerPPO(PPO):
     self.imitation_gate_m = imitation_gate_m
     self.imitation_student_masked = imitation_student_masked
     self.imitation_detour_m = imitation_detour_m
+    self.imitation_detour_near_m = imitation_detour_near_m
     self.teacher: MLPModel | None = None
     self._probe_generator = torch.Generator().manual_seed(0)
 
@@ -180,6 +187,7 @@ class DaggerPPO(PPO):
       self.imitation_gate_m,
       self.imitation_student_masked,
       self.imitation_detour_m,
+      self.imitation_detour_near_m,
     )
 
   def update(self) -> dict[str, float]:

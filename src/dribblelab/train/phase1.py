@@ -258,6 +258,7 @@ def runner_cfg_dict(stage: ResolvedStage) -> dict[str, Any]:
   cfg.algorithm.imitation_detour_m = (
     variant.detour_clearance_m if variant.imitation_detour else None
   )
+  cfg.algorithm.imitation_detour_near_m = variant.detour_near_m
   cfg.upload_model = False
   return asdict(cfg)
 

@@ -63,6 +63,9 @@ class AvoidanceVariant:
   detour_clearance_m: float = 0.0
   """> 0: the ball-velocity and heading tracking terms pay for the command bent to
   pass this far beside a blocking obstacle's centre."""
+  detour_near_m: float = 0.0
+  """> 0: the bend also holds while the ball is this near the obstacle and not past
+  it (:func:`geometry.detour_velocity`'s ``near_m``)."""
   proximity_weight: float = 0.0
   """Weight (< 0) of the robot-obstacle and ball-obstacle proximity costs, each a
   ramp from 0 (0.5 m, ball 0.4 m, outside touching) to 1 (touching). For scale:
@@ -80,6 +83,12 @@ AVOIDANCE_VARIANTS: dict[str, AvoidanceVariant] = {
   ),
   "guided": AvoidanceVariant(
     imitation_detour=True, detour_clearance_m=0.9, proximity_weight=-4.0
+  ),
+  "guided-near": AvoidanceVariant(
+    imitation_detour=True,
+    detour_clearance_m=0.9,
+    detour_near_m=0.9,
+    proximity_weight=-4.0,
   ),
 }
 assert tuple(AVOIDANCE_VARIANTS) == AVOIDANCE_NAMES, "one row per name of spec"
@@ -99,6 +108,7 @@ def apply_avoidance(cfg: ManagerBasedRlEnvCfg, name: AvoidanceName | str) -> Non
   if variant.detour_clearance_m > 0.0:
     for term in ("ball_velocity_tracking", "ball_heading_tracking"):
       cfg.rewards[term].params["detour_clearance"] = variant.detour_clearance_m
+      cfg.rewards[term].params["detour_near"] = variant.detour_near_m
   if variant.proximity_weight != 0.0:
     robot_touch = OBSTACLE_RADIUS + ROBOT_HALF_WIDTH_M
     ball_touch = OBSTACLE_RADIUS + BALL_RADIUS

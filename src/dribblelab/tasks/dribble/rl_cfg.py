@@ -40,6 +40,8 @@ class DaggerPpoCfg(RslRlPpoAlgorithmCfg):
   imitation_detour_m: float | None = None
   """The teacher reads the command bent to pass this far beside a blocking
   obstacle (an avoidance variant); None: the command as it is."""
+  imitation_detour_near_m: float = 0.0
+  """The teacher's bend also holds while the ball is this near the obstacle."""
   class_name: str = "dribblelab.train.dagger:DaggerPPO"
 
 

@@ -123,6 +123,7 @@ def detour_velocity(
   obstacle_xy: torch.Tensor,
   present: torch.Tensor,
   clearance: float,
+  near_m: float = 0.0,
 ) -> torch.Tensor:
   """The commanded ball velocity [B, 2] bent around a blocking obstacle.
 
@@ -130,8 +131,11 @@ def detour_velocity(
   velocity keeps its speed but points at a waypoint ``clearance`` metres beside the
   obstacle, across the ball-to-target line, on the side away from the obstacle's own
   offset (the shorter way round). Once the ball is that far to the side the obstacle
-  no longer blocks and the velocity points at the target again. Unblocked rows are
-  returned unchanged.
+  no longer blocks and the velocity points at the target again. With ``near_m`` > 0
+  the bend also holds while the ball is within ``near_m`` of the obstacle's centre
+  and not yet past it (beside it, or pressed against it: states where the blocked
+  predicate already reads false but the way on still runs into the obstacle).
+  Other rows are returned unchanged.
   """
   to_target = target_xy - ball_xy
   along = to_target / torch.norm(to_target, dim=-1, keepdim=True).clamp(min=1e-6)
@@ -146,10 +150,17 @@ def detour_velocity(
   )
   bent = direction * torch.norm(cmd_w, dim=-1, keepdim=True)
   blocked = is_blocked(ball_xy, target_xy, obstacle_xy, present)
+  if near_m > 0.0:
+    to_obstacle = obstacle_xy - ball_xy
+    not_past = torch.sum(to_obstacle * along, dim=-1) > -0.25 * near_m
+    near = torch.norm(to_obstacle, dim=-1) < near_m
+    blocked = blocked | (near & not_past & present)
   return torch.where(blocked[:, None], bent, cmd_w)
 
 
-def reward_ball_cmd_w(env: ManagerBasedRlEnv, detour_clearance: float) -> torch.Tensor:
+def reward_ball_cmd_w(
+  env: ManagerBasedRlEnv, detour_clearance: float, detour_near: float = 0.0
+) -> torch.Tensor:
   """The ball velocity [B, 2] the tracking rewards pay for: the command itself, or,
   with ``detour_clearance`` > 0, the command bent around a blocking obstacle
   (:func:`detour_velocity`). The actor still observes the straight command."""
@@ -163,4 +174,5 @@ def reward_ball_cmd_w(env: ManagerBasedRlEnv, detour_clearance: float) -> torch.
     term.obstacle_xy_w,
     term.obstacle_present,
     detour_clearance,
+    detour_near,
   )

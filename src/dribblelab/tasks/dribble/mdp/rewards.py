@@ -37,12 +37,17 @@ def _contact(env: ManagerBasedRlEnv, sensor_name: str) -> torch.Tensor:
 
 
 def ball_velocity_tracking(
-  env: ManagerBasedRlEnv, std: float, detour_clearance: float = 0.0
+  env: ManagerBasedRlEnv,
+  std: float,
+  detour_clearance: float = 0.0,
+  detour_near: float = 0.0,
 ) -> torch.Tensor:
   """exp(-|v_ball - v_cmd|^2 / std^2), planar, world frame. With
   ``detour_clearance`` > 0 (an avoidance variant, not the paper) v_cmd is bent
   around a blocking obstacle (:func:`geometry.reward_ball_cmd_w`)."""
-  error = _ball_vel_xy(env) - geometry.reward_ball_cmd_w(env, detour_clearance)
+  error = _ball_vel_xy(env) - geometry.reward_ball_cmd_w(
+    env, detour_clearance, detour_near
+  )
   return torch.exp(-torch.sum(error**2, dim=-1) / std**2)
 
 
@@ -54,12 +59,15 @@ def ball_speed_tracking(env: ManagerBasedRlEnv, std: float) -> torch.Tensor:
 
 
 def ball_heading_tracking(
-  env: ManagerBasedRlEnv, std: float, detour_clearance: float = 0.0
+  env: ManagerBasedRlEnv,
+  std: float,
+  detour_clearance: float = 0.0,
+  detour_near: float = 0.0,
 ) -> torch.Tensor:
   """exp(-angle(v_ball, v_cmd)^2 / std^2) while the ball moves and a command is
   active, else 0. ``detour_clearance`` as in :func:`ball_velocity_tracking`."""
   vel = _ball_vel_xy(env)
-  cmd = geometry.reward_ball_cmd_w(env, detour_clearance)
+  cmd = geometry.reward_ball_cmd_w(env, detour_clearance, detour_near)
   angle = wrap_to_pi(
     torch.atan2(vel[:, 1], vel[:, 0]) - torch.atan2(cmd[:, 1], cmd[:, 0])
   )
