@@ -257,3 +257,24 @@ def test_the_detour_near_an_obstacle_holds_while_the_ball_is_beside_it():
   assert torch.equal(
     detour_velocity(cmd, past, target, obstacle, present, 0.9, 0.9), cmd
   )
+
+
+def test_the_dagger_warmup_regresses_on_the_teacher_then_hands_over_to_ppo():
+  from test_phase1 import fill_and_update, make_alg
+
+  from dribblelab.train.dagger import DaggerPPO
+
+  obs, actor, critic = make_models(seed=0)
+  _, teacher, _ = make_models(seed=1)
+  alg = make_alg(
+    DaggerPPO, actor, critic, obs, imitation_coef=1.0, imitation_warmup_iterations=2
+  )
+  alg.set_teacher(teacher)
+  first = fill_and_update(alg, seed=1)
+  second = fill_and_update(alg, seed=1)
+  # Supervised updates: no surrogate, and the same states fit the teacher better.
+  assert first["surrogate"] == 0.0 and second["surrogate"] == 0.0
+  assert second["imitation"] < first["imitation"]
+  assert alg.optimizer.param_groups[0]["lr"] == alg.imitation_warmup_lr
+  third = fill_and_update(alg, seed=1)
+  assert third["surrogate"] != 0.0 and alg.iteration == 3

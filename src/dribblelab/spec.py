@@ -19,7 +19,9 @@ HORIZON_S = 30.0
 SUCCESS_RADIUS_M = 0.75
 """Ball-target distance that counts as reaching the target (the paper)."""
 
-AvoidanceName = Literal["paper", "gated", "detour", "masked", "guided", "guided-near"]
+AvoidanceName = Literal[
+  "paper", "gated", "detour", "masked", "guided", "guided-near", "dagger"
+]
 """Named obstacle-avoidance variants of stages 2-3 (``tasks.dribble.avoidance``):
 ``paper`` is the paper's 25 reward terms and our imitation term, unchanged."""
 AVOIDANCE_NAMES: tuple[AvoidanceName, ...] = get_args(AvoidanceName)

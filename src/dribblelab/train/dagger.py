@@ -167,6 +167,8 @@ class DaggerPPO(PPO):
     imitation_student_masked: bool = False,
     imitation_detour_m: float | None = None,
     imitation_detour_near_m: float = 0.0,
+    imitation_warmup_iterations: int = 0,
+    imitation_warmup_lr: float = 5.0e-4,
     **kwargs,
   ) -> None:
     super().__init__(*args, **kwargs)
@@ -175,6 +177,10 @@ class DaggerPPO(PPO):
     self.imitation_student_masked = imitation_student_masked
     self.imitation_detour_m = imitation_detour_m
     self.imitation_detour_near_m = imitation_detour_near_m
+    self.imitation_warmup_iterations = imitation_warmup_iterations
+    self.imitation_warmup_lr = imitation_warmup_lr
+    self.iteration = 0
+    """Updates done in this stage (the runner sets it on resume)."""
     self.teacher: MLPModel | None = None
     self._probe_generator = torch.Generator().manual_seed(0)
 
@@ -197,9 +203,52 @@ class DaggerPPO(PPO):
       self.storage.observations.flatten(0, 1),
       self._probe_generator,
     )
-    losses = super().update()
+    if self.teacher is not None and self.iteration < self.imitation_warmup_iterations:
+      losses = self._imitation_update()
+    else:
+      losses = super().update()
+    self.iteration += 1
     if sensitivity == sensitivity:  # NaN where no obstacle came near (stages 0-1)
       losses["obstacle_sensitivity"] = sensitivity
     if "symmetry" in losses:
       losses["imitation"] = losses.pop("symmetry")
     return losses
+
+  def _imitation_update(self) -> dict[str, float]:
+    """DAgger's own update, for the stage's first iterations: over the states of
+    the student's own rollout, the actor regresses on the teacher's actions (the
+    imitation term alone, no surrogate, no entropy) at a fixed step size, and the
+    critic learns the values of what the student does, as in PPO.
+
+    Why: supervised regression on the guided teacher taught the obstacle response
+    that PPO with the term beside it trained away (docs/training.md, "Around the
+    blocker")."""
+    assert self.symmetry is not None, "the imitation update needs the teacher"
+    for group in self.optimizer.param_groups:
+      group["lr"] = self.imitation_warmup_lr
+    imitation_sum = value_sum = 0.0
+    updates = 0
+    for batch in self.storage.mini_batch_generator(
+      self.num_mini_batches, self.num_learning_epochs
+    ):
+      size = batch.observations.batch_size[0]
+      self.actor(batch.observations, stochastic_output=True)
+      imitation = self.symmetry.compute_loss(self.actor, batch, size)
+      values = self.critic(batch.observations)
+      value_loss = (batch.returns - values).pow(2).mean()
+      loss = self.imitation_coef * imitation + self.value_loss_coef * value_loss
+      self.optimizer.zero_grad()
+      loss.backward()
+      torch.nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)
+      torch.nn.utils.clip_grad_norm_(self.critic.parameters(), self.max_grad_norm)
+      self.optimizer.step()
+      imitation_sum += imitation.item()
+      value_sum += value_loss.item()
+      updates += 1
+    self.storage.clear()
+    return {
+      "value": value_sum / updates,
+      "surrogate": 0.0,
+      "entropy": 0.0,
+      "imitation": imitation_sum / updates,
+    }

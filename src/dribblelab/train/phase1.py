@@ -259,6 +259,7 @@ def runner_cfg_dict(stage: ResolvedStage) -> dict[str, Any]:
     variant.detour_clearance_m if variant.imitation_detour else None
   )
   cfg.algorithm.imitation_detour_near_m = variant.detour_near_m
+  cfg.algorithm.imitation_warmup_iterations = variant.imitation_warmup_iterations
   cfg.upload_model = False
   return asdict(cfg)
 

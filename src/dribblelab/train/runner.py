@@ -121,6 +121,9 @@ class DribbleRunner(MjlabOnPolicyRunner):
     at the iteration after the one it saved."""
     self.alg.load(data, load_cfg=None, strict=True)
     self.current_learning_iteration = int(data["iter"]) + 1
+    if hasattr(self.alg, "iteration"):
+      # The algorithm's own count of this stage's updates (DAgger's warm-up).
+      self.alg.iteration = self.current_learning_iteration
     self._carry_totals(data)
     env_state = (data.get("infos") or {}).get("env_state")
     if env_state:

@@ -64,6 +64,9 @@ class AvoidanceVariant:
   """> 0: the ball-velocity and heading tracking terms pay for the command bent to
   pass this far beside a blocking obstacle's centre."""
   detour_near_m: float = 0.0
+  imitation_warmup_iterations: int = 0
+  """The stage's first iterations learn by the imitation term alone (DAgger's
+  supervised update, ``train.dagger.DaggerPPO``); PPO after them."""
   """> 0: the bend also holds while the ball is this near the obstacle and not past
   it (:func:`geometry.detour_velocity`'s ``near_m``)."""
   proximity_weight: float = 0.0
@@ -89,6 +92,13 @@ AVOIDANCE_VARIANTS: dict[str, AvoidanceVariant] = {
     detour_clearance_m=0.9,
     detour_near_m=0.9,
     proximity_weight=-4.0,
+  ),
+  "dagger": AvoidanceVariant(
+    imitation_detour=True,
+    detour_clearance_m=0.9,
+    detour_near_m=0.9,
+    proximity_weight=-4.0,
+    imitation_warmup_iterations=60,
   ),
 }
 assert tuple(AVOIDANCE_VARIANTS) == AVOIDANCE_NAMES, "one row per name of spec"

@@ -42,6 +42,11 @@ class DaggerPpoCfg(RslRlPpoAlgorithmCfg):
   obstacle (an avoidance variant); None: the command as it is."""
   imitation_detour_near_m: float = 0.0
   """The teacher's bend also holds while the ball is this near the obstacle."""
+  imitation_warmup_iterations: int = 0
+  """The stage's first iterations update the actor by the imitation term alone
+  (DAgger's supervised update) and the critic by its value loss."""
+  imitation_warmup_lr: float = 5.0e-4
+  """The fixed step size of those iterations."""
   class_name: str = "dribblelab.train.dagger:DaggerPPO"
 
 
