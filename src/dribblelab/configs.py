@@ -117,9 +117,11 @@ class TrainConfig:
   reward terms and our imitation term, the reference), gated (no imitation near an
   obstacle), detour (gated, tracking rewards bent around a blocker, dense
   proximity costs) or masked (detour's rewards, the imitation term on the state
-  with the obstacle absent for student and teacher alike) or guided (detour's
-  rewards, the teacher told the command bent around the blocker). Only stages
-  with obstacles (2, 3, robust) feel it."""
+  with the obstacle absent for student and teacher alike), guided (detour's
+  rewards, the teacher told the command bent around the blocker), guided-near
+  (the bend held beside the blocker too) or dagger (guided-near, its first 60
+  iterations DAgger's supervised update alone). Only stages with obstacles (2,
+  3, robust) feel it."""
   init: Annotated[Path | None, INPUT_FILE] = None
   """Checkpoint to start from; default for stage N>0: the run's stage N-1 final.pt,
   for stage 0: the run's walk/final.pt when it exists (see --from-scratch), for

@@ -30,7 +30,15 @@ blocker. Each variant changes one or both of those causes:
   for, computed from the observations): its answer depends on where the obstacle
   is, so matching it means reading the obstacle, and the student learns the way
   round by imitation of a dribbler that can already follow a bent command, with
-  the balance the term protects.
+  the balance the term protects. Measured: the sensitivity fell all the same
+  (0.053 to 0.013 in 27 iterations; to 0.007 with a 6.6x step size or the term
+  10x);
+- ``guided-near``: ``guided``, the bend also held while the ball is beside or
+  against the obstacle and not past it, where most near-obstacle steps are;
+- ``dagger``: ``guided-near``, and the stage's first 60 iterations learn by
+  DAgger's supervised update alone (the imitation term, no PPO surrogate): by
+  regression alone on the guided teacher a student's response rose to 0.1 in
+  about 1,000 updates, where beside PPO it only fell.
 """
 
 from __future__ import annotations
