@@ -13,6 +13,7 @@ import torch
 
 from dribblelab.checkpoints import load_checkpoint
 from dribblelab.cli import main
+from dribblelab.configs import BenchConfig, PlayConfig
 from dribblelab.deploy.export import DEPLOYABLE_INPUTS, ExportConfig, export
 from dribblelab.policy.deployable import DeployablePolicy
 from dribblelab.robots import t1
@@ -203,7 +204,16 @@ def test_play_starts_the_headless_viser_viewer(monkeypatch):
   monkeypatch.setattr(play_module, "start_viser_server", spy_start)
   monkeypatch.setattr(play_module.ViewerPolicy, "__call__", spy_act)
   port = _free_port()
-  play_module.play(None, "zero", "static", 1, "viser", "cpu", num_steps=3, port=port)
+  play_module.play(
+    PlayConfig(
+      policy="zero",
+      condition="static",
+      viewer="viser",
+      device="cpu",
+      num_steps=3,
+      port=port,
+    )
+  )
   (server,) = servers
   assert server.get_host() == "127.0.0.1" and server.get_port() == port
   # The viewer drove the zero policy at every step, one [num_envs, A] batch each.
@@ -216,17 +226,19 @@ def test_bench_runs_at_its_smallest_size(tmp_path):
 
   out = tmp_path / "bench.md"
   text = bench(
-    [2],
-    steps=2,
-    repeats=5,
-    device="cpu",
-    out=out,
-    sims=["warp", "mujoco"],
-    tasks=["Dribble-T1-Stage0"],
-    train_envs=2,
-    train_iterations=1,
-    distill_envs=2,
-    distill_iterations=1,
+    BenchConfig(
+      env_counts=[2],
+      steps=2,
+      repeats=5,
+      device="cpu",
+      out=out,
+      sims=["warp", "mujoco"],
+      tasks=["Dribble-T1-Stage0"],
+      train_envs=2,
+      train_iterations=1,
+      distill_envs=2,
+      distill_iterations=1,
+    )
   )
   assert out.read_text().strip() == text.strip()
   row = next(line for line in text.splitlines() if "| Dribble-T1-Stage0 | 2 |" in line)

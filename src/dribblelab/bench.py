@@ -21,7 +21,7 @@ import torch
 from mjlab.tasks.registry import load_env_cfg
 from tensordict import TensorDict
 
-from dribblelab.configs import DistillConfig
+from dribblelab.configs import BenchConfig, DistillConfig
 from dribblelab.deploy.export import (
   DEPLOYABLE_INPUTS,
   DEPLOYABLE_OUTPUTS,
@@ -466,26 +466,20 @@ def render_markdown(
   return "\n".join(lines) + "\n"
 
 
-def bench(
-  env_counts: list[int],
-  steps: int,
-  repeats: int,
-  device: str,
-  out: Path | None,
-  sims: list[str],
-  tasks: list[str],
-  train_envs: int | None,
-  train_iterations: int,
-  distill_envs: int | None = None,
-  distill_iterations: int = 2,
-) -> str:
+def bench(cfg: BenchConfig) -> str:
+  """Measure what ``cfg`` asks for; returns the Markdown (also printed, and
+  appended to ``cfg.out`` if given)."""
+  env_counts, steps, repeats, out = cfg.env_counts, cfg.steps, cfg.repeats, cfg.out
+  sims, tasks = cfg.sims, cfg.tasks
+  train_envs, train_iterations = cfg.train_envs, cfg.train_iterations
+  distill_envs, distill_iterations = cfg.distill_envs, cfg.distill_iterations
   if not env_counts or min(env_counts) <= 0 or steps <= 0 or repeats <= 0:
     raise DribbleError("--env-counts, --steps and --repeats must all be positive.")
   if train_envs is not None and (train_envs <= 0 or train_iterations <= 0):
     raise DribbleError("--train-envs and --train-iterations must be positive.")
   if distill_envs is not None and (distill_envs <= 0 or distill_iterations <= 0):
     raise DribbleError("--distill-envs and --distill-iterations must be positive.")
-  device = resolve_device(device)
+  device = resolve_device(cfg.device)
   sims = [resolve_backend(sim, device) for sim in sims]
   command = (
     f"dribble bench --env-counts {' '.join(map(str, env_counts))} --steps {steps} "

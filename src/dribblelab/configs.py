@@ -38,9 +38,8 @@ from dribblelab.spec import (
 
 StageId = Literal["walk", 0, 1, 2, 3, "robust"]
 PresetName = Literal["auto", "smoke", "cpu", "paper"]
-DistillPresetName = Literal["auto", "smoke", "cpu", "paper"]
-"""Phase 2's presets; cpu is sized by the measured phase-2 throughput of the 2-core
-machine (docs/training.md)."""
+"""The presets of phase 1 and phase 2 alike (one name sizes both; phase 2's cpu
+preset by the measured phase-2 throughput of the 2-core machine, docs/training.md)."""
 PolicyKind = Literal[
   "auto",
   "privileged",
@@ -206,7 +205,7 @@ class DistillConfig:
   (models/shipped-deployable.pt) work too; Adam then starts afresh. Refused
   unless the two actors share the privileged encoder, whose latent the module
   was trained to produce."""
-  preset: DistillPresetName = "auto"
+  preset: PresetName = "auto"
   """smoke (CPU, minutes), cpu (real training on a 2-core CPU, hours) or paper (GPU
   scale); auto picks paper on CUDA and smoke otherwise."""
   num_envs: Annotated[int | None, COUNT] = None
@@ -420,7 +419,7 @@ class PipelineConfig:
 
   run_dir: Annotated[Path | None, OUTPUT_DIR] = None
   """Run directory; default: a fresh timestamped folder under runs/."""
-  preset: DistillPresetName = "auto"
+  preset: PresetName = "auto"
   """smoke (CPU, minutes), cpu (a 2-core CPU, days: the walking stage first) or
   paper (GPU scale); auto picks paper on CUDA and smoke otherwise."""
   device: str = "auto"

@@ -20,18 +20,7 @@ def _export(cfg: ExportConfig) -> None:
 def _play(cfg: PlayConfig) -> None:
   from dribblelab.deploy.play import play
 
-  play(
-    cfg.checkpoint,
-    cfg.policy,
-    cfg.condition,
-    cfg.num_envs,
-    cfg.viewer,
-    cfg.device,
-    cfg.num_steps,
-    port=cfg.port,
-    host=cfg.host,
-    sim=cfg.sim,
-  )
+  play(cfg)
 
 
 def _video(cfg: VideoConfig) -> None:
@@ -55,19 +44,7 @@ def _video(cfg: VideoConfig) -> None:
 def _bench(cfg: BenchConfig) -> None:
   from dribblelab.bench import bench
 
-  bench(
-    cfg.env_counts,
-    cfg.steps,
-    cfg.repeats,
-    cfg.device,
-    cfg.out,
-    cfg.sims,
-    cfg.tasks,
-    cfg.train_envs,
-    cfg.train_iterations,
-    cfg.distill_envs,
-    cfg.distill_iterations,
-  )
+  bench(cfg)
 
 
 def deploy_commands() -> dict[str, tuple[type, Any]]:

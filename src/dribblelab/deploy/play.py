@@ -6,11 +6,10 @@ from __future__ import annotations
 import ipaddress
 import os
 import socket
-from pathlib import Path
 
 import torch
 
-from dribblelab.configs import DEFAULT_HOST, DEFAULT_PORT
+from dribblelab.configs import DEFAULT_HOST, DEFAULT_PORT, PlayConfig
 from dribblelab.errors import DribbleError
 
 
@@ -97,19 +96,9 @@ def start_viser_server(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT):
   return server
 
 
-def play(
-  checkpoint: Path | None,
-  policy_kind: str,
-  condition: str,
-  num_envs: int,
-  viewer: str,
-  device: str,
-  num_steps: int | None = None,
-  port: int = DEFAULT_PORT,
-  host: str = DEFAULT_HOST,
-  sim: str = "auto",
-) -> None:
-  """Open the viewer on ``condition``; it runs until closed (or ``num_steps``)."""
+def play(cfg: PlayConfig) -> None:
+  """Open the viewer on ``cfg.condition``; it runs until closed (or
+  ``cfg.num_steps``)."""
   import mjlab.tasks  # noqa: F401
   from mjlab.rl import RslRlVecEnvWrapper
   from mjlab.viewer import NativeMujocoViewer, ViserPlayViewer
@@ -121,18 +110,19 @@ def play(
   from dribblelab.tasks.dribble.env_cfg import make_dribble_env_cfg
   from dribblelab.tasks.dribble.stages import CONDITIONS
 
-  validate(EvalConfig(conditions=(condition,), num_envs=num_envs))
-  kind = resolve_viewer(viewer)
+  validate(EvalConfig(conditions=(cfg.condition,), num_envs=cfg.num_envs))
+  kind = resolve_viewer(cfg.viewer)
+  host, port, num_steps = cfg.host, cfg.port, cfg.num_steps
   if kind == "viser":
     check_listen_address(host, port)
-  data, description = describe_policy(checkpoint, policy_kind)
+  data, description = describe_policy(cfg.checkpoint, cfg.policy)
   from dribblelab.sim.env import make_env
 
-  cfg = make_dribble_env_cfg(
-    CONDITIONS[condition], vision=description["policy"] == "deployable", play=True
+  env_cfg = make_dribble_env_cfg(
+    CONDITIONS[cfg.condition], vision=description["policy"] == "deployable", play=True
   )
-  cfg.scene.num_envs = num_envs
-  env = make_env(cfg, resolve_device(device), sim)
+  env_cfg.scene.num_envs = cfg.num_envs
+  env = make_env(env_cfg, resolve_device(cfg.device), cfg.sim)
   vec = RslRlVecEnvWrapper(env)
   policy = ViewerPolicy(load_policy(data, description, env, "none"), env)
   try:
