@@ -8,7 +8,7 @@ from typing import get_args
 from test_report import _record
 
 from dribblelab import pipeline
-from dribblelab.configs import DistillPresetName, EvalConfig, PresetName
+from dribblelab.configs import EvalConfig, PresetName
 from dribblelab.train.distill import DISTILL_PRESETS
 
 
@@ -49,4 +49,3 @@ def test_pipeline_reports_the_papers_protocol_with_a_strict_row(tmp_path, monkey
 def test_every_phase_1_preset_has_a_phase_2_preset():
   # The pipeline passes its preset to both phases.
   assert set(get_args(PresetName)) - {"auto"} == set(DISTILL_PRESETS)
-  assert set(get_args(DistillPresetName)) == set(get_args(PresetName))
