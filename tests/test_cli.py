@@ -73,6 +73,14 @@ HELP: dict[str, tuple[str, ...]] = {
   ),
   "video": ("--policy", "--condition {no_obstacle,static,attacker}", "--seconds"),
   "bench": ("--env-counts", "--sims", "--out", "--distill-envs"),
+  "probe": ("--policy", "--condition {no_obstacle,static,attacker}", "--steps"),
+  "robot": (
+    "--transport {sim,booster}",
+    "--policy {shipped-privileged,shipped-deployable,shipped-stage3}",
+    "--iface",
+    "--dry-run",
+    "--odom-drift",
+  ),
 }
 
 
@@ -118,7 +126,7 @@ def test_every_config_field_has_a_docstring():
         if not documented:
           missing.append(f"{node.name}.{statement.target.id}")
   assert not missing, missing
-  assert len(configs) == 15
+  assert len(configs) == 16
 
 
 def test_the_run_directory_is_a_flag_everywhere():

@@ -608,3 +608,6 @@ class RobotConfig:
   """Stop after this many control steps (50 per second)."""
   dry_run: bool = False
   """booster: compute and log every command, send none (the robot stays as it is)."""
+  clamp: bool = True
+  """Clamp every joint target into its range; --no-clamp (sim only) measures what
+  the clamp changes against training, which never clamped."""

@@ -95,6 +95,10 @@ def run_robot(cfg) -> list[str]:
     raise DribbleError(str(exc)) from exc
   out = cfg.out if cfg.out is not None else Path("runs") / "robot" / cfg.transport
   out.mkdir(parents=True, exist_ok=True)
+  if cfg.transport == "booster" and not cfg.clamp:
+    raise DribbleError(
+      "--no-clamp is for the simulated robot only: a T1 always clamps."
+    )
   if cfg.transport == "sim":
     server = _sim_server(cfg, onnx, out)
     try:
@@ -105,6 +109,7 @@ def run_robot(cfg) -> list[str]:
         transport,
         max_steps=cfg.max_steps,
         log_path=out / "runtime.jsonl",
+        clamp=cfg.clamp,
       )
     finally:
       if cfg.max_steps is not None:

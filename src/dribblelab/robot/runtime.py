@@ -88,6 +88,9 @@ class Runtime:
   session: PolicySession
   tracker: TargetTracker
   clock: object = time.monotonic
+  clamp: bool = True
+  """Clamp every target into its joint's range (turn off only in simulation, to
+  measure what the clamp changes)."""
   last_action: np.ndarray = field(init=False)
   gait_phase: float = field(init=False, default=0.0)
   head: HeadLaw = field(init=False)
@@ -146,6 +149,8 @@ class Runtime:
     target[side.head_index] = head
     clipped = np.clip(target, side.limits[:, 0], side.limits[:, 1])
     clamped = int(np.sum(clipped != target))
+    if not self.clamp:
+      clipped = target
     if clamped:
       log.debug("%d joint targets clamped into their limits", clamped)
     self.last_action = action.astype(np.float32)

@@ -49,6 +49,7 @@ def run_session(
   first_episode: Episode | None = None,
   max_steps: int | None = None,
   log_path: Path | None = None,
+  clamp: bool = True,
 ) -> SessionSummary:
   """Run until the transport ends the session (a simulator's last trial), a fault
   on a real robot, Ctrl-C, or ``max_steps``. A real robot's episode is
@@ -70,7 +71,7 @@ def run_session(
       episode.target_xy,
       episode.speed_mps,
     )
-    return Runtime(sidecar, session, tracker)
+    return Runtime(sidecar, session, tracker, clamp=clamp)
 
   transport.start()
   try:
