@@ -10,14 +10,9 @@ os.environ.setdefault("MJLAB_WARP_QUIET", "1")
 
 
 def build_env(task_id: str, num_envs: int = 2, play: bool = True, sim: str = "warp"):
-  import mjlab.tasks  # noqa: F401  (registers the entry-point tasks)
-  from mjlab.tasks.registry import load_env_cfg
+  from dribblelab.sim import env as sim_env
 
-  from dribblelab.sim.env import make_env
-
-  cfg = load_env_cfg(task_id, play=play)
-  cfg.scene.num_envs = num_envs
-  env = make_env(cfg, "cpu", sim)
+  env = sim_env.build_env(sim_env.task_cfg(task_id, play=play), num_envs, "cpu", sim)
   env.reset()
   return env
 

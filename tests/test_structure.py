@@ -167,3 +167,14 @@ def test_policy_and_configs_stay_low() -> None:
   graph = import_graph()
   assert _reaching(graph, "policy", ("configs",)) == []
   assert f"{PACKAGE}.shipped" not in graph[f"{PACKAGE}.configs"]
+
+
+def test_every_env_is_built_by_one_builder() -> None:
+  """Only sim/env.py constructs an env: the rest call its build_env."""
+  callers = sorted(
+    path.relative_to(SRC).as_posix()
+    for path in (SRC / PACKAGE).rglob("*.py")
+    if path.name != "env.py"
+    and ("make_env(" in path.read_text() or "ManagerBasedRlEnv(" in path.read_text())
+  )
+  assert callers == [], callers

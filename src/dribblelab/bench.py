@@ -15,10 +15,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import mjlab.tasks  # noqa: F401  (registers the tasks of every installed package)
 import onnxruntime as ort
 import torch
-from mjlab.tasks.registry import load_env_cfg
 from tensordict import TensorDict
 
 from dribblelab.configs import BenchConfig, DistillConfig
@@ -41,7 +39,7 @@ from dribblelab.policy.visual import (
 )
 from dribblelab.robots.t1 import BODY_JOINTS, DEPTH_HEIGHT, DEPTH_WIDTH
 from dribblelab.sim import resolve_backend
-from dribblelab.sim.env import backend_of, make_env
+from dribblelab.sim.env import backend_of, build_env, task_cfg
 from dribblelab.sim.mujoco_c import physics_threads
 from dribblelab.spec import PRIVILEGED_DIM, PROPRIO_DIM
 from dribblelab.tasks.dribble.stages import DEPTH_TASK_ID
@@ -99,9 +97,7 @@ def _env_rate(
   """Env-steps per second over ``steps`` zero-action steps, after a warm-up, and
   the share of each phase of the step."""
   _uncap_torch_threads()
-  cfg = load_env_cfg(task)
-  cfg.scene.num_envs = num_envs
-  env = make_env(cfg, device, sim)
+  env = build_env(task_cfg(task), num_envs, device, sim)
   try:
     backend = backend_of(env)
     if backend == "mujoco":

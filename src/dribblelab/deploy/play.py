@@ -99,7 +99,6 @@ def start_viser_server(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT):
 def play(cfg: PlayConfig) -> None:
   """Open the viewer on ``cfg.condition``; it runs until closed (or
   ``cfg.num_steps``)."""
-  import mjlab.tasks  # noqa: F401
   from mjlab.rl import RslRlVecEnvWrapper
   from mjlab.viewer import NativeMujocoViewer, ViserPlayViewer
 
@@ -116,13 +115,12 @@ def play(cfg: PlayConfig) -> None:
   if kind == "viser":
     check_listen_address(host, port)
   data, description = describe_policy(cfg.checkpoint, cfg.policy)
-  from dribblelab.sim.env import make_env
+  from dribblelab.sim.env import build_env
 
   env_cfg = make_dribble_env_cfg(
     CONDITIONS[cfg.condition], vision=description["policy"] == "deployable", play=True
   )
-  env_cfg.scene.num_envs = cfg.num_envs
-  env = make_env(env_cfg, resolve_device(cfg.device), cfg.sim)
+  env = build_env(env_cfg, cfg.num_envs, resolve_device(cfg.device), cfg.sim)
   vec = RslRlVecEnvWrapper(env)
   policy = ViewerPolicy(load_policy(data, description, env, "none"), env)
   try:

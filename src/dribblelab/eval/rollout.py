@@ -50,22 +50,17 @@ def build_eval_env(
   """The play variant of a condition (no observation noise), with manual resets and
   no reward or metric terms, on physics backend ``sim``; ``head_mode`` as
   :func:`make_dribble_env_cfg`'s."""
-  import mjlab.tasks  # noqa: F401
-
-  from dribblelab.sim.env import make_env
+  from dribblelab.sim.env import build_env
   from dribblelab.tasks.dribble.env_cfg import make_dribble_env_cfg
 
   cfg = make_dribble_env_cfg(
     CONDITIONS[condition], vision=vision, play=True, video=video, head_mode=head_mode
   )
-  cfg.scene.num_envs = num_envs
-  cfg.auto_reset = False  # the step that ends a trial is measured before any reset
-  cfg.seed = 0
-  # A trial is judged by what the simulator says (eval.signals), never by the
-  # training signals; on the CPU their terms took a third of an env step.
-  cfg.rewards = {}
-  cfg.metrics = {}
-  return make_env(cfg, device, sim)
+  # The step that ends a trial is measured before any reset, and a trial is judged
+  # by what the simulator says (eval.signals), never by the training signals.
+  return build_env(
+    cfg, num_envs, device, sim, seed=0, manual_reset=True, judged_outside=True
+  )
 
 
 class _Schedule:

@@ -60,9 +60,7 @@ def _walk_env(
 ):
   """The walking env for the check; its manager tables go to ``log`` unless
   ``verbose``."""
-  import mjlab.tasks  # noqa: F401
-
-  from dribblelab.sim.env import make_env
+  from dribblelab.sim.env import build_env
   from dribblelab.tasks.dribble.env_cfg import make_walk_env_cfg
 
   cfg = make_walk_env_cfg(play=True, video=video)
@@ -70,12 +68,9 @@ def _walk_env(
   command_cfg.resampling_time_range = (1.0e9, 1.0e9)
   command_cfg.rel_standing_envs = 0.0
   command_cfg.init_velocity_prob = 0.0
-  cfg.scene.num_envs = num_envs
   cfg.episode_length_s = seconds + 1.0
-  cfg.auto_reset = False
-  cfg.seed = 0
   with captured_stdout(verbose) as tables:
-    env = make_env(cfg, device, sim)
+    env = build_env(cfg, num_envs, device, sim, seed=0, manual_reset=True)
   append_log(log, tables.getvalue())
   return env
 

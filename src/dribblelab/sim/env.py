@@ -1,4 +1,6 @@
-"""Build an mjlab env on the chosen simulation backend."""
+"""Build an mjlab env on the chosen simulation backend: :func:`build_env` is the
+one way the project builds one (training, evaluation, the walk check, the viewer,
+the benchmark and the robot's simulator all call it)."""
 
 from __future__ import annotations
 
@@ -42,3 +44,40 @@ def backend_of(env) -> str:
   """The backend an env (or a wrapper of one) runs on: ``warp`` or ``mujoco``."""
   sim = getattr(env, "unwrapped", env).sim
   return getattr(sim, "backend", "warp")
+
+
+def task_cfg(task_id: str, play: bool = False) -> ManagerBasedRlEnvCfg:
+  """The config of a registered task (its play variant with ``play``)."""
+  import mjlab.tasks  # noqa: F401  (registers the tasks of every installed package)
+  from mjlab.tasks.registry import load_env_cfg
+
+  return load_env_cfg(task_id, play=play)
+
+
+def build_env(
+  cfg: ManagerBasedRlEnvCfg,
+  num_envs: int,
+  device: str,
+  sim: str = "auto",
+  *,
+  seed: int | None = None,
+  manual_reset: bool = False,
+  judged_outside: bool = False,
+) -> ManagerBasedRlEnv:
+  """An env of ``cfg`` with ``num_envs`` envs on ``sim``.
+
+  ``seed`` sets the env's seed (None keeps the config's). ``manual_reset`` turns
+  mjlab's auto-reset off, so the step that ends an episode can be measured before
+  anything resets it (evaluation, the walk check). ``judged_outside`` drops the
+  reward and metric terms: evaluation judges trials from the simulator's state
+  (``eval.signals``), and on the CPU those terms took a third of an env step.
+  """
+  cfg.scene.num_envs = num_envs
+  if seed is not None:
+    cfg.seed = seed
+  if manual_reset:
+    cfg.auto_reset = False
+  if judged_outside:
+    cfg.rewards = {}
+    cfg.metrics = {}
+  return make_env(cfg, device, sim)

@@ -275,18 +275,14 @@ def build_vec_env(
 ):
   """An mjlab env of ``task_id`` on backend ``sim`` with the rewards of avoidance
   variant ``avoidance``, wrapped for rsl_rl."""
-  import mjlab.tasks  # noqa: F401  (registers the tasks of every installed package)
   from mjlab.rl import RslRlVecEnvWrapper
-  from mjlab.tasks.registry import load_env_cfg
 
-  from dribblelab.sim.env import make_env
+  from dribblelab.sim.env import build_env, task_cfg
   from dribblelab.tasks.dribble.avoidance import apply_avoidance
 
-  env_cfg = load_env_cfg(task_id, play=play)
+  env_cfg = task_cfg(task_id, play=play)
   apply_avoidance(env_cfg, avoidance)
-  env_cfg.scene.num_envs = num_envs
-  env_cfg.seed = seed
-  return RslRlVecEnvWrapper(make_env(env_cfg, device, sim))
+  return RslRlVecEnvWrapper(build_env(env_cfg, num_envs, device, sim, seed=seed))
 
 
 def make_teacher(runner, data: dict[str, Any]):
