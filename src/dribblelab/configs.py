@@ -121,6 +121,10 @@ class TrainConfig:
   (the bend held beside the blocker too) or dagger (guided-near, its first 60
   iterations DAgger's supervised update alone). Only stages with obstacles (2,
   3, robust) feel it."""
+  imitation_warmup: Annotated[int | None, NON_NEGATIVE] = None
+  """Iterations at the stage's start that learn by DAgger's supervised update
+  alone (the imitation term toward the teacher, no PPO surrogate); default: the
+  avoidance variant's (60 for dagger, 0 for the others)."""
   init: Annotated[Path | None, INPUT_FILE] = None
   """Checkpoint to start from; default for stage N>0: the run's stage N-1 final.pt,
   for stage 0: the run's walk/final.pt when it exists (see --from-scratch), for

@@ -122,6 +122,7 @@ class ResolvedStage:
   entropy_coef: float
   imitation_coef: float
   avoidance: str
+  imitation_warmup: int | None
   device: str
   seed: int
   init: Path | None
@@ -215,6 +216,7 @@ def resolve_stage(cfg: TrainConfig) -> ResolvedStage:
     ),
     imitation_coef=cfg.imitation_coef,
     avoidance=cfg.avoidance,
+    imitation_warmup=cfg.imitation_warmup,
     device=device,
     seed=cfg.seed,
     init=init,
@@ -259,7 +261,11 @@ def runner_cfg_dict(stage: ResolvedStage) -> dict[str, Any]:
     variant.detour_clearance_m if variant.imitation_detour else None
   )
   cfg.algorithm.imitation_detour_near_m = variant.detour_near_m
-  cfg.algorithm.imitation_warmup_iterations = variant.imitation_warmup_iterations
+  cfg.algorithm.imitation_warmup_iterations = (
+    variant.imitation_warmup_iterations
+    if stage.imitation_warmup is None
+    else stage.imitation_warmup
+  )
   cfg.upload_model = False
   return asdict(cfg)
 
