@@ -270,11 +270,18 @@ def test_the_dagger_warmup_regresses_on_the_teacher_then_hands_over_to_ppo():
     DaggerPPO, actor, critic, obs, imitation_coef=1.0, imitation_warmup_iterations=2
   )
   alg.set_teacher(teacher)
+  ppo_rate = alg.learning_rate
   first = fill_and_update(alg, seed=1)
   second = fill_and_update(alg, seed=1)
   # Supervised updates: no surrogate, and the same states fit the teacher better.
   assert first["surrogate"] == 0.0 and second["surrogate"] == 0.0
   assert second["imitation"] < first["imitation"]
   assert alg.optimizer.param_groups[0]["lr"] == alg.imitation_warmup_lr
+  assert alg.learning_rate == alg.imitation_warmup_lr  # what the runner logs
   third = fill_and_update(alg, seed=1)
   assert third["surrogate"] != 0.0 and alg.iteration == 3
+  # PPO took over at its own step size (which its adaptive schedule may move once).
+  assert alg.learning_rate == pytest.approx(ppo_rate) or alg.learning_rate in (
+    pytest.approx(ppo_rate * 1.5),
+    pytest.approx(ppo_rate / 1.5),
+  )

@@ -377,9 +377,27 @@ def test_a_second_evaluation_into_the_same_folder_refuses(tmp_path, capsys):
 def test_a_lock_left_by_a_dead_process_is_taken_over(tmp_path):
   out = tmp_path / "eval"
   out.mkdir()
-  dead = subprocess.Popen([sys.executable, "-c", "pass"])
+  dead = subprocess.Popen([sys.executable, "-c", HOLDER, str(out), str(tmp_path / "r")])
+  deadline = time.monotonic() + 60
+  while not (tmp_path / "r").exists():
+    assert time.monotonic() < deadline
+    time.sleep(0.02)
+  dead.kill()  # killed while holding it: the kernel releases the lock
   dead.wait()
-  (out / LOCK_NAME).write_text(f"{dead.pid}\n")
   with OutputLock(out, "--out"):
     assert (out / LOCK_NAME).read_text().strip() == str(os.getpid())
-  assert not (out / LOCK_NAME).exists()
+  with OutputLock(out, "--out"):  # and released again on exit
+    pass
+
+
+def test_atomic_files_get_the_usual_mode(tmp_path):
+  fresh = tmp_path / "fresh.json"
+  atomic_write_bytes(fresh, b"{}")
+  mask = os.umask(0)
+  os.umask(mask)
+  assert fresh.stat().st_mode & 0o777 == 0o666 & ~mask
+  kept = tmp_path / "kept.json"
+  kept.write_text("old")
+  kept.chmod(0o640)
+  atomic_write_bytes(kept, b"new")
+  assert kept.stat().st_mode & 0o777 == 0o640

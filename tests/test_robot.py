@@ -138,20 +138,30 @@ def test_the_head_aims_searches_and_respects_its_rate(sidecar):
 
 def test_the_command_points_from_the_estimated_ball_to_the_target():
   tracker = TargetTracker(np.array([3.0, 0.0]), speed_mps=0.6, success_radius_m=0.75)
-  # The robot stands at (1, 1) of its start frame facing +y; the ball 0.5 m ahead
-  # of it is at (1, 1.5): the target lies at bearing -x, -y ... in world terms.
+  # The robot stands at (1, 1) of its start frame facing +y; the module sees the
+  # ball 0.5 m ahead, at (1, 1.5).
   quat = np.array([math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)])
-  tracker.update_ball(np.array([0.5, 0.0, -0.5]))
-  command = tracker.command(quat, np.array([1.0, 1.0, math.pi / 2]))
+  pose = np.array([1.0, 1.0, math.pi / 2])
+  tracker.update_ball(np.array([0.5, 0.0, -0.5]), quat, pose)
+  assert tracker.ball_xy == pytest.approx([1.0, 1.5])
+  command = tracker.command(quat, pose)
   to_target = np.array([3.0, 0.0]) - np.array([1.0, 1.5])
   world = 0.6 * to_target / np.linalg.norm(to_target)
   # World to heading frame: rotate by -90 deg.
   assert command == pytest.approx([world[1], -world[0]])
+  # The ball stays where it was seen when the robot then turns and moves.
+  turned = np.array([math.cos(0.3), 0.0, 0.0, math.sin(0.3)])
+  tracker.command(turned, np.array([0.0, 0.0, 0.6]))
   assert tracker.ball_xy == pytest.approx([1.0, 1.5])
-  tracker.update_ball(np.array([0.5, 0.0, 0.0]))
+  tracker.update_ball(
+    np.array([0.5, 0.0, 0.0]), quat, np.array([2.5, -1.0, math.pi / 2])
+  )
   assert tracker.command(quat, np.array([2.5, -1.0, math.pi / 2])) == pytest.approx(
     [0, 0]
   )
+  # Before any estimate the ball is assumed 0.45 m ahead.
+  fresh = TargetTracker(np.array([3.0, 0.0]), 0.6, 0.75)
+  assert fresh.command(np.array([1.0, 0, 0, 0]), np.zeros(3)) == pytest.approx([0.6, 0])
   # A tilted trunk's estimate is levelled into the heading frame first.
   pitched = np.array([math.cos(0.2), 0.0, math.sin(0.2), 0.0])
   level = trunk_to_heading(pitched, np.array([1.0, 0.0, 0.0]))
@@ -220,6 +230,16 @@ def test_the_wire_carries_arrays_and_never_code():
     left.sendall(b"\x00\x00\x00\x05{bad}")
     with pytest.raises(wire.WireError, match="malformed"):
       wire.receive(right)
+    for specs in (
+      [{"name": "x", "dtype": "float32", "shape": [-2, 4]}],
+      [{"name": "x", "shape": [1]}],
+      {"name": "x"},
+      [{"name": "x", "dtype": "float32", "shape": ["3"]}],
+    ):
+      header = json.dumps({"kind": "state", "meta": {}, "arrays": specs}).encode()
+      left.sendall(len(header).to_bytes(4, "big") + header)
+      with pytest.raises(wire.WireError):
+        wire.receive(right)
   finally:
     left.close()
     right.close()
@@ -304,3 +324,19 @@ def test_a_sim_session_runs_in_a_process_without_torch(tmp_path):
   assert summary["runtime_process_imported"] == []
   rows = (out / "runtime.jsonl").read_text().splitlines()
   assert len(rows) == 60 and len(json.loads(rows[0])["q_target"]) == 23
+
+
+def test_a_network_output_that_is_not_finite_is_a_fault(sidecar, session, monkeypatch):
+  runtime = Runtime(
+    sidecar, session, TargetTracker(np.array([3.0, 0.0]), 0.6, 0.75), clock=lambda: 0.0
+  )
+  real_run = session.run
+
+  def poisoned(*args):
+    out = real_run(*args)
+    out["action"] = np.full_like(out["action"], np.nan)
+    return out
+
+  monkeypatch.setattr(session, "run", poisoned)
+  with pytest.raises(Fault, match="'action' holds NaN"):
+    runtime.step(_state(sidecar, stamp_s=0.0))

@@ -13,6 +13,7 @@ live process is writing into. Light on purpose: no torch, no simulator.
 from __future__ import annotations
 
 import contextlib
+import fcntl
 import os
 import tempfile
 from collections.abc import Iterator
@@ -47,6 +48,10 @@ def atomic_output(path: Path) -> Iterator[Path]:
   )
   os.close(fd)
   tmp = Path(name)
+  # mkstemp makes the file 0600; the target gets the mode a plain open() would
+  # give it (0666 less the umask), or keeps its own.
+  mode = path.stat().st_mode & 0o777 if path.exists() else 0o666 & ~_umask()
+  os.chmod(tmp, mode)
   try:
     yield tmp
     with open(tmp, "rb+") as f:
@@ -56,6 +61,12 @@ def atomic_output(path: Path) -> Iterator[Path]:
     tmp.unlink(missing_ok=True)
     raise
   _fsync_folder(path.parent)
+
+
+def _umask() -> int:
+  mask = os.umask(0)
+  os.umask(mask)
+  return mask
 
 
 def atomic_write_bytes(path: Path, data: bytes) -> None:
@@ -74,57 +85,41 @@ def atomic_append_text(path: Path, text: str) -> None:
   atomic_write_bytes(path, old + text.encode())
 
 
-def _pid_alive(pid: int) -> bool:
-  try:
-    os.kill(pid, 0)
-  except ProcessLookupError:
-    return False
-  except PermissionError:  # alive, another user's
-    return True
-  return True
-
-
 class OutputLock:
-  """Hold ``folder``/.dribble.lock (its holder's pid) while a command writes into
+  """Hold an exclusive lock on ``folder``/.dribble.lock while a command writes into
   ``folder``; a second command on the same folder refuses while the holder lives.
 
-  A lock left by a process that died (killed, machine stopped) is taken over, so a
-  killed evaluation can be resumed into the same folder.
+  The lock is the kernel's (``flock``) on a file that stays in place: it is
+  released when its holder exits, however it exits (killed, machine stopped), so
+  a killed evaluation can be resumed into the same folder, and no two processes
+  can both believe they hold it. The file holds the holder's pid, for the message.
   """
 
   def __init__(self, folder: Path, what: str) -> None:
     self.path = Path(folder) / LOCK_NAME
     self.what = what
+    self.fd: int | None = None
 
   def __enter__(self) -> OutputLock:
     self.path.parent.mkdir(parents=True, exist_ok=True)
-    for _ in range(2):
-      try:
-        fd = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-      except FileExistsError:
-        holder = self._holder()
-        if holder is not None and holder != os.getpid() and _pid_alive(holder):
-          raise DribbleError(
-            f"{self.what} {self.path.parent}: another dribble process (pid "
-            f"{holder}) is writing into it; wait for it to finish or choose "
-            "another folder."
-          ) from None
-        self.path.unlink(missing_ok=True)  # its holder is gone
-        continue
-      with os.fdopen(fd, "w") as f:
-        f.write(f"{os.getpid()}\n")
-      return self
-    raise DribbleError(
-      f"{self.what} {self.path.parent}: could not take its lock file "
-      f"{self.path}; remove it if no dribble process is running."
-    )
-
-  def _holder(self) -> int | None:
+    fd = os.open(self.path, os.O_CREAT | os.O_RDWR, 0o644)
     try:
-      return int(self.path.read_text().strip())
-    except (OSError, ValueError):
-      return None
+      fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+      holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "?"
+      os.close(fd)
+      raise DribbleError(
+        f"{self.what} {self.path.parent}: another dribble process (pid {holder}) "
+        "is writing into it; wait for it to finish or choose another folder."
+      ) from None
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+    self.fd = fd
+    return self
 
   def __exit__(self, *exc_info) -> None:
-    if self._holder() == os.getpid():
-      self.path.unlink(missing_ok=True)
+    if self.fd is not None:
+      os.ftruncate(self.fd, 0)
+      fcntl.flock(self.fd, fcntl.LOCK_UN)
+      os.close(self.fd)
+      self.fd = None

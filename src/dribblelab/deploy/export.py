@@ -82,7 +82,12 @@ def head_controller(env, kind: str) -> dict[str, Any]:
     data.root_link_quat_w[:1],
     data.body_link_pos_w[:1, pivot_body] - data.root_link_pos_w[:1],
   )[0]
+  head_ids = head._joint_ids.tolist()
+  soft = data.soft_joint_pos_limits[0, head_ids].tolist()  # [2, 2]
   common = {
+    # The head's targets stay in these (the joints' soft limits, which the
+    # simulator's head controller clamped to; the hard ranges are wider).
+    "joint_limits_rad": {"yaw": soft[0], "pitch": soft[1]},
     "rate_limit_rad_s": cfg.max_rate,
     "reset_pose_rad": {"yaw": 0.0, "pitch": cfg.fixed_pitch},
     "pitch_sign": "positive pitch turns the camera down",
@@ -160,7 +165,8 @@ def sidecar(env, kind: str) -> dict[str, Any]:
       "default_pos_rad": {name: default_by_name[name] for name in t1.ALL_JOINTS},
       "pd_gains": gains,
       # The robot runtime clamps every target into these (the model's joint
-      # ranges, which the simulator enforced in training).
+      # ranges; in training the targets were never clamped, the joints stopped
+      # at these ranges).
       "limits_rad": {
         name: [float(v) for v in model.joint(f"robot/{name}").range]
         for name in t1.ALL_JOINTS

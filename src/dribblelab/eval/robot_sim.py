@@ -25,12 +25,13 @@ import numpy as np
 import torch
 import tyro
 
-from dribblelab.arguments import COUNT, NON_NEGATIVE, OUTPUT_DIR
+from dribblelab.arguments import COUNT, NON_NEGATIVE, OUTPUT_DIR, PORT, check_arguments
 from dribblelab.checkpoints import file_sha256
 from dribblelab.configs import EvalConfig
 from dribblelab.console import captured_stdout
+from dribblelab.errors import DribbleError
 from dribblelab.eval.policies import Estimates
-from dribblelab.eval.protocol import pending_trials, write_protocol
+from dribblelab.eval.protocol import check_protocol, pending_trials, write_protocol
 from dribblelab.eval.rollout import build_eval_env, run_trials
 from dribblelab.eval.trials import RecordWriter
 from dribblelab.files import OutputLock
@@ -53,7 +54,7 @@ class RobotSimConfig:
   first_seed: Annotated[int, NON_NEGATIVE] = 0
   seeds: Annotated[int, COUNT] = 1
   trials: Annotated[int, COUNT] = 10
-  port: int = 0
+  port: Annotated[int, PORT] = 0
   """TCP port on 127.0.0.1 (0: a free one, printed as 'PORT n' on stdout)."""
   latency_steps: Annotated[int, NON_NEGATIVE] = 0
   """Control steps between a reading and its delivery to the runtime."""
@@ -68,6 +69,9 @@ class RobotSimConfig:
   of position noise), 0 perfect odometry."""
   seed: Annotated[int, NON_NEGATIVE] = 0
   """Seed of the noise and the drift."""
+  clamp: bool = True
+  """Whether the runtime clamps its targets (recorded: records of runs that
+  differ here are not pooled)."""
 
 
 class Odometry:
@@ -211,12 +215,8 @@ class RemoteRobot:
 
 
 def serve(cfg: RobotSimConfig) -> Path:
-  """Listen, take one runtime, play it every pending trial, write the records."""
-  listener = socket.create_server(("127.0.0.1", cfg.port))
-  print(f"PORT {listener.getsockname()[1]}", flush=True)
-  listener.settimeout(600)
-  sock, _ = listener.accept()
-  sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+  """Take the output folder, listen, take one runtime, play it every pending
+  trial, write the records."""
   eval_cfg = EvalConfig(
     checkpoint=cfg.onnx,
     out=cfg.out,
@@ -229,15 +229,6 @@ def serve(cfg: RobotSimConfig) -> Path:
     num_envs=1,
     sim="mujoco",
   )
-  identity = {
-    "policy": "deployable",
-    "sim": "mujoco",
-    "checkpoint_sha256": file_sha256(cfg.onnx),
-    "out_of_view": "none",
-    "oracle": [],
-    "horizon_s": EPISODE_LENGTH_S,
-    "runtime": "dribblelab.robot, sim transport",
-  }
   transport = {
     k: getattr(cfg, k)
     for k in (
@@ -248,9 +239,28 @@ def serve(cfg: RobotSimConfig) -> Path:
       "depth_noise",
       "odom_drift",
       "seed",
+      "clamp",
     )
   }
+  identity = {
+    "policy": "deployable",
+    "sim": "mujoco",
+    "checkpoint_sha256": file_sha256(cfg.onnx),
+    "out_of_view": "none",
+    "oracle": [],
+    "horizon_s": EPISODE_LENGTH_S,
+    "runtime": "dribblelab.robot, sim transport",
+    "transport": transport,
+  }
   with OutputLock(cfg.out, "--out"):
+    # Refused before listening: the runtime then learns it from the exit, and no
+    # record of another policy or another robot joins this folder's.
+    check_protocol(cfg.out, identity)
+    listener = socket.create_server(("127.0.0.1", cfg.port))
+    print(f"PORT {listener.getsockname()[1]}", flush=True)
+    listener.settimeout(600)
+    sock, _ = listener.accept()
+    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
     records = cfg.out / "trials.jsonl"
     for condition in cfg.conditions:
       pending = pending_trials(eval_cfg, condition, records)
@@ -261,27 +271,26 @@ def serve(cfg: RobotSimConfig) -> Path:
           condition, 1, "cpu", vision=True, sim="mujoco", head_mode="commanded"
         )
       try:
-        write_protocol(
-          cfg.out,
-          eval_cfg,
-          identity,
-          {"checkpoint": str(cfg.onnx), "transport": transport},
-        )
+        write_protocol(cfg.out, eval_cfg, identity, {"checkpoint": str(cfg.onnx)})
         observers = [RecordWriter(records, cfg.out / "trajectories", env.step_dt)]
         run_trials(env, RemoteRobot(env, sock, cfg), condition, pending, observers)
       finally:
         env.close()
     wire.send(sock, "done")
-  sock.close()
-  listener.close()
+    sock.close()
+    listener.close()
   return records
 
 
 def main(argv: list[str] | None = None) -> int:
   cfg = tyro.cli(RobotSimConfig, args=argv)
   try:
+    check_arguments(cfg)
     serve(cfg)
-  except wire.WireError as exc:
+  except DribbleError as exc:
+    print(f"dribble: error: {exc}", file=sys.stderr)
+    return 2
+  except (wire.WireError, OSError) as exc:
     # The runtime stopped (--max-steps, Ctrl-C, a fault on its side): the trials
     # finished so far are recorded; the one in progress is not.
     print(f"[robot-sim] runtime gone ({exc}); records so far kept", file=sys.stderr)

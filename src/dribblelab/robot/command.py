@@ -44,18 +44,32 @@ class TargetTracker:
     self.target_xy = np.asarray(target_xy, dtype=np.float64)
     self.speed = speed_mps
     self.radius = success_radius_m
-    self.ball_b = np.array([INITIAL_BALL_AHEAD_M, 0.0, 0.0])
     self.ball_xy: np.ndarray | None = None
+    """The ball in the start frame, from the module's last estimate."""
 
-  def update_ball(self, ball_pos_b: np.ndarray) -> None:
-    """The module's latest ball estimate (trunk frame)."""
-    self.ball_b = np.asarray(ball_pos_b, dtype=np.float64)
+  def place(
+    self, ball_pos_b: np.ndarray, quat_wxyz: np.ndarray, odom_xy_yaw: np.ndarray
+  ) -> np.ndarray:
+    """A trunk-frame point seen at pose (``quat_wxyz``, ``odom_xy_yaw``), in the
+    start frame [2]."""
+    x, y, yaw = odom_xy_yaw
+    heading = trunk_to_heading(quat_wxyz, np.asarray(ball_pos_b, dtype=np.float64))
+    return np.array([x, y]) + _rotate(heading, yaw)
+
+  def update_ball(
+    self, ball_pos_b: np.ndarray, quat_wxyz: np.ndarray, odom_xy_yaw: np.ndarray
+  ) -> None:
+    """The module's latest ball estimate (trunk frame), seen from that pose."""
+    self.ball_xy = self.place(ball_pos_b, quat_wxyz, odom_xy_yaw)
 
   def command(self, quat_wxyz: np.ndarray, odom_xy_yaw: np.ndarray) -> np.ndarray:
-    """[2] the commanded ball velocity in the robot's heading frame."""
-    x, y, yaw = odom_xy_yaw
-    ball_heading = trunk_to_heading(quat_wxyz, self.ball_b)
-    self.ball_xy = np.array([x, y]) + _rotate(ball_heading, yaw)
+    """[2] the commanded ball velocity in the robot's heading frame, toward the
+    target from where the module last placed the ball (before its first estimate,
+    :data:`INITIAL_BALL_AHEAD_M` ahead of the robot)."""
+    yaw = odom_xy_yaw[2]
+    if self.ball_xy is None:
+      ahead = np.array([INITIAL_BALL_AHEAD_M, 0.0, 0.0])
+      self.ball_xy = self.place(ahead, quat_wxyz, odom_xy_yaw)
     to_target = self.target_xy - self.ball_xy
     distance = float(np.linalg.norm(to_target))
     if distance <= self.radius:

@@ -13,6 +13,7 @@ import numpy as np
 import dribblelab
 from dribblelab.errors import DribbleError
 from dribblelab.files import atomic_write_text
+from dribblelab.robot import wire
 from dribblelab.robot.session import SessionSummary, run_session
 from dribblelab.robot.sidecar import SidecarError, load_sidecar
 from dribblelab.robot.transports import (
@@ -70,8 +71,13 @@ def _sim_server(cfg, onnx: Path, out: Path) -> subprocess.Popen:
     str(cfg.depth_noise),
     "--odom-drift",
     str(cfg.odom_drift),
+    "--clamp" if cfg.clamp else "--no-clamp",
   ]
-  return subprocess.Popen(args, stdout=subprocess.PIPE, text=True)
+  # Its own session: Ctrl-C reaches the runtime only, which damps and hangs up;
+  # the simulator then keeps the records so far and exits.
+  return subprocess.Popen(
+    args, stdout=subprocess.PIPE, text=True, start_new_session=True
+  )
 
 
 def _port_of(server: subprocess.Popen) -> int:
@@ -86,19 +92,34 @@ def _port_of(server: subprocess.Popen) -> int:
 
 
 def run_robot(cfg) -> list[str]:
-  """Run the session ``cfg`` asks for; returns what to tell the user."""
+  """Run the session ``cfg`` asks for; returns what to tell the user. Transport
+  failures become one-line errors."""
+  try:
+    return _run_robot(cfg)
+  except ImportError as exc:
+    raise DribbleError(
+      f"{exc.name or exc}: the booster transport needs Booster's SDK and "
+      'pyrealsense2; install them with `pip install -e ".[robot]"`.'
+    ) from exc
+  except wire.WireError as exc:
+    raise DribbleError(f"the link to the robot broke: {exc}.") from exc
+  except (OSError, ValueError) as exc:
+    raise DribbleError(f"the robot transport failed: {exc}.") from exc
+
+
+def _run_robot(cfg) -> list[str]:
   logging.basicConfig(level=logging.INFO, format="[robot] %(message)s")
   onnx, sidecar_path = policy_files(cfg)
   try:
     sidecar = load_sidecar(sidecar_path)
   except SidecarError as exc:
     raise DribbleError(str(exc)) from exc
-  out = cfg.out if cfg.out is not None else Path("runs") / "robot" / cfg.transport
-  out.mkdir(parents=True, exist_ok=True)
   if cfg.transport == "booster" and not cfg.clamp:
     raise DribbleError(
       "--no-clamp is for the simulated robot only: a T1 always clamps."
     )
+  out = cfg.out if cfg.out is not None else Path("runs") / "robot" / cfg.transport
+  out.mkdir(parents=True, exist_ok=True)
   if cfg.transport == "sim":
     server = _sim_server(cfg, onnx, out)
     try:

@@ -97,8 +97,7 @@ class Runtime:
 
   def __post_init__(self) -> None:
     side = self.sidecar
-    low, high = side.limits[side.head_index, 0], side.limits[side.head_index, 1]
-    self.head = HeadLaw(side.head, low, high)
+    self.head = HeadLaw(side.head, side.head.low, side.head.high)
     self.reset()
 
   def reset(self) -> None:
@@ -139,10 +138,14 @@ class Runtime:
     out = self.session.run(
       obs, state.q[side.head_index], preprocess_depth(state.depth_m, side.depth)
     )
+    for name in ("action", "hidden_out", "ball_pos", "ball_visible"):
+      if not np.all(np.isfinite(out[name])):
+        raise Fault(f"the network's '{name}' holds NaN or inf")
     action = out["action"][0]
     ball_pos = out["ball_pos"][0].astype(np.float64)
     visible = float(out["ball_visible"][0, 0])
-    self.tracker.update_ball(ball_pos)
+    # Placed in the start frame with this reading's pose, the one it was seen from.
+    self.tracker.update_ball(ball_pos, state.quat_wxyz, state.odom_xy_yaw)
     head = self.head.step(ball_pos, visible > 0.5, side.period_s)
     target = side.default_pos.copy()
     target[side.action_index] += side.action_scale * action

@@ -116,7 +116,14 @@ def run_session(
         log_file.write(json.dumps(row) + "\n")
       if transport.realtime:
         next_tick += sidecar.period_s
-        time.sleep(max(0.0, next_tick - time.monotonic()))
+        now = time.monotonic()
+        if now > next_tick:
+          # Late (a slow step): start the next period now rather than run the
+          # missed ones back to back, which would advance the gait clock and the
+          # head's rate limit faster than time.
+          log.debug("control step overran by %.1f ms", (now - next_tick) * 1e3)
+          next_tick = now
+        time.sleep(max(0.0, next_tick - now))
   except KeyboardInterrupt:
     summary.interrupted = True
     log.warning("interrupted; damping")

@@ -41,6 +41,8 @@ class HeadLawParams:
   rate_limit_rad_s: float
   reset_yaw_rad: float
   reset_pitch_rad: float
+  low: np.ndarray  # [2] yaw, pitch: the head targets' range
+  high: np.ndarray  # [2]
 
 
 @dataclass(frozen=True)
@@ -112,57 +114,80 @@ def load_sidecar(path: Path) -> Sidecar:
       f"{path}: a {data.get('policy')} policy; a robot runs the deployable one "
       "(camera and joints only), e.g. models/shipped-deployable.json."
     )
-  order = tuple(_get(data, "joints.order", path))
+
+  def g(key: str) -> Any:
+    return _get(data, key, path)
+
+  order = tuple(g("joints.order"))
   index = {name: i for i, name in enumerate(order)}
-  control = _get(data, "control", path)
-  gains = _get(data, "joints.pd_gains", path)
-  limits = _get(data, "joints.limits_rad", path)
-  default = _get(data, "joints.default_pos_rad", path)
-  layout = {}
-  for row in _get(data, "observation.layout", path):
-    layout[row["term"]] = slice(row["start"], row["start"] + row["size"])
-  unknown = set(layout) - set(PROPRIO_TERMS)
-  if unknown:
-    raise SidecarError(
-      f"{path}: observation terms {sorted(unknown)} are unknown to this runtime."
-    )
-  head = control["head_controller"]
-  search = head["search"]
-  depth = _get(data, "depth", path)
+  action_joints, head_joints = g("control.action_joints"), g("control.head_joints")
+  for name in (*action_joints, *head_joints):
+    if name not in index:
+      raise SidecarError(f"{path}: joint '{name}' is not in joints.order.")
+  for table in ("joints.pd_gains", "joints.limits_rad", "joints.default_pos_rad"):
+    missing = [n for n in order if n not in g(table)]
+    if missing:
+      raise SidecarError(f"{path}: {table} lacks {missing}; export the policy again.")
+  layout = _layout(g("observation.layout"), int(g("observation.proprio_dim")), path)
+  head_limits = g("control.head_controller.joint_limits_rad")
+  gains, limits = g("joints.pd_gains"), g("joints.limits_rad")
+  default = g("joints.default_pos_rad")
+  head = "control.head_controller"
   return Sidecar(
     joint_order=order,
     default_pos=np.array([default[n] for n in order], dtype=np.float64),
-    action_index=np.array([index[n] for n in control["action_joints"]]),
-    head_index=np.array([index[n] for n in control["head_joints"]]),
-    action_scale=float(control["action_scale_rad"]),
+    action_index=np.array([index[n] for n in action_joints]),
+    head_index=np.array([index[n] for n in head_joints]),
+    action_scale=float(g("control.action_scale_rad")),
     kp=np.array([gains[n]["kp"] for n in order]),
     kd=np.array([gains[n]["kd"] for n in order]),
     torque_limit=np.array([gains[n]["torque_limit"] for n in order]),
     limits=np.array([limits[n] for n in order], dtype=np.float64),
-    rate_hz=float(control["rate_hz"]),
-    proprio_dim=int(_get(data, "observation.proprio_dim", path)),
+    rate_hz=float(g("control.rate_hz")),
+    proprio_dim=int(g("observation.proprio_dim")),
     layout=layout,
-    gait_period_s=float(_get(data, "observation.gait_period_s", path)),
+    gait_period_s=float(g("observation.gait_period_s")),
     head=HeadLawParams(
-      pivot_in_trunk_m=np.array(head["pivot_in_trunk_m"], dtype=np.float64),
-      search_amplitude_rad=float(search["amplitude_rad"]),
-      search_period_s=float(search["period_s"]),
-      search_pitch_rad=float(search["pitch_rad"]),
-      rate_limit_rad_s=float(head["rate_limit_rad_s"]),
-      reset_yaw_rad=float(head["reset_pose_rad"]["yaw"]),
-      reset_pitch_rad=float(head["reset_pose_rad"]["pitch"]),
+      pivot_in_trunk_m=np.array(g(f"{head}.pivot_in_trunk_m"), dtype=np.float64),
+      search_amplitude_rad=float(g(f"{head}.search.amplitude_rad")),
+      search_period_s=float(g(f"{head}.search.period_s")),
+      search_pitch_rad=float(g(f"{head}.search.pitch_rad")),
+      rate_limit_rad_s=float(g(f"{head}.rate_limit_rad_s")),
+      reset_yaw_rad=float(g(f"{head}.reset_pose_rad.yaw")),
+      reset_pitch_rad=float(g(f"{head}.reset_pose_rad.pitch")),
+      low=np.array([head_limits["yaw"][0], head_limits["pitch"][0]]),
+      high=np.array([head_limits["yaw"][1], head_limits["pitch"][1]]),
     ),
     depth=DepthParams(
-      height=int(depth["height"]),
-      width=int(depth["width"]),
-      near_m=float(depth["near_m"]),
-      far_m=float(depth["far_m"]),
+      height=int(g("depth.height")),
+      width=int(g("depth.width")),
+      near_m=float(g("depth.near_m")),
+      far_m=float(g("depth.far_m")),
     ),
-    hidden_dim=int(_get(data, "onnx.hidden_dim", path)),
-    onnx_inputs=tuple(_get(data, "onnx.inputs", path)),
-    onnx_outputs=tuple(_get(data, "onnx.outputs", path)),
-    max_tilt_rad=float(_get(data, "safety.max_tilt_rad", path)),
-    stale_state_periods=int(_get(data, "safety.stale_state_periods", path)),
-    success_radius_m=float(_get(data, "task.success_radius_m", path)),
-    ball_speed_range_mps=tuple(_get(data, "task.ball_speed_command_mps", path)),
+    hidden_dim=int(g("onnx.hidden_dim")),
+    onnx_inputs=tuple(g("onnx.inputs")),
+    onnx_outputs=tuple(g("onnx.outputs")),
+    max_tilt_rad=float(g("safety.max_tilt_rad")),
+    stale_state_periods=int(g("safety.stale_state_periods")),
+    success_radius_m=float(g("task.success_radius_m")),
+    ball_speed_range_mps=tuple(g("task.ball_speed_command_mps")),
   )
+
+
+def _layout(rows: list, proprio_dim: int, path: Path) -> dict[str, slice]:
+  """The observation layout, checked: exactly this runtime's terms, back to back,
+  filling ``proprio_dim`` (a term missing would silently read zeros)."""
+  layout, offset = {}, 0
+  for row in rows:
+    if not isinstance(row, dict) or {"term", "start", "size"} - set(row):
+      raise SidecarError(f"{path}: a malformed observation.layout row {row!r}.")
+    if row["start"] != offset:
+      raise SidecarError(f"{path}: observation term '{row['term']}' is not contiguous.")
+    layout[row["term"]] = slice(offset, offset + row["size"])
+    offset += row["size"]
+  if set(layout) != set(PROPRIO_TERMS) or offset != proprio_dim:
+    raise SidecarError(
+      f"{path}: observation terms {list(layout)} ({offset} values); this runtime "
+      f"builds {list(PROPRIO_TERMS)} ({proprio_dim}): export the policy again."
+    )
+  return layout

@@ -149,15 +149,18 @@ class RealSenseDepth:
     profile = self.pipeline.start(config)
     self.scale = profile.get_device().first_depth_sensor().get_depth_scale()
     self.latest: np.ndarray | None = None
+    self.stamp_s = -math.inf
 
-  def read(self) -> np.ndarray | None:
+  def read(self) -> tuple[float, np.ndarray | None]:
+    """(when it arrived on the monotonic clock, the latest depth image in m)."""
     frames = self.pipeline.poll_for_frames()
     if frames:
       depth = frames.get_depth_frame()
       if depth:
         metres = np.asanyarray(depth.get_data()).astype(np.float32) * self.scale
         self.latest = resize_nearest(metres, self.height, self.width)
-    return self.latest
+        self.stamp_s = time.monotonic()
+    return self.stamp_s, self.latest
 
   def close(self) -> None:
     self.pipeline.stop()
@@ -189,6 +192,8 @@ class BoosterTransport:
     self.lock = threading.Lock()
     self.low_state: tuple[float, Any] | None = None
     self.odom = np.zeros(3)
+    self.odom_seen = False
+    self.odom_origin = np.zeros(3)
     self.started = False
 
   def start(self) -> None:
@@ -202,10 +207,37 @@ class BoosterTransport:
     self.publisher.InitChannel()
     self.loco = sdk.B1LocoClient()
     self.loco.Init()
+    self._wait_for_readings()
+    with self.lock:
+      self.odom_origin = self.odom.copy()  # the target is in this start frame
     if not self.dry_run:
       self.loco.ChangeMode(sdk.RobotMode.kCustom)
     self.started = True
-    self._episode_sent = False
+
+  def _wait_for_readings(self, timeout_s: float = 10.0) -> None:
+    """Before custom mode: a LowState, an odometry reading and a depth image, or
+    a clear error (the robot is never switched into custom mode blind)."""
+    deadline = self.clock() + timeout_s
+    while self.clock() < deadline:
+      with self.lock:
+        have_state, have_odom = self.low_state is not None, self.odom_seen
+      have_depth = self.depth is None or self.depth.read()[1] is not None
+      if have_state and have_odom and have_depth:
+        return
+      time.sleep(0.02)
+    missing = [
+      name
+      for name, ok in (
+        ("LowState", self.low_state is not None),
+        ("odometry", self.odom_seen),
+        ("depth", self.depth is None or self.depth.latest is not None),
+      )
+      if not ok
+    ]
+    raise OSError(
+      f"no {', '.join(missing)} from the robot within {timeout_s:.0f} s on "
+      f"'{self.iface}': check the network interface and that the robot is on"
+    )
 
   def _on_state(self, msg) -> None:
     with self.lock:
@@ -214,6 +246,14 @@ class BoosterTransport:
   def _on_odom(self, msg) -> None:
     with self.lock:
       self.odom = np.array([msg.x, msg.y, msg.theta])
+      self.odom_seen = True
+
+  def _start_frame(self, odom: np.ndarray) -> np.ndarray:
+    """The odometer's pose in the frame of the robot's pose at start."""
+    x0, y0, yaw0 = self.odom_origin
+    c, s = math.cos(-yaw0), math.sin(-yaw0)
+    dx, dy = odom[0] - x0, odom[1] - y0
+    return np.array([c * dx - s * dy, s * dx + c * dy, odom[2] - yaw0])
 
   def next(self) -> RobotState | Episode | None:
     with self.lock:
@@ -231,14 +271,16 @@ class BoosterTransport:
     stamp, msg = reading
     motors = msg.motor_state_serial
     imu = msg.imu_state
+    depth_stamp, depth = (stamp, None) if self.depth is None else self.depth.read()
     return RobotState(
-      stamp_s=stamp,
+      # The older of the two readings: a frozen camera is stale state too.
+      stamp_s=min(stamp, depth_stamp),
       q=np.array([m.q for m in motors]),
       dq=np.array([m.dq for m in motors]),
       gyro=np.array(imu.gyro),
       quat_wxyz=quat_from_rpy(*imu.rpy),
-      odom_xy_yaw=odom,
-      depth_m=None if self.depth is None else self.depth.read(),
+      odom_xy_yaw=self._start_frame(odom),
+      depth_m=depth,
     )
 
   def low_cmd(self, command: JointCommand):

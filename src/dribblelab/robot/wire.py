@@ -8,6 +8,7 @@ unpickled: a message can carry numbers and text only, never code.
 from __future__ import annotations
 
 import json
+import math
 import socket
 import struct
 from typing import Any
@@ -69,17 +70,31 @@ def receive(sock: socket.socket) -> tuple[str, dict[str, Any], dict[str, np.ndar
     kind, meta, specs = header["kind"], header["meta"], header["arrays"]
   except (ValueError, KeyError, TypeError) as exc:
     raise WireError(f"a malformed message header ({exc})") from exc
+  if not isinstance(kind, str) or not isinstance(meta, dict):
+    raise WireError("a malformed message header (kind, meta)")
+  if not isinstance(specs, list):
+    raise WireError("a malformed message header (arrays)")
   arrays = {}
   for spec in specs:
-    if spec["dtype"] not in DTYPES:
-      raise WireError(f"array '{spec['name']}' has dtype {spec['dtype']}")
+    name, shape = _checked_spec(spec)
     dtype = np.dtype(spec["dtype"])
-    count = int(np.prod(spec["shape"])) if spec["shape"] else 1
-    nbytes = count * dtype.itemsize
+    nbytes = math.prod(shape) * dtype.itemsize
     if nbytes > MAX_ARRAY_BYTES:
-      raise WireError(f"array '{spec['name']}' of {nbytes} bytes is too large")
+      raise WireError(f"array '{name}' of {nbytes} bytes is too large")
     data = _recv_exactly(sock, nbytes)
-    arrays[spec["name"]] = (
-      np.frombuffer(data, dtype=dtype).reshape(spec["shape"]).copy()
-    )
+    arrays[name] = np.frombuffer(data, dtype=dtype).reshape(shape).copy()
   return kind, meta, arrays
+
+
+def _checked_spec(spec: Any) -> tuple[str, tuple[int, ...]]:
+  """An array's (name, shape) from its header entry, or WireError."""
+  if not isinstance(spec, dict):
+    raise WireError("an array spec that is not an object")
+  name, dtype, shape = spec.get("name"), spec.get("dtype"), spec.get("shape")
+  if not isinstance(name, str) or dtype not in DTYPES:
+    raise WireError(f"array spec {spec!r}: needs a name and one of {sorted(DTYPES)}")
+  if not isinstance(shape, list) or not all(
+    isinstance(d, int) and not isinstance(d, bool) and d >= 0 for d in shape
+  ):
+    raise WireError(f"array '{name}': shape {shape!r} is not a list of sizes")
+  return name, tuple(shape)

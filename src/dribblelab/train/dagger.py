@@ -181,6 +181,7 @@ class DaggerPPO(PPO):
     self.imitation_warmup_lr = imitation_warmup_lr
     self.iteration = 0
     """Updates done in this stage (the runner sets it on resume)."""
+    self._ppo_learning_rate: float | None = None
     self.teacher: MLPModel | None = None
     self._probe_generator = torch.Generator().manual_seed(0)
 
@@ -204,8 +205,17 @@ class DaggerPPO(PPO):
       self._probe_generator,
     )
     if self.teacher is not None and self.iteration < self.imitation_warmup_iterations:
+      if self._ppo_learning_rate is None:
+        self._ppo_learning_rate = self.learning_rate
+      # Logged as the step size, which it is for these iterations.
+      self.learning_rate = self.imitation_warmup_lr
       losses = self._imitation_update()
     else:
+      if self._ppo_learning_rate is not None:
+        # PPO resumes at the step size its own schedule had reached.
+        self.learning_rate, self._ppo_learning_rate = self._ppo_learning_rate, None
+        for group in self.optimizer.param_groups:
+          group["lr"] = self.learning_rate
       losses = super().update()
     self.iteration += 1
     if sensitivity == sensitivity:  # NaN where no obstacle came near (stages 0-1)

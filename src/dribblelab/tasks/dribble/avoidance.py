@@ -72,11 +72,11 @@ class AvoidanceVariant:
   """> 0: the ball-velocity and heading tracking terms pay for the command bent to
   pass this far beside a blocking obstacle's centre."""
   detour_near_m: float = 0.0
+  """> 0: the bend also holds while the ball is this near the obstacle and not past
+  it (:func:`geometry.detour_velocity`'s ``near_m``)."""
   imitation_warmup_iterations: int = 0
   """The stage's first iterations learn by the imitation term alone (DAgger's
   supervised update, ``train.dagger.DaggerPPO``); PPO after them."""
-  """> 0: the bend also holds while the ball is this near the obstacle and not past
-  it (:func:`geometry.detour_velocity`'s ``near_m``)."""
   proximity_weight: float = 0.0
   """Weight (< 0) of the robot-obstacle and ball-obstacle proximity costs, each a
   ramp from 0 (0.5 m, ball 0.4 m, outside touching) to 1 (touching). For scale:
