@@ -27,6 +27,7 @@ import pytest
 
 from dribblelab import cli
 from dribblelab.arguments import flag_of, roles_of
+from dribblelab.errors import DribbleError
 from dribblelab.files import LOCK_NAME, OutputLock, atomic_write_bytes
 
 COMMANDS = cli._commands()
@@ -401,3 +402,23 @@ def test_atomic_files_get_the_usual_mode(tmp_path):
   kept.chmod(0o640)
   atomic_write_bytes(kept, b"new")
   assert kept.stat().st_mode & 0o777 == 0o640
+
+
+def test_a_default_output_folder_that_cannot_be_written_is_refused_too(
+  tmp_path, no_heavy_work, capsys
+):
+  """`dribble eval CHECKPOINT` writes beside the checkpoint by default: where that
+  folder is read-only, it refuses before reading the checkpoint."""
+  run = tmp_path / "run"
+  run.mkdir()
+  (run / "model.pt").write_bytes(b"x")
+  if not _make_unwritable(run):
+    pytest.skip("this machine cannot make a folder unwritable")
+  try:
+    import dribblelab.eval.protocol as protocol
+
+    cfg = cli.EvalConfig(checkpoint=run / "model.pt", sim="mujoco", device="cpu")
+    with pytest.raises(DribbleError, match=r"--out \(default\).*cannot be written"):
+      protocol.evaluate(cfg)
+  finally:
+    _restore_writable(run)

@@ -340,3 +340,59 @@ def test_a_network_output_that_is_not_finite_is_a_fault(sidecar, session, monkey
   monkeypatch.setattr(session, "run", poisoned)
   with pytest.raises(Fault, match="'action' holds NaN"):
     runtime.step(_state(sidecar, stamp_s=0.0))
+
+
+@pytest.mark.slow
+def test_the_runtime_keeps_step_with_the_simulator_over_an_episode(sidecar, session):
+  """20 control steps of the runtime on the simulated robot's readings: its gait
+  clock and last action are the ones the simulator's observation holds, and the
+  command it computes from its own ball estimate points where the simulator's,
+  from the true ball, does."""
+  import torch
+
+  from dribblelab.eval.robot_sim import RemoteRobot, RobotSimConfig
+  from dribblelab.eval.rollout import build_eval_env
+  from dribblelab.robots import t1
+
+  env = build_eval_env(
+    "no_obstacle", 1, "cpu", vision=True, sim="mujoco", head_mode="commanded"
+  )
+  try:
+    obs, _ = env.reset()
+    robot = RemoteRobot(
+      env, None, RobotSimConfig(out=Path("unused"), onnx=ONNX, odom_drift=0)
+    )
+    xy, yaw = robot._pose()
+    robot.odometry.start(xy, yaw)
+    term = env.command_manager.get_term("target")
+    target = robot.odometry.to_start_frame(term.target_w[0].numpy(), 0.0)[:2]
+    runtime = Runtime(
+      sidecar, session, TargetTracker(target, float(term.ball_speed_command[0]), 0.75)
+    )
+    lay = sidecar.layout
+    angles = []
+    for _ in range(20):
+      reading = robot._reading()
+      state = RobotState(stamp_s=runtime.clock(), **reading)
+      sim_gait = obs["actor"][0, lay["gait_phase"]].numpy()
+      ours_gait = gait_clock(runtime.gait_phase)
+      assert ours_gait == pytest.approx(sim_gait, abs=1e-5)
+      info = runtime.step(state)
+      sim_command = obs["actor"][0, lay["ball_velocity_command"]].numpy()
+      cos = np.dot(info.ball_command_b, sim_command) / (
+        np.linalg.norm(info.ball_command_b) * np.linalg.norm(sim_command)
+      )
+      angles.append(math.degrees(math.acos(min(1.0, cos))))
+      targets = info.command.q
+      robot.head.set_commanded(
+        torch.tensor(targets[robot.head_joints], dtype=torch.float32)[None]
+      )
+      action = (targets[robot.body] - robot.default[robot.body]) / t1.ACTION_SCALE_RAD
+      obs, *_ = env.step(torch.tensor(action, dtype=torch.float32)[None])
+      assert obs["actor"][0, lay["actions"]].numpy() == pytest.approx(
+        action.astype(np.float32), abs=1e-5
+      )
+    # After the module's first estimates the two commands point alike.
+    assert np.median(angles[5:]) < 15.0, angles
+  finally:
+    env.close()

@@ -12,7 +12,7 @@ from typing import Any
 
 import tyro
 
-from dribblelab.arguments import check_arguments
+from dribblelab.arguments import check_arguments, require_writable_dir
 
 # Only configs are imported up here (no torch, no mjlab): `dribble --help` and the
 # parsing of every command answer at once; each handler imports its work.
@@ -64,6 +64,7 @@ def _curves(cfg: CurvesConfig) -> None:
   from dribblelab.report.curves import check_comparable, write_comparison, write_curves
 
   out = cfg.out or cfg.run_dir / "curves"
+  require_writable_dir(out, "--out")
   if cfg.compare:
     check_comparable([cfg.run_dir, *cfg.compare])  # before anything is written
   written = write_curves(cfg.run_dir, out)
@@ -80,6 +81,7 @@ def _walk_check(cfg: WalkCheckConfig) -> None:
 
   sim = resolve_backend(cfg.sim, resolve_device(cfg.device))
   out = cfg.out or cfg.checkpoint.parent / "walk_check"
+  require_writable_dir(out, "--out")
   path = check_walker(
     cfg.checkpoint,
     cfg.speeds,

@@ -17,6 +17,7 @@ from typing import Any
 
 from tqdm import tqdm
 
+from dribblelab.arguments import require_writable_dir
 from dribblelab.checkpoints import file_sha256
 from dribblelab.configs import EvalConfig, require_out_of_view
 from dribblelab.console import EVAL_LOG_NAME, append_log, captured_stdout
@@ -142,6 +143,8 @@ def evaluate(cfg: EvalConfig) -> Path:
   device = resolve_device(cfg.device)
   sim = resolve_backend(cfg.sim, device)
   out = resolve_out(cfg)
+  if cfg.out is None:  # a default the argument check could not see
+    require_writable_dir(out, "--out (default)")
   records_path = out / "trials.jsonl"
   data, description = describe_policy(cfg.checkpoint, cfg.policy)
   if cfg.oracle and description["policy"] != "deployable":

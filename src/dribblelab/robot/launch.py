@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 
 import dribblelab
+from dribblelab.arguments import require_writable_dir
 from dribblelab.errors import DribbleError
 from dribblelab.files import atomic_write_text
 from dribblelab.robot import wire
@@ -119,6 +120,7 @@ def _run_robot(cfg) -> list[str]:
       "--no-clamp is for the simulated robot only: a T1 always clamps."
     )
   out = cfg.out if cfg.out is not None else Path("runs") / "robot" / cfg.transport
+  require_writable_dir(out, "--out")
   out.mkdir(parents=True, exist_ok=True)
   if cfg.transport == "sim":
     server = _sim_server(cfg, onnx, out)
