@@ -126,7 +126,7 @@ def test_every_config_field_has_a_docstring():
         if not documented:
           missing.append(f"{node.name}.{statement.target.id}")
   assert not missing, missing
-  assert len(configs) == 16
+  assert len(configs) == 17
 
 
 def test_the_run_directory_is_a_flag_everywhere():

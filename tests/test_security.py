@@ -257,7 +257,9 @@ def test_the_viewer_defaults_to_loopback_and_takes_host_and_port(monkeypatch):
   assert (parsed.host, parsed.port) == ("0.0.0.0", 9000)
 
   seen = {}
-  monkeypatch.setattr(play_module, "play", lambda *args, **kwargs: seen.update(kwargs))
+  monkeypatch.setattr(
+    play_module, "play", lambda cfg: seen.update(host=cfg.host, port=cfg.port)
+  )
   assert main(["play", "--policy", "zero", "--host", "::1", "--port", "9001"]) == 0
   assert (seen["host"], seen["port"]) == ("::1", 9001)
   assert main(["play", "--policy", "zero"]) == 0

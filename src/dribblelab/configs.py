@@ -80,8 +80,19 @@ watch and drive the simulation."""
 DEFAULT_PORT = 8080
 
 
-@dataclass
-class TrainConfig:
+@dataclass(kw_only=True)
+class SimConfig:
+  """What every command that builds an environment takes: where torch runs and
+  which physics backend steps the simulation."""
+
+  device: str = "auto"
+  """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
+  sim: SimBackend = "auto"
+  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
+
+
+@dataclass(kw_only=True)
+class TrainConfig(SimConfig):
   """Train one phase-1 stage (or, through `dribble curriculum`, all four)."""
 
   stage: StageId = 0
@@ -94,8 +105,6 @@ class TrainConfig:
   preset: PresetName = "auto"
   """smoke (CPU, minutes), cpu (real training on a CPU) or paper (GPU scale);
   auto picks paper on CUDA and smoke otherwise."""
-  sim: SimBackend = "auto"
-  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
   num_envs: Annotated[int | None, COUNT] = None
   """Parallel environments (default: the preset's)."""
   iterations: Annotated[int | None, COUNT] = None
@@ -138,8 +147,6 @@ class TrainConfig:
   """Continue this stage from its last interval checkpoint."""
   overwrite: bool = False
   """Replace this stage's existing checkpoints and logs."""
-  device: str = "auto"
-  """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
   seed: Annotated[int, NON_NEGATIVE] = 42
   """Seed of the environments and of the policy's initialisation."""
   save_interval: Annotated[int | None, COUNT] = None
@@ -151,8 +158,8 @@ class TrainConfig:
   default one line every 10 iterations, the rest into RUN/<stage>/train.log."""
 
 
-@dataclass
-class CurriculumConfig:
+@dataclass(kw_only=True)
+class CurriculumConfig(SimConfig):
   """Train stages 0-3 in order into one run directory, skipping finished stages."""
 
   run_dir: Annotated[Path | None, OUTPUT_DIR] = None
@@ -160,8 +167,6 @@ class CurriculumConfig:
   preset: PresetName = "auto"
   """smoke (CPU, minutes), cpu (real training on a CPU, with the walking stage
   first) or paper (GPU scale); auto picks paper on CUDA and smoke otherwise."""
-  sim: SimBackend = "auto"
-  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
   num_envs: Annotated[int | None, COUNT] = None
   """Parallel environments (default: the preset's)."""
   learning_rate: Annotated[float | None, POSITIVE] = None
@@ -178,8 +183,6 @@ class CurriculumConfig:
   """No walking stage: stage 0 from random weights (the paper's path)."""
   overwrite: bool = False
   """Retrain every stage, replacing what the run directory holds."""
-  device: str = "auto"
-  """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
   seed: Annotated[int, NON_NEGATIVE] = 42
   """Seed of the environments and of the policy's initialisation."""
   verbose: bool = False
@@ -190,8 +193,8 @@ class CurriculumConfig:
     return TrainConfig(**{f.name: getattr(self, f.name) for f in fields(self)})
 
 
-@dataclass
-class DistillConfig:
+@dataclass(kw_only=True)
+class DistillConfig(SimConfig):
   """Phase 2: distil the privileged latent into the depth-based visual module."""
 
   run_dir: Annotated[Path | None, OUTPUT_DIR] = None
@@ -256,10 +259,6 @@ class DistillConfig:
   """Continue phase 2 from its last interval checkpoint."""
   overwrite: bool = False
   """Replace phase 2's existing checkpoints and logs."""
-  device: str = "auto"
-  """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
-  sim: SimBackend = "auto"
-  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
   seed: Annotated[int, NON_NEGATIVE] = 42
   """Seed of the environments and of the visual module's initialisation."""
   save_interval: Annotated[int | None, COUNT] = None
@@ -269,8 +268,8 @@ class DistillConfig:
   line every 10 iterations, the tables into RUN/phase2/train.log."""
 
 
-@dataclass
-class EvalConfig:
+@dataclass(kw_only=True)
+class EvalConfig(SimConfig):
   """Evaluate a policy under the paper's protocol."""
 
   checkpoint: Annotated[Path | None, tyro.conf.Positional, INPUT_FILE] = None
@@ -306,10 +305,6 @@ class EvalConfig:
   module's estimate instead of the module, the control for the other runs."""
   num_envs: Annotated[int, COUNT] = 50
   """Most trials run in parallel (one env per trial)."""
-  device: str = "auto"
-  """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
-  sim: SimBackend = "auto"
-  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
   trajectories: Annotated[int, NON_NEGATIVE] = 3
   """Trials per condition whose top-down trajectories are saved for plots."""
   video: Annotated[int, NON_NEGATIVE] = 0
@@ -343,8 +338,8 @@ class CurvesConfig:
   folder."""
 
 
-@dataclass
-class WalkCheckConfig:
+@dataclass(kw_only=True)
+class WalkCheckConfig(SimConfig):
   """Check a walking-stage checkpoint: fixed heading-frame velocity commands in 5
   directions near forward per speed, fall rate and tracking error, and an MP4 of the
   fastest."""
@@ -359,16 +354,12 @@ class WalkCheckConfig:
   """Length of the check; errors count after the first 2 s."""
   video: bool = True
   """Also render walk.mp4 (one env at the fastest speed)."""
-  device: str = "auto"
-  """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
-  sim: SimBackend = "auto"
-  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
   verbose: bool = False
   """Print the env's manager tables; by default they go to OUT/env.log."""
 
 
-@dataclass
-class ProbeConfig:
+@dataclass(kw_only=True)
+class ProbeConfig(SimConfig):
   """Measure how much a policy's actor responds to the obstacle: on a condition's
   scenes, steps with the obstacle within 1.2 m of the robot, the norm of the
   action's change when the obstacle's privileged position moves 0.3 m, when the
@@ -389,16 +380,12 @@ class ProbeConfig:
   """Also write the figures as JSON to this file."""
   seed: Annotated[int, NON_NEGATIVE] = 0
   """Seed of the probes' random directions."""
-  device: str = "auto"
-  """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
-  sim: SimBackend = "auto"
-  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
   verbose: bool = False
   """Print the env's manager tables."""
 
 
-@dataclass
-class AblateConfig:
+@dataclass(kw_only=True)
+class AblateConfig(SimConfig):
   """Evaluate the stage-1, -2 and -3 checkpoints of a run on every condition and
   write Table 4 (success rate per stage and condition)."""
 
@@ -410,14 +397,10 @@ class AblateConfig:
   """Trials per seed (the paper: 10)."""
   num_envs: Annotated[int, COUNT] = 50
   """Most trials run in parallel (one env per trial)."""
-  device: str = "auto"
-  """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
-  sim: SimBackend = "auto"
-  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
 
 
-@dataclass
-class PipelineConfig:
+@dataclass(kw_only=True)
+class PipelineConfig(SimConfig):
   """Everything: stages 0-3, phase 2, evaluation of the deployable policy (the
   paper's protocol into RUN/eval, depth only into RUN/eval_strict), report."""
 
@@ -426,10 +409,6 @@ class PipelineConfig:
   preset: PresetName = "auto"
   """smoke (CPU, minutes), cpu (a 2-core CPU, days: the walking stage first) or
   paper (GPU scale); auto picks paper on CUDA and smoke otherwise."""
-  device: str = "auto"
-  """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
-  sim: SimBackend = "auto"
-  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
   seeds: Annotated[int | None, COUNT] = None
   """Evaluation seeds (default: 5 at paper scale, 1 at smoke scale)."""
   trials: Annotated[int | None, COUNT] = None
@@ -447,8 +426,8 @@ class ExportConfig:
   """Output folder; default: RUN/export."""
 
 
-@dataclass
-class PlayConfig:
+@dataclass(kw_only=True)
+class PlayConfig(SimConfig):
   """Watch a policy in mjlab's viewer on one evaluation condition."""
 
   checkpoint: Annotated[Path | None, tyro.conf.Positional, INPUT_FILE] = None
@@ -470,16 +449,12 @@ class PlayConfig:
   there) rather than pass 0.0.0.0, which opens it to the whole network."""
   port: Annotated[int, PORT] = DEFAULT_PORT
   """Port of the viser web viewer (the next free one if it is taken; 0: any)."""
-  device: str = "auto"
-  """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
-  sim: SimBackend = "auto"
-  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
   num_steps: Annotated[int | None, COUNT] = None
   """Stop after this many steps (default: run until closed)."""
 
 
-@dataclass
-class VideoConfig:
+@dataclass(kw_only=True)
+class VideoConfig(SimConfig):
   """Render one evaluation trial to MP4 (chase camera, head depth inset)."""
 
   checkpoint: Annotated[Path | None, tyro.conf.Positional, INPUT_FILE] = None
@@ -498,10 +473,6 @@ class VideoConfig:
   """Longest video; it stops earlier when the trial ends."""
   out: Annotated[Path, OUTPUT_DIR] = Path("videos")
   """Output folder of the MP4."""
-  device: str = "auto"
-  """auto (CUDA if available), cpu, or a torch device such as cuda:1."""
-  sim: SimBackend = "auto"
-  """Physics backend: auto (Warp on CUDA, MuJoCo C on the CPU), warp or mujoco."""
 
 
 @dataclass
