@@ -50,75 +50,11 @@ from dribblelab.spec import (
 )
 from dribblelab.train.distill_algorithm import Frames, LatentDistillation
 from dribblelab.train.phase1 import resolve_preset
+from dribblelab.train.presets import PHASE2_PRESETS as DISTILL_PRESETS
+from dribblelab.train.presets import DistillPreset
 
 PHASE2_DIR = "phase2"
 T = TypeVar("T")
-
-
-@dataclass(frozen=True)
-class DistillPreset:
-  num_envs: int
-  iterations: int
-  num_steps_per_env: int
-  seq_len: int
-  save_interval: int
-  teacher_mix: float
-  """Share of episodes that act on the teacher's latent at the start."""
-  teacher_hold_iterations: int
-  """Iterations during which that share stays at ``teacher_mix``."""
-  teacher_mix_iterations: int
-  """Iterations after the hold over which the share falls to 0."""
-  num_mini_batches: int
-  """Env groups per TBPTT window, one optimizer step each."""
-
-
-DISTILL_PRESETS = {
-  "smoke": DistillPreset(
-    num_envs=4,
-    iterations=3,
-    num_steps_per_env=16,
-    seq_len=8,
-    save_interval=1,
-    teacher_mix=0.5,
-    teacher_hold_iterations=0,
-    teacher_mix_iterations=200,
-    num_mini_batches=1,
-  ),
-  # 256 envs x 32 frames = 8,192 frames per iteration, 31-40 s on the 2-core
-  # machine (measured in the project's run, docs/training.md): 400 iterations are
-  # 3.3 M frames in about 4 hours, a checkpoint every 5 iterations is one every
-  # 3 minutes. 8 groups of 32 envs: 8 optimizer steps of 1,024 frames each.
-  # The teacher drives every episode for the first 60 iterations, then its share
-  # falls to 0 over the next 100: with the student driving half the episodes from
-  # the start, the student left the teacher's states within seconds and the
-  # latent loss rose to the latent's own spread (5.6); driven by the teacher,
-  # the ball-position error fell from 0.73 to 0.23 m in 11 iterations
-  # (docs/training.md, phase 2 on the CPU).
-  "cpu": DistillPreset(
-    num_envs=256,
-    iterations=400,
-    num_steps_per_env=32,
-    seq_len=32,
-    save_interval=5,
-    teacher_mix=1.0,
-    teacher_hold_iterations=60,
-    teacher_mix_iterations=100,
-    num_mini_batches=8,
-  ),
-  # 1024 envs x 32 frames of 108x192 float32 = 2.7 GB of depth per rollout; 8
-  # optimizer steps of 128 envs' windows per iteration.
-  "paper": DistillPreset(
-    num_envs=1024,
-    iterations=2000,
-    num_steps_per_env=32,
-    seq_len=32,
-    save_interval=100,
-    teacher_mix=0.5,
-    teacher_hold_iterations=0,
-    teacher_mix_iterations=200,
-    num_mini_batches=8,
-  ),
-}
 
 
 def teacher_mix_at(budget: DistillPreset, iteration: int) -> float:

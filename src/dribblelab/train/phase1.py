@@ -33,76 +33,13 @@ from dribblelab.files import atomic_write_text
 from dribblelab.policy.build import check_matches
 from dribblelab.sim import resolve_backend
 from dribblelab.spec import AVOIDANCE_NAMES
+from dribblelab.train.presets import PHASE1_PRESETS as PRESETS
+from dribblelab.train.presets import ROBUST, STAGE_IDS, WALK
 
 FRESH_LEARNING_RATE = 1.0e-3
 """PPO's initial step size for a policy from random weights (rsl_rl's default)."""
 UNSEEN_VAR = 1.0e-6
 """Running variance under which a normalised input counts as never seen varying."""
-STAGE_IDS = (0, 1, 2, 3)
-WALK = "walk"
-"""The optional locomotion stage before stage 0 (task Dribble-T1-Walk)."""
-ROBUST = "robust"
-"""Stage 3 fine-tuned for the visual module's errors (task Dribble-T1-Robust), with
-the privileged encoder frozen: the latent a phase-2 module learned from stage 3 is
-still the one the fine-tuned actor reads. Our addition, not the paper's."""
-ROBUST_BUDGET = 400
-"""Iterations of the robust fine-tune, or stage 3's budget where that is smaller
-(the smoke preset's 2); at the cpu preset the 400 took 1.4 training hours."""
-
-
-@dataclass(frozen=True)
-class Preset:
-  num_envs: int
-  iterations: tuple[int, int, int, int]
-  """Iteration budget of stages 0, 1, 2, 3."""
-  num_steps_per_env: int
-  save_interval: int
-  walk_iterations: int
-  """Iteration budget of the walking stage."""
-  entropy_coef: float = 0.01
-  """PPO's entropy bonus (rsl_rl's and mjlab's 0.01 by default)."""
-
-  def budget(self, stage: int | str) -> int:
-    if stage == WALK:
-      return self.walk_iterations
-    if stage == ROBUST:
-      return min(ROBUST_BUDGET, self.iterations[3])
-    return self.iterations[int(stage)]
-
-
-PRESETS: dict[str, Preset] = {
-  # CPU: a few envs, two iterations per stage; the whole curriculum in minutes.
-  "smoke": Preset(
-    num_envs=4,
-    iterations=(2, 2, 2, 2),
-    num_steps_per_env=16,
-    save_interval=1,
-    walk_iterations=2,
-  ),
-  # Two CPU cores on MuJoCo C: 1,024 envs x 24 steps = 24,576 samples per
-  # iteration, about 8 s each; a checkpoint every 25 iterations, so an abrupt stop
-  # loses a few minutes. A tenth of the usual entropy bonus: at 0.01 the bonus was
-  # the one steady gradient on the action std, which rose from 0.51 to 0.65 over
-  # the walk's first 1,350 iterations while half the episodes ended in a fall.
-  # See docs/training.md for the measurements behind both.
-  "cpu": Preset(
-    num_envs=1024,
-    iterations=(3000, 1000, 1000, 1500),
-    num_steps_per_env=24,
-    save_interval=25,
-    walk_iterations=3000,
-    entropy_coef=0.001,
-  ),
-  # One GPU: 4096 envs x 24 steps = 98k samples per iteration (see docs/training.md
-  # for why these budgets).
-  "paper": Preset(
-    num_envs=4096,
-    iterations=(4000, 1500, 2000, 3000),
-    num_steps_per_env=24,
-    save_interval=100,
-    walk_iterations=1500,
-  ),
-}
 
 
 @dataclass
