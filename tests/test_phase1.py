@@ -359,3 +359,68 @@ def test_a_distilled_checkpoint_is_refused_as_init(distilled_run, tmp_path):
       )
     )
   assert not (run / "stage1" / "final.pt").exists()
+
+
+def test_the_agent_config_names_the_teacher_and_the_start(tmp_path):
+  """`algorithm.teacher_checkpoint` and `init_checkpoint`: the algorithm loads
+  both itself, so mjlab's own `train` attaches the teacher as `dribble train`
+  does (each process of a multi-GPU run loads its own)."""
+  obs, actor, critic = make_models(seed=0)
+  _, teacher, teacher_critic = make_models(seed=1)
+  path = tmp_path / "stage.pt"
+  torch.save(
+    {
+      "actor_state_dict": teacher.state_dict(),
+      "critic_state_dict": teacher_critic.state_dict(),
+      "iter": 7,
+    },
+    path,
+  )
+  alg = make_alg(
+    DaggerPPO,
+    actor,
+    critic,
+    obs,
+    teacher_checkpoint=str(path),
+    init_checkpoint=str(path),
+    freeze_encoder=True,
+  )
+  assert alg.teacher is not None and alg.symmetry is not None
+  for key, value in teacher.state_dict().items():
+    assert torch.equal(alg.teacher.state_dict()[key], value)
+    assert torch.equal(alg.actor.state_dict()[key], value)  # started from it
+  assert not any(p.requires_grad for p in alg.teacher.parameters())
+  assert not any(p.requires_grad for p in alg.actor.encoder.parameters())
+  assert all(p.requires_grad for p in alg.actor.mlp.parameters())
+  with pytest.raises(DribbleError, match="does not exist"):
+    make_alg(DaggerPPO, actor, critic, obs, teacher_checkpoint=str(tmp_path / "no.pt"))
+
+
+@pytest.mark.slow
+def test_mjlabs_runner_trains_stage_1_with_the_teacher_from_its_config(
+  smoke_run, tmp_path
+):
+  """What mjlab's `train Dribble-T1-Stage1 --agent.algorithm.teacher-checkpoint
+  ...` builds: the task's registered runner and agent config, the teacher named in
+  it; one iteration learns."""
+  from mjlab.rl import RslRlVecEnvWrapper
+  from mjlab.tasks.registry import load_rl_cfg, load_runner_cls
+
+  from dribblelab.sim.env import build_env, task_cfg
+
+  task = "Dribble-T1-Stage1"
+  agent = load_rl_cfg(task)
+  agent.algorithm.teacher_checkpoint = str(smoke_run / "stage0" / "final.pt")
+  agent.algorithm.init_checkpoint = str(smoke_run / "stage0" / "final.pt")
+  agent.num_steps_per_env = 4
+  agent.logger = "tensorboard"
+  env = RslRlVecEnvWrapper(build_env(task_cfg(task), 2, "cpu", "mujoco"))
+  try:
+    from dataclasses import asdict
+
+    runner = load_runner_cls(task)(env, asdict(agent), str(tmp_path), "cpu")
+    assert runner.alg.teacher is not None
+    runner.learn(num_learning_iterations=1)
+    assert (tmp_path / "model_0.pt").is_file()
+  finally:
+    env.close()

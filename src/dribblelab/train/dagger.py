@@ -14,6 +14,9 @@ term plugs into that hook, so PPO's ``update`` is used unchanged.
 
 from __future__ import annotations
 
+import copy
+from pathlib import Path
+
 import torch
 from rsl_rl.algorithms import PPO
 from rsl_rl.models import MLPModel
@@ -169,6 +172,9 @@ class DaggerPPO(PPO):
     imitation_detour_near_m: float = 0.0,
     imitation_warmup_iterations: int = 0,
     imitation_warmup_lr: float = 5.0e-4,
+    init_checkpoint: str | None = None,
+    teacher_checkpoint: str | None = None,
+    freeze_encoder: bool = False,
     **kwargs,
   ) -> None:
     super().__init__(*args, **kwargs)
@@ -183,7 +189,45 @@ class DaggerPPO(PPO):
     """Updates done in this stage (the runner sets it on resume)."""
     self._ppo_learning_rate: float | None = None
     self.teacher: MLPModel | None = None
+    if init_checkpoint:
+      self._start_from(Path(init_checkpoint))
+    if teacher_checkpoint:
+      self._teacher_from(Path(teacher_checkpoint))
+    if freeze_encoder:
+      # The robust fine-tune: the latent phase 2 learned stays the one the actor
+      # reads. Adam skips parameters without a gradient.
+      for parameter in self.actor.encoder.parameters():
+        parameter.requires_grad_(False)
     self._probe_generator = torch.Generator().manual_seed(0)
+
+  def _start_from(self, path: Path) -> None:
+    """The previous stage's actor and critic, as `dribble train` starts a stage:
+    the agent config names them, so mjlab's own ``train`` starts there too."""
+    from dribblelab.checkpoints import load_checkpoint
+    from dribblelab.policy.build import check_matches
+    from dribblelab.train.phase1 import widen_unseen_inputs
+
+    data = load_checkpoint(path, "init_checkpoint")
+    for model, key in (
+      (self.actor, "actor_state_dict"),
+      (self.critic, "critic_state_dict"),
+    ):
+      check_matches(data, model, path, "init_checkpoint", key)
+      model.load_state_dict(data[key])
+      widen_unseen_inputs(model)
+
+  def _teacher_from(self, path: Path) -> None:
+    """The frozen teacher from a checkpoint the agent config names: with it,
+    mjlab's own ``train`` (and its ``--gpu-ids``, one teacher per process) runs
+    stages 1-3 and the robust fine-tune as `dribble train` does."""
+    from dribblelab.checkpoints import load_checkpoint
+    from dribblelab.policy.build import check_matches
+
+    data = load_checkpoint(path, "teacher_checkpoint")
+    check_matches(data, self.actor, path, "teacher_checkpoint")
+    teacher = copy.deepcopy(self.actor)
+    teacher.load_state_dict(data["actor_state_dict"])
+    self.set_teacher(teacher)
 
   def set_teacher(self, teacher: MLPModel) -> None:
     """Attach the frozen stage-0 policy; its parameters never change."""

@@ -203,6 +203,7 @@ def runner_cfg_dict(stage: ResolvedStage) -> dict[str, Any]:
     if stage.imitation_warmup is None
     else stage.imitation_warmup
   )
+  cfg.algorithm.freeze_encoder = stage.stage == ROBUST
   cfg.upload_model = False
   return asdict(cfg)
 
@@ -369,10 +370,6 @@ def train_stage(cfg: TrainConfig) -> Path:
               "vary are normalised with unit variance."
             )
       start = 0
-    if stage.stage == ROBUST:
-      # Adam skips parameters without a gradient, so the encoder stays as loaded.
-      for parameter in runner.alg.get_policy().encoder.parameters():
-        parameter.requires_grad_(False)
     remaining = stage.iterations - start
     if remaining > 0:
       # Each env starts at a random point of its episode (as mjlab's own train

@@ -15,14 +15,17 @@ def _register(
   vision: bool = False,
   runner_cls: type | None = None,
   privileged_errors: PrivilegedErrors | None = None,
+  freeze_encoder: bool = False,
 ) -> None:
+  rl_cfg = dribble_runner_cfg()
+  rl_cfg.algorithm.freeze_encoder = freeze_encoder  # type: ignore[attr-defined]
   register_mjlab_task(
     task_id=task_id,
     env_cfg=make_dribble_env_cfg(
       scene, vision=vision, privileged_errors=privileged_errors
     ),
     play_env_cfg=make_dribble_env_cfg(scene, vision=vision, play=True),
-    rl_cfg=dribble_runner_cfg(),
+    rl_cfg=rl_cfg,
     runner_cls=runner_cls,
   )
 
@@ -40,6 +43,7 @@ _register(
   stages.ROBUST_SCENE,
   runner_cls=TeacherRequiredRunner,
   privileged_errors=PrivilegedErrors(),
+  freeze_encoder=True,
 )
 for _condition, _scene in stages.CONDITIONS.items():
   _register(stages.CONDITION_TASK_IDS[_condition], _scene)

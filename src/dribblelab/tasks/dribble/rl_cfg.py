@@ -47,6 +47,15 @@ class DaggerPpoCfg(RslRlPpoAlgorithmCfg):
   (DAgger's supervised update) and the critic by its value loss."""
   imitation_warmup_lr: float = 5.0e-4
   """The fixed step size of those iterations."""
+  init_checkpoint: str | None = None
+  """The previous stage's checkpoint, whose actor and critic the stage starts from
+  (mjlab's own ``train``; `dribble train` finds it in the run directory)."""
+  freeze_encoder: bool = False
+  """Keep the privileged encoder as loaded (the robust fine-tune)."""
+  teacher_checkpoint: str | None = None
+  """The frozen stage-0 teacher of stages 1-3 and the robust fine-tune: given
+  here, mjlab's own ``train Dribble-T1-Stage2 --agent.algorithm.teacher-checkpoint
+  PATH`` (with ``--gpu-ids``) trains the stage with it attached."""
   class_name: str = "dribblelab.train.dagger:DaggerPPO"
 
 
@@ -73,7 +82,8 @@ def dribble_runner_cfg() -> RslRlOnPolicyRunnerCfg:
 
 class TeacherRequiredRunner(MjlabOnPolicyRunner):
   """The runner mjlab's own ``train`` gets for stages 1-3 and the robust fine-tune:
-  it refuses to learn.
+  it refuses to learn unless the agent config names the teacher
+  (``algorithm.teacher_checkpoint``).
 
   Those stages are DAgger-regularised toward the frozen stage-0 teacher, and only
   `dribble train` loads one (the teacher and the stage N-1 initialisation live in a
@@ -85,8 +95,9 @@ class TeacherRequiredRunner(MjlabOnPolicyRunner):
     if getattr(self.alg, "teacher", None) is None:
       raise DribbleError(
         "dribbling stages 1-3 and the robust fine-tune train toward the frozen "
-        "stage-0 teacher, which mjlab's `train` does not attach: run `dribble "
-        "train --stage N --run-dir RUN` (N in 1-3 or robust; or `dribble "
-        "curriculum --run-dir RUN`) instead."
+        "stage-0 teacher: pass it to mjlab's `train` as "
+        "--agent.algorithm.teacher-checkpoint PATH (and the previous stage as "
+        "--agent.algorithm.init-checkpoint PATH), or run `dribble train --stage N "
+        "--run-dir RUN` (N in 1-3 or robust; or `dribble curriculum --run-dir RUN`)."
       )
     return super().learn(*args, **kwargs)
