@@ -115,6 +115,12 @@ def _run_robot(cfg) -> list[str]:
     sidecar = load_sidecar(sidecar_path)
   except SidecarError as exc:
     raise DribbleError(str(exc)) from exc
+  low, high = sidecar.ball_speed_range_mps
+  if cfg.transport == "booster" and not low <= cfg.speed <= high:
+    raise DribbleError(
+      f"--speed {cfg.speed}: the policy was trained on ball speeds {low}-{high} m/s; "
+      "give one in that range."
+    )
   if cfg.transport == "booster" and not cfg.clamp:
     raise DribbleError(
       "--no-clamp is for the simulated robot only: a T1 always clamps."
