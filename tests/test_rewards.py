@@ -116,6 +116,38 @@ def test_ball_velocity_tracking_is_one_when_perfect_and_gaussian_in_the_error():
   _close(rewards.ball_velocity_tracking(env, std=0.5), [1.0, math.exp(-0.8), 1.0])
 
 
+def test_the_detour_variant_pays_for_the_bent_command_while_blocked():
+  env = _MockEnv(2)
+  env.target.ball_cmd_w = torch.tensor([[0.6, 0.0], [0.6, 0.0]])
+  env.target.target_w = torch.tensor([[4.0, 0.0], [4.0, 0.0]])
+  # env 0: a blocker 1.5 m ahead, 0.2 m left of the line; env 1: none.
+  env.target.obstacle_xy_w = torch.tensor([[1.5, 0.2], [1.5, 0.2]])
+  env.target.obstacle_present = torch.tensor([True, False])
+  way = torch.tensor([1.5, -0.7])
+  bent = 0.6 * way / way.norm()
+  env.ball.data.root_link_lin_vel_w = _xyz([tuple(bent.tolist()), (0.6, 0.0)])
+  # Rolling the bent way earns the full reward where it is blocked, and the
+  # straight way where nothing blocks; the paper's form pays straight only.
+  _close(rewards.ball_velocity_tracking(env, std=0.5, detour_clearance=0.9), [1.0, 1.0])
+  straight_error = float(((bent - torch.tensor([0.6, 0.0])) ** 2).sum())
+  _close(
+    rewards.ball_velocity_tracking(env, std=0.5),
+    [math.exp(-straight_error / 0.25), 1.0],
+  )
+
+
+def test_obstacle_proximity_ramps_to_one_at_touching():
+  env = _MockEnv(3)
+  env.target.obstacle_xy_w = torch.tensor([[1.0, 0.0], [0.6, 0.0], [0.3, 0.0]])
+  env.target.obstacle_present = torch.tensor([True, True, True])
+  # Robot centres at distance 1.0 (outside outer 0.97), 0.6, 0.3 (inside inner 0.47).
+  inner, outer = 0.47, 0.97
+  _close(
+    rewards.obstacle_proximity(env, "robot", inner=inner, outer=outer),
+    [0.0, (outer - 0.6) / (outer - inner), 1.0],
+  )
+
+
 def test_ball_speed_tracking_ignores_direction():
   env = _MockEnv(3)
   env.target.ball_cmd_w = torch.tensor([[0.5, 0.0], [0.5, 0.0], [0.0, 0.0]])
@@ -473,6 +505,7 @@ TESTED = {
   "foot_slip",
   "foot_swing_height",
   "face_command_direction",
+  "obstacle_proximity",
 }
 
 

@@ -254,9 +254,11 @@ def test_every_task_builds_resets_and_steps(task_id):
     assert obs["privileged"].shape == (2, PRIVILEGED_DIM)
     # The control step the curves and logs use is the task's own.
     assert env.step_dt == pytest.approx(CONTROL_DT_S)
-    # The imitation term's detour reads the command where spec says it lies.
-    command = env.command_manager.get_command("target")
-    assert torch.equal(obs["actor"][:, BALL_COMMAND], command)
+    # The imitation term's detour reads the ball command where spec says it lies
+    # (the walking task has a velocity command there instead).
+    if task_id != stages.WALK_TASK_ID:
+      command = env.command_manager.get_command("target")
+      assert torch.equal(obs["actor"][:, BALL_COMMAND], command)
     assert ("depth" in obs) == (task_id == stages.DEPTH_TASK_ID)
   finally:
     env.close()
