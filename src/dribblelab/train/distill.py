@@ -48,6 +48,7 @@ from dribblelab.spec import (
   STUDENT_ENDS_PREFIX,
   TERMINATIONS,
 )
+from dribblelab.train import data_parallel
 from dribblelab.train.distill_algorithm import Frames, LatentDistillation
 from dribblelab.train.phase1 import resolve_preset
 from dribblelab.train.presets import PHASE2_PRESETS as DISTILL_PRESETS
@@ -191,7 +192,9 @@ def distill(cfg: DistillConfig) -> Path:
   if cfg.run_dir is None and cfg.checkpoint is None:
     raise DribbleError("give --run-dir RUN (phase 1's run) or --checkpoint STAGE3.pt.")
   require_out_of_view(cfg.out_of_view)
-  device = resolve_device(cfg.device)
+  # Several processes (torchrun): each its own envs, one module, rank 0 writes.
+  device = data_parallel.init(resolve_device(cfg.device))
+  main = data_parallel.is_main()
   sim = resolve_backend(cfg.sim, device)
   budget = resolve_budget(cfg, device)
   source, teacher_data = _teacher(cfg)
@@ -200,9 +203,10 @@ def distill(cfg: DistillConfig) -> Path:
   # A resumed run continues from its own checkpoint; --init-visual only seeds one.
   init_data = None if resume_data else _init_visual(cfg, teacher_data, source)
 
-  torch.manual_seed(cfg.seed)
+  seed = cfg.seed + data_parallel.rank()  # each process its own scenes
+  torch.manual_seed(seed)
   with captured_stdout(cfg.verbose) as tables:
-    vec = build_vec_env(DEPTH_TASK_ID, budget.num_envs, device, cfg.seed, sim=sim)
+    vec = build_vec_env(DEPTH_TASK_ID, budget.num_envs, device, seed, sim=sim)
   env = vec.unwrapped
   try:
     actor = actor_from_checkpoint(teacher_data, env, source)
@@ -228,14 +232,17 @@ def distill(cfg: DistillConfig) -> Path:
           "start afresh."
         )
       start = int(seed_data["iter"]) + 1
-    if cfg.overwrite and out_dir.exists():
-      shutil.rmtree(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    append_log(out_dir / LOG_NAME, tables.getvalue())
+    data_parallel.broadcast_module(visual)
     config = _run_config(cfg, budget, source, device, sim)
-    atomic_write_text(
-      out_dir / "distill_config.json", json.dumps(config, indent=2) + "\n"
-    )
+    config["processes"] = data_parallel.world_size()
+    if main:
+      if cfg.overwrite and out_dir.exists():
+        shutil.rmtree(out_dir)
+      out_dir.mkdir(parents=True, exist_ok=True)
+      append_log(out_dir / LOG_NAME, tables.getvalue())
+      atomic_write_text(
+        out_dir / "distill_config.json", json.dumps(config, indent=2) + "\n"
+      )
     trainer = DistillTrainer(
       cfg,
       env,
@@ -248,10 +255,14 @@ def distill(cfg: DistillConfig) -> Path:
       networks_on_all_cores=sim == "mujoco",
     )
     save = _Saver(visual, optimizer, teacher_data, sim, config)
-    totals = _Totals.resumed(seed_data, start, budget.num_steps_per_env * env.num_envs)
-    _learn(cfg, trainer, out_dir, start, budget, save, totals)
+    samples_per_iteration = (
+      budget.num_steps_per_env * env.num_envs * data_parallel.world_size()
+    )
+    totals = _Totals.resumed(seed_data, start, samples_per_iteration)
+    _learn(cfg, trainer, out_dir, start, budget, save if main else None, totals)
     final = out_dir / "final.pt"
-    save(final, budget.iterations - 1, totals.as_meta(), finished=True)
+    if main:
+      save(final, budget.iterations - 1, totals.as_meta(), finished=True)
     return final
   finally:
     env.close()
@@ -324,17 +335,18 @@ def _learn(
   out_dir: Path,
   start: int,
   budget: DistillPreset,
-  save: _Saver,
+  save: _Saver | None,
   totals: _Totals,
 ) -> None:
   """Iterations ``start`` to the budget's end: each logged to tensorboard, one
   console line every PROGRESS_EVERY iterations (every one with ``verbose``),
-  every ``save_interval``-th saved."""
+  every ``save_interval``-th saved. ``save`` None: a process other than rank 0
+  of a data-parallel run, which trains and writes nothing."""
   from tensordict import TensorDict
   from torch.utils.tensorboard import SummaryWriter
 
   env, iterations = trainer.env, budget.iterations
-  writer = SummaryWriter(log_dir=str(out_dir), flush_secs=10)
+  writer = SummaryWriter(log_dir=str(out_dir), flush_secs=10) if save else None
   obs, _ = env.reset()
   obs = TensorDict(obs, batch_size=[env.num_envs])
   # Episodes at random points of their length, as phase 1 starts them, so that
@@ -350,6 +362,8 @@ def _learn(
     # between sessions (rsl_rl logs its own for phase 1).
     logs["iteration_s"] = time.time() - began
     totals.add(logs["iteration_s"])
+    if writer is None:
+      continue
     for key, value in logs.items():
       writer.add_scalar(key if "/" in key else f"Distill/{key}", value, it)
     done_its = it - start + 1
@@ -363,10 +377,11 @@ def _learn(
         f"ETA {datetime.timedelta(seconds=int(eta))}",
         flush=True,
       )
-    if it % budget.save_interval == 0:
+    if save is not None and it % budget.save_interval == 0:
       progress = {"iteration": it, "max_iterations": iterations, **totals.as_meta()}
       save(out_dir / f"model_{it}.pt", it, progress, finished=False)
-  writer.close()
+  if writer is not None:
+    writer.close()
 
 
 class _Saver:

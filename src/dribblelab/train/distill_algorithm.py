@@ -20,6 +20,7 @@ from torch.nn.functional import binary_cross_entropy_with_logits as bce
 
 from dribblelab.configs import DistillConfig
 from dribblelab.spec import BALL_POS, BALL_VEL
+from dribblelab.train import data_parallel
 
 if TYPE_CHECKING:
   # The visual module's file imports the robot, hence mjlab: kept out of this
@@ -155,6 +156,8 @@ class LatentDistillation:
         loss = self.total(terms)
         self.optimizer.zero_grad()
         loss.backward()
+        # Several processes: the step every process takes is on the mean gradient.
+        data_parallel.average_gradients(self.visual)
         torch.nn.utils.clip_grad_norm_(self.visual.parameters(), 1.0)
         self.optimizer.step()
         for key, value in {**terms, "total": loss}.items():
