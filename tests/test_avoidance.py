@@ -225,16 +225,18 @@ def test_the_probe_reads_a_shipped_actor_on_a_real_rollout():
   static scenes on MuJoCo C; its action answers the ball far more than today's
   blind obstacle response (issue 25 measured 0.53 and 0.005), and the figures
   come from near-obstacle steps of the rollout."""
+  from dribblelab.configs import ProbeConfig
   from dribblelab.eval.probe import probe_policy
 
   result = probe_policy(
-    None,
-    "shipped-privileged",
-    "static",
-    num_envs=8,
-    steps=120,
-    device="cpu",
-    sim="mujoco",
+    ProbeConfig(
+      policy="shipped-privileged",
+      condition="static",
+      num_envs=8,
+      steps=120,
+      device="cpu",
+      sim="mujoco",
+    )
   )
   assert result["near_samples"] > 20
   assert 2.0 < result["action_norm"] < 10.0

@@ -96,22 +96,9 @@ def _walk_check(cfg: WalkCheckConfig) -> None:
 
 
 def _probe(cfg: ProbeConfig) -> None:
-  from dribblelab.device import resolve_device
   from dribblelab.eval.probe import probe_policy, write_probe
-  from dribblelab.sim import resolve_backend
 
-  device = resolve_device(cfg.device)
-  result = probe_policy(
-    cfg.checkpoint,
-    cfg.policy,
-    cfg.condition,
-    cfg.num_envs,
-    cfg.steps,
-    device,
-    resolve_backend(cfg.sim, device),
-    cfg.seed,
-    cfg.verbose,
-  )
+  result = probe_policy(cfg)
   for key, value in result.items():
     shown = f"{value:.4f}" if isinstance(value, float) else value
     print(f"[dribble] {key}: {shown}")

@@ -24,21 +24,9 @@ def _play(cfg: PlayConfig) -> None:
 
 
 def _video(cfg: VideoConfig) -> None:
-  from dribblelab.device import resolve_device
   from dribblelab.eval.video import render_trial
 
-  path = render_trial(
-    cfg.checkpoint,
-    cfg.policy,
-    cfg.condition,
-    cfg.seed,
-    cfg.trial,
-    cfg.seconds,
-    cfg.out,
-    resolve_device(cfg.device),
-    sim=cfg.sim,
-  )
-  print(f"[dribble] wrote {path}")
+  print(f"[dribble] wrote {render_trial(cfg)}")
 
 
 def _bench(cfg: BenchConfig) -> None:

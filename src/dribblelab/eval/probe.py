@@ -14,7 +14,9 @@ from pathlib import Path
 import torch
 from tensordict import TensorDict
 
+from dribblelab.configs import ProbeConfig
 from dribblelab.console import captured_stdout
+from dribblelab.device import resolve_device
 from dribblelab.errors import DribbleError, require_positive
 from dribblelab.eval.policies import describe_policy
 from dribblelab.eval.rollout import build_eval_env
@@ -22,6 +24,7 @@ from dribblelab.files import atomic_write_text
 from dribblelab.policy.actor import PRIVILEGED_GROUP, PROPRIO_GROUP
 from dribblelab.policy.build import actor_from_checkpoint
 from dribblelab.policy.probe import NEAR_M, PROBES, action_response, obstacle_near
+from dribblelab.sim import resolve_backend
 
 
 def _rollout_observations(env, actor, steps: int) -> TensorDict:
@@ -45,27 +48,25 @@ def _rollout_observations(env, actor, steps: int) -> TensorDict:
   return torch.cat(seen)
 
 
-def probe_policy(
-  checkpoint: Path | None,
-  policy: str,
-  condition: str,
-  num_envs: int,
-  steps: int,
-  device: str,
-  sim: str,
-  seed: int = 0,
-  verbose: bool = False,
-) -> dict[str, float | int | str | None]:
+def probe_policy(cfg: ProbeConfig) -> dict[str, float | int | str | None]:
   """The three responses of issue 25's table for the actor of a checkpoint (a
   privileged one, or a deployable one's frozen actor), with how many near-obstacle
   samples they read."""
-  require_positive(num_envs=num_envs, steps=steps)
-  data, description = describe_policy(checkpoint, policy)
+  require_positive(num_envs=cfg.num_envs, steps=cfg.steps)
+  num_envs, steps, condition, policy = (
+    cfg.num_envs,
+    cfg.steps,
+    cfg.condition,
+    cfg.policy,
+  )
+  device = resolve_device(cfg.device)
+  sim = resolve_backend(cfg.sim, device)
+  data, description = describe_policy(cfg.checkpoint, policy)
   if data is None:
     raise DribbleError(
       f"--policy {policy} has no actor to probe: pass a checkpoint or a shipped policy."
     )
-  with captured_stdout(verbose):
+  with captured_stdout(cfg.verbose):
     env = build_eval_env(condition, num_envs, device, vision=False, sim=sim)
   try:
     actor = actor_from_checkpoint(data, env, Path(description["checkpoint"]))
@@ -84,7 +85,7 @@ def probe_policy(
     "action_norm": float(torch.norm(actions, dim=-1).mean()),
   }
   for name, edit in PROBES.items():
-    generator = torch.Generator().manual_seed(seed)
+    generator = torch.Generator().manual_seed(cfg.seed)
     result[name] = action_response(actor, observations, edit, generator)
   return result
 

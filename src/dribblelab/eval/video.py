@@ -10,34 +10,30 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from dribblelab.configs import VideoConfig
 
-def render_trial(
-  checkpoint: Path | None,
-  policy_kind: str,
-  condition: str,
-  seed: int,
-  trial: int,
-  seconds: float,
-  out: Path,
-  device: str = "cpu",
-  sim: str = "auto",
-) -> Path:
-  """One evaluation trial, rendered for at most ``seconds`` (or until it ends)."""
+
+def render_trial(cfg: VideoConfig) -> Path:
+  """One evaluation trial, rendered for at most ``cfg.seconds`` (or until it
+  ends)."""
   from dribblelab.configs import EvalConfig
+  from dribblelab.device import resolve_device
   from dribblelab.errors import DribbleError
   from dribblelab.eval.frames import TrialVideoRecorder
   from dribblelab.eval.policies import describe_policy, load_policy
   from dribblelab.eval.protocol import validate
   from dribblelab.eval.rollout import build_eval_env, run_trials
 
+  condition, seed, trial, seconds = cfg.condition, cfg.seed, cfg.trial, cfg.seconds
   validate(EvalConfig(conditions=(condition,)))
   if seconds <= 0:
     raise DribbleError(f"--seconds must be positive, got {seconds}.")
-  data, description = describe_policy(checkpoint, policy_kind)
-  env = build_eval_env(condition, 1, device, vision=True, video=True, sim=sim)
+  data, description = describe_policy(cfg.checkpoint, cfg.policy)
+  device = resolve_device(cfg.device)
+  env = build_eval_env(condition, 1, device, vision=True, video=True, sim=cfg.sim)
   try:
     policy = load_policy(data, description, env, "none")
-    recorder = TrialVideoRecorder(out, condition, [(seed, trial)], env)
+    recorder = TrialVideoRecorder(cfg.out, condition, [(seed, trial)], env)
     # At least one frame, so that even the shortest request leaves a video.
     max_steps = max(1, round(seconds * recorder.fps))
     run_trials(env, policy, condition, [(seed, trial)], [recorder], max_steps=max_steps)
