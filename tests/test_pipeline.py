@@ -8,7 +8,7 @@ from typing import get_args
 from test_report import _record
 
 from dribblelab import pipeline
-from dribblelab.configs import EvalConfig, PresetName
+from dribblelab.configs import EvalConfig, PipelineConfig, PresetName
 from dribblelab.train.distill import DISTILL_PRESETS
 
 
@@ -30,7 +30,9 @@ def test_pipeline_reports_the_papers_protocol_with_a_strict_row(tmp_path, monkey
   monkeypatch.setattr(pipeline, "distill", lambda cfg: None)
   monkeypatch.setattr(pipeline, "evaluate", fake_evaluate)
   run = tmp_path / "run"
-  out = pipeline.run_pipeline(run, "smoke", "cpu", None, None, sim="mujoco")
+  out = pipeline.run_pipeline(
+    PipelineConfig(run_dir=run, preset="smoke", device="cpu", sim="mujoco")
+  )
   assert [(c.out_of_view, c.out) for c in calls] == [
     ("ground-truth", run / "eval"),
     ("none", run / "eval_strict"),

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from dribblelab.configs import WalkCheckConfig
 from dribblelab.errors import DribbleError
 from dribblelab.eval import walk
 from dribblelab.eval.walk import DIRECTIONS_DEG, check_walker
@@ -33,13 +34,15 @@ def test_a_check_reports_each_speed_quietly(smoke_run, tmp_path, capsys, monkeyp
   policy = _home_pose_policy(smoke_run / "stage0" / "final.pt", tmp_path / "home.pt")
   out = tmp_path / "check"
   path = check_walker(
-    policy,
-    speeds=(0.0, 0.3),
-    seconds=0.6,
-    out=out,
-    device="cpu",
-    sim="mujoco",
-    video=False,
+    WalkCheckConfig(
+      checkpoint=policy,
+      speeds=(0.0, 0.3),
+      seconds=0.6,
+      out=out,
+      device="cpu",
+      sim="mujoco",
+      video=False,
+    )
   )
   report = json.loads(path.read_text())
   assert [r["speed_mps"] for r in report["results"]] == [0.0, 0.3]
@@ -65,13 +68,15 @@ def test_a_check_reports_each_speed_quietly(smoke_run, tmp_path, capsys, monkeyp
 def test_a_robot_that_always_falls_has_no_tracking_error(smoke_run, tmp_path):
   # Two smoke iterations leave a policy that falls within the settling time.
   path = check_walker(
-    smoke_run / "stage0" / "final.pt",
-    speeds=(0.3,),
-    seconds=2.5,
-    out=tmp_path / "check",
-    device="cpu",
-    sim="mujoco",
-    video=False,
+    WalkCheckConfig(
+      checkpoint=smoke_run / "stage0" / "final.pt",
+      speeds=(0.3,),
+      seconds=2.5,
+      out=tmp_path / "check",
+      device="cpu",
+      sim="mujoco",
+      video=False,
+    )
   )
   (result,) = json.loads(path.read_text())["results"]
   assert result["fall_rate"] == 1.0
@@ -92,5 +97,9 @@ def test_bad_checks_are_refused_before_anything_is_written(
   args = dict(speeds=(0.3,), seconds=3.0, device="cpu", sim="mujoco", video=False)
   args.update(kwargs)
   with pytest.raises(DribbleError, match=message):
-    check_walker(smoke_run / "stage0" / "final.pt", out=tmp_path / "check", **args)
+    check_walker(
+      WalkCheckConfig(
+        checkpoint=smoke_run / "stage0" / "final.pt", out=tmp_path / "check", **args
+      )
+    )
   assert not (tmp_path / "check").exists()

@@ -6,7 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from dribblelab.checkpoints import final_checkpoint, load_checkpoint
-from dribblelab.configs import EvalConfig
+from dribblelab.configs import AblateConfig, EvalConfig
 from dribblelab.errors import DribbleError
 from dribblelab.eval.protocol import evaluate
 from dribblelab.eval.records import read_records
@@ -18,14 +18,10 @@ ABLATION_STAGES = (1, 2, 3)
 """Stage 0 is left out, as in the paper: it only teaches the shared prerequisite."""
 
 
-def ablate(
-  run_dir: Path,
-  seeds: int,
-  trials: int,
-  num_envs: int,
-  device: str,
-  sim: str = "auto",
-) -> list[Path]:
+def ablate(cfg: AblateConfig) -> list[Path]:
+  """Evaluate the run's stages 1-3 on every condition and write Table 4."""
+  run_dir, seeds, trials, num_envs = cfg.run_dir, cfg.seeds, cfg.trials, cfg.num_envs
+  device, sim = cfg.device, cfg.sim
   checkpoints = {stage: final_checkpoint(run_dir, stage) for stage in ABLATION_STAGES}
   missing = [str(p) for p in checkpoints.values() if not p.is_file()]
   if missing:

@@ -75,24 +75,11 @@ def _curves(cfg: CurvesConfig) -> None:
 
 
 def _walk_check(cfg: WalkCheckConfig) -> None:
-  from dribblelab.device import resolve_device
   from dribblelab.eval.walk import check_walker
-  from dribblelab.sim import resolve_backend
 
-  sim = resolve_backend(cfg.sim, resolve_device(cfg.device))
   out = cfg.out or cfg.checkpoint.parent / "walk_check"
   require_writable_dir(out, "--out")
-  path = check_walker(
-    cfg.checkpoint,
-    cfg.speeds,
-    cfg.seconds,
-    out,
-    cfg.device,
-    sim,
-    cfg.video,
-    cfg.verbose,
-  )
-  print(f"[dribble] wrote {path}")
+  print(f"[dribble] wrote {check_walker(cfg)}")
 
 
 def _probe(cfg: ProbeConfig) -> None:
@@ -117,16 +104,14 @@ def _robot(cfg: RobotConfig) -> None:
 def _ablate(cfg: AblateConfig) -> None:
   from dribblelab.ablation import ablate
 
-  for path in ablate(
-    cfg.run_dir, cfg.seeds, cfg.trials, cfg.num_envs, cfg.device, cfg.sim
-  ):
+  for path in ablate(cfg):
     print(f"[dribble] wrote {path}")
 
 
 def _pipeline(cfg: PipelineConfig) -> None:
   from dribblelab.pipeline import run_pipeline
 
-  run_pipeline(cfg.run_dir, cfg.preset, cfg.device, cfg.seeds, cfg.trials, cfg.sim)
+  run_pipeline(cfg)
 
 
 def _train(cfg: TrainConfig) -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from dribblelab.checkpoints import FINAL_NAME, interval_checkpoints
-from dribblelab.configs import DistillConfig, EvalConfig
+from dribblelab.configs import DistillConfig, EvalConfig, PipelineConfig
 from dribblelab.device import resolve_device
 from dribblelab.eval.protocol import evaluate
 from dribblelab.report.report import build_report
@@ -26,19 +26,13 @@ STRICT_EVAL_DIR = "eval_strict"
 """The same policy with depth only at every step: the report's "ours, strict" rows."""
 
 
-def run_pipeline(
-  run_dir: Path | None,
-  preset: str,
-  device: str,
-  seeds: int | None,
-  trials: int | None,
-  sim: str = "auto",
-) -> Path:
+def run_pipeline(cfg: PipelineConfig) -> Path:
   """Returns the main evaluation folder of the deployable policy, which holds the
   report: the paper's protocol, with the depth-only evaluation as stricter rows."""
-  run_dir = run_dir or default_run_dir()
-  device = resolve_device(device)
-  preset = resolve_preset(preset, device)
+  run_dir = cfg.run_dir or default_run_dir()
+  device = resolve_device(cfg.device)
+  preset = resolve_preset(cfg.preset, device)
+  seeds, trials, sim = cfg.seeds, cfg.trials, cfg.sim
   curriculum(TrainConfig(run_dir=run_dir, preset=preset, device=device, sim=sim))  # type: ignore[arg-type]
   phase2 = run_dir / PHASE2_DIR / FINAL_NAME
   if not phase2.is_file():

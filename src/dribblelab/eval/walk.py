@@ -15,6 +15,7 @@ from pathlib import Path
 
 import torch
 
+from dribblelab.configs import WalkCheckConfig
 from dribblelab.console import EVAL_LOG_NAME, append_log, captured_stdout
 from dribblelab.errors import DribbleError
 from dribblelab.files import atomic_output, atomic_write_text
@@ -119,29 +120,26 @@ def _rollout(env, actor, obs, seconds: float, video: bool):
   return fell, error_sum / counted, speed_sum / counted, frames
 
 
-def check_walker(
-  checkpoint: Path,
-  speeds: tuple[float, ...],
-  seconds: float,
-  out: Path,
-  device: str,
-  sim: str,
-  video: bool,
-  verbose: bool = False,
-) -> Path:
+def check_walker(cfg: WalkCheckConfig) -> Path:
   """Write ``walk_check.json`` (and ``walk.mp4``, one env walking at the fastest
-  speed: rendering every env would cost far more than the check) into ``out``;
-  the env's manager tables go to ``out/env.log`` unless ``verbose``."""
+  speed: rendering every env would cost far more than the check) into
+  ``cfg.out`` (default: beside the checkpoint); the env's manager tables go to
+  ``out/env.log`` unless ``cfg.verbose``."""
   from dribblelab.checkpoints import load_checkpoint
   from dribblelab.device import resolve_device
   from dribblelab.policy.build import actor_from_checkpoint
+  from dribblelab.sim import resolve_backend
 
+  checkpoint, speeds, seconds = cfg.checkpoint, cfg.speeds, cfg.seconds
+  video, verbose = cfg.video, cfg.verbose
+  out = cfg.out or checkpoint.parent / "walk_check"
   if seconds <= SETTLE_S:
     raise DribbleError(f"--seconds must exceed the {SETTLE_S} s settling time.")
   if not speeds or min(speeds) < 0:
     raise DribbleError("--speeds must be one or more non-negative speeds in m/s.")
   data = load_checkpoint(checkpoint)
-  device = resolve_device(device)
+  device = resolve_device(cfg.device)
+  sim = resolve_backend(cfg.sim, device)
   directions = len(DIRECTIONS_DEG)
   log = out / EVAL_LOG_NAME
   env = _walk_env(len(speeds) * directions, seconds, device, sim, False, log, verbose)
