@@ -77,8 +77,6 @@ def _curves(cfg: CurvesConfig) -> None:
 def _walk_check(cfg: WalkCheckConfig) -> None:
   from dribblelab.eval.walk import check_walker
 
-  out = cfg.out or cfg.checkpoint.parent / "walk_check"
-  require_writable_dir(out, "--out")
   print(f"[dribble] wrote {check_walker(cfg)}")
 
 

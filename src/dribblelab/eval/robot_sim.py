@@ -36,6 +36,7 @@ from dribblelab.eval.rollout import build_eval_env, run_trials
 from dribblelab.eval.trials import RecordWriter
 from dribblelab.files import OutputLock
 from dribblelab.robot import wire
+from dribblelab.robot.command import to_start_frame, yaw_of
 from dribblelab.robots import t1
 from dribblelab.spec import Condition
 from dribblelab.tasks.dribble.env_cfg import DEPTH_SENSOR
@@ -89,9 +90,8 @@ class Odometry:
     self.scale = 1.0 + self.drift * 0.03 * self.rng.standard_normal()
 
   def to_start_frame(self, xy: np.ndarray, yaw: float) -> np.ndarray:
-    c, s = math.cos(-self.origin_yaw), math.sin(-self.origin_yaw)
-    d = xy - self.origin
-    return np.array([c * d[0] - s * d[1], s * d[0] + c * d[1], yaw - self.origin_yaw])
+    origin = np.array([*self.origin, self.origin_yaw])
+    return to_start_frame(np.array([*xy, yaw]), origin)
 
   def read(self, xy: np.ndarray, yaw: float) -> np.ndarray:
     true = self.to_start_frame(xy, yaw)
@@ -141,8 +141,7 @@ class RemoteRobot:
 
   def _pose(self) -> tuple[np.ndarray, float]:
     data = self.robot.data
-    w, x, y, z = data.root_link_quat_w[0].cpu().numpy()
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    yaw = yaw_of(data.root_link_quat_w[0].cpu().numpy())
     return data.root_link_pos_w[0, :2].cpu().numpy().astype(np.float64), yaw
 
   def _episode(self) -> None:

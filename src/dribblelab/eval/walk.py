@@ -15,6 +15,7 @@ from pathlib import Path
 
 import torch
 
+from dribblelab.arguments import require_writable_dir
 from dribblelab.configs import WalkCheckConfig
 from dribblelab.console import EVAL_LOG_NAME, append_log, captured_stdout
 from dribblelab.errors import DribbleError
@@ -133,6 +134,8 @@ def check_walker(cfg: WalkCheckConfig) -> Path:
   checkpoint, speeds, seconds = cfg.checkpoint, cfg.speeds, cfg.seconds
   video, verbose = cfg.video, cfg.verbose
   out = cfg.out or checkpoint.parent / "walk_check"
+  if cfg.out is None:  # a default the argument check could not see
+    require_writable_dir(out, "--out (default)")
   if seconds <= SETTLE_S:
     raise DribbleError(f"--seconds must exceed the {SETTLE_S} s settling time.")
   if not speeds or min(speeds) < 0:

@@ -17,9 +17,16 @@ INITIAL_BALL_AHEAD_M = 0.45
 ahead of the feet, as the protocol's scenes place it (0.35-0.6 m)."""
 
 
-def _yaw(quat_wxyz: np.ndarray) -> float:
+def yaw_of(quat_wxyz: np.ndarray) -> float:
+  """The heading (rotation about z) of an orientation."""
   w, x, y, z = quat_wxyz
   return math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def to_start_frame(pose_xy_yaw: np.ndarray, origin_xy_yaw: np.ndarray) -> np.ndarray:
+  """A planar pose (x, y, yaw) in the frame of the pose ``origin_xy_yaw``."""
+  d = _rotate(np.asarray(pose_xy_yaw[:2]) - origin_xy_yaw[:2], -origin_xy_yaw[2])
+  return np.array([d[0], d[1], pose_xy_yaw[2] - origin_xy_yaw[2]])
 
 
 def _rotate(xy: np.ndarray, angle: float) -> np.ndarray:
@@ -34,7 +41,7 @@ def trunk_to_heading(quat_wxyz: np.ndarray, vec_b: np.ndarray) -> np.ndarray:
   world = quat_rotate_inverse(
     np.array([quat_wxyz[0], -quat_wxyz[1], -quat_wxyz[2], -quat_wxyz[3]]), vec_b
   )
-  return _rotate(world[:2], -_yaw(quat_wxyz))
+  return _rotate(world[:2], -yaw_of(quat_wxyz))
 
 
 class TargetTracker:

@@ -14,6 +14,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from dribblelab.robot import wire
+from dribblelab.robot.command import to_start_frame
 from dribblelab.robot.state import JointCommand, RobotState
 
 
@@ -248,13 +249,6 @@ class BoosterTransport:
       self.odom = np.array([msg.x, msg.y, msg.theta])
       self.odom_seen = True
 
-  def _start_frame(self, odom: np.ndarray) -> np.ndarray:
-    """The odometer's pose in the frame of the robot's pose at start."""
-    x0, y0, yaw0 = self.odom_origin
-    c, s = math.cos(-yaw0), math.sin(-yaw0)
-    dx, dy = odom[0] - x0, odom[1] - y0
-    return np.array([c * dx - s * dy, s * dx + c * dy, odom[2] - yaw0])
-
   def next(self) -> RobotState | Episode | None:
     with self.lock:
       reading, odom = self.low_state, self.odom.copy()
@@ -279,7 +273,7 @@ class BoosterTransport:
       dq=np.array([m.dq for m in motors]),
       gyro=np.array(imu.gyro),
       quat_wxyz=quat_from_rpy(*imu.rpy),
-      odom_xy_yaw=self._start_frame(odom),
+      odom_xy_yaw=to_start_frame(odom, self.odom_origin),
       depth_m=depth,
     )
 
