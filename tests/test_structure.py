@@ -178,3 +178,53 @@ def test_every_env_is_built_by_one_builder() -> None:
     and ("make_env(" in path.read_text() or "ManagerBasedRlEnv(" in path.read_text())
   )
   assert callers == [], callers
+
+
+# Where an import inside a function is the point, and why; everywhere else imports
+# sit at the top of the module, where a reader looks for them.
+DEFERRED_IMPORTS_ALLOWED: dict[str, str] = {
+  # The command dispatch: `dribble --help` and a bad argument's error must answer
+  # without loading torch or mjlab (tests/test_cli.py times none, asserts that).
+  f"{PACKAGE}.cli": "dispatch",
+  f"{PACKAGE}.deploy.cli_configs": "dispatch",
+}
+OPTIONAL_AT_CALL = {
+  "viser",  # the browser viewer, only when one is asked for
+  "pyrealsense2",  # the robot extra: the camera, only on the robot
+  "booster_robotics_sdk_python",  # the robot extra: the T1's SDK
+  # pyplot picks its backend when first imported: a notebook importing the
+  # package keeps its own until a plot is written.
+  "matplotlib",
+  "matplotlib.pyplot",
+}
+
+
+def _deferred_imports(path: Path) -> list[tuple[int, str]]:
+  """(line, module) of every import inside a function of ``path``."""
+  found = []
+  for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+    if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+      for sub in ast.walk(node):
+        if isinstance(sub, ast.Import):
+          found += [(sub.lineno, alias.name) for alias in sub.names]
+        elif isinstance(sub, ast.ImportFrom):
+          found.append((sub.lineno, "." * sub.level + (sub.module or "")))
+  return found
+
+
+def test_imports_inside_functions_only_where_they_are_the_point() -> None:
+  modules = _modules()
+  misplaced = [
+    f"{module}:{line} imports {name}"
+    for module, (path, _) in modules.items()
+    if module not in DEFERRED_IMPORTS_ALLOWED
+    for line, name in _deferred_imports(path)
+    if name not in OPTIONAL_AT_CALL
+  ]
+  assert misplaced == [], misplaced
+
+
+def test_the_deferred_import_check_sees_one(tmp_path: Path) -> None:
+  sample = tmp_path / "sample.py"
+  sample.write_text("import os\n\ndef f():\n  from json import dumps\n  return dumps\n")
+  assert _deferred_imports(sample) == [(4, "json")]

@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
+import torch
+
 from dribblelab.errors import DribbleError
 
 
 def resolve_device(device: str) -> str:
   """``auto`` picks the first CUDA device if any, else the CPU; a CUDA device that
   is not there is a :class:`DribbleError`."""
-  import torch
-
   if device == "auto":
     return "cuda:0" if torch.cuda.is_available() else "cpu"
   if device.startswith("cuda") and not torch.cuda.is_available():

@@ -16,6 +16,14 @@ from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any, Callable
 
+from dribblelab.checkpoints import (
+  atomic_save,
+  checkpoint_meta,
+  file_sha256,
+  infer_kind,
+  load_checkpoint,
+  verify_sha256,
+)
 from dribblelab.errors import DribbleError, MissingInputError
 from dribblelab.files import atomic_write_text
 from dribblelab.spec import SHIPPED_NAMES
@@ -96,8 +104,6 @@ def write_manifest(entries: dict[str, ShippedModel], directory: Path) -> Path:
 def shipped_checkpoint(name: str, directory: Path | None = None) -> Path:
   """The verified file of a shipped policy, or a :class:`DribbleError` saying why
   it cannot be used (not shipped yet, missing, or not the file the manifest lists)."""
-  from dribblelab.checkpoints import verify_sha256
-
   if name not in SHIPPED_NAMES:
     raise DribbleError(
       f"unknown shipped policy '{name}': choose one of {', '.join(SHIPPED_NAMES)}."
@@ -133,14 +139,6 @@ def ship(
   the ONNX file, as :func:`dribblelab.deploy.export.export_shipped`) also their
   ONNX export. Refuses a name already shipped unless ``overwrite`` (the old file
   would be lost), and a checkpoint of the wrong kind for the name."""
-  from dribblelab.checkpoints import (
-    atomic_save,
-    checkpoint_meta,
-    file_sha256,
-    infer_kind,
-    load_checkpoint,
-  )
-
   if name not in SHIPPED_NAMES:
     raise DribbleError(
       f"--name {name} is not a shipped name: choose one of {', '.join(SHIPPED_NAMES)}."

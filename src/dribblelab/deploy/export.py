@@ -12,16 +12,24 @@ from typing import Any
 
 import torch
 import torch.nn as nn
+from mjlab.utils.lab_api.math import quat_apply_inverse
 
 from dribblelab.checkpoints import (
   DribbleError,
   file_sha256,
   final_checkpoint,
+  infer_kind,
   load_checkpoint,
 )
 from dribblelab.configs import ExportConfig
 from dribblelab.console import captured_stdout
+from dribblelab.eval.rollout import build_eval_env
 from dribblelab.files import atomic_output, atomic_write_text
+from dribblelab.policy.build import actor_from_checkpoint, load_visual
+from dribblelab.policy.deployable import DeployablePolicy
+from dribblelab.robots import t1
+from dribblelab.tasks.dribble import env_cfg, stages
+from dribblelab.tasks.dribble.mdp import geometry
 
 OPSET = 18
 DEPLOYABLE_INPUTS = ("proprio", "head_joint_pos", "depth", "hidden")
@@ -72,8 +80,6 @@ def onnx_export(
 def head_controller(env, kind: str) -> dict[str, Any]:
   """How the robot aims its head: from the policy's own ball estimate (deployable)
   or at the ball's true position (privileged, sim-to-sim only)."""
-  from mjlab.utils.lab_api.math import quat_apply_inverse
-
   head = env.action_manager.get_term("head")
   cfg = head.cfg
   data = env.scene["robot"].data
@@ -113,10 +119,6 @@ def head_controller(env, kind: str) -> dict[str, Any]:
 
 def sidecar(env, kind: str) -> dict[str, Any]:
   """Everything a robot-side runner needs besides the network."""
-  from dribblelab.robots import t1
-  from dribblelab.tasks.dribble import env_cfg, stages
-  from dribblelab.tasks.dribble.mdp import geometry
-
   robot = env.scene["robot"]
   model = env.sim.mj_model
   gains = {}
@@ -225,11 +227,6 @@ def sidecar(env, kind: str) -> dict[str, Any]:
 
 def export_checkpoint(path: Path, out: Path) -> list[Path]:
   """Export one checkpoint (phase-1 or distilled) into ``out``."""
-  from dribblelab.checkpoints import infer_kind
-  from dribblelab.eval.rollout import build_eval_env
-  from dribblelab.policy.build import actor_from_checkpoint, load_visual
-  from dribblelab.policy.deployable import DeployablePolicy
-
   data = load_checkpoint(path, "checkpoint")
   kind = infer_kind(data)
   env = build_eval_env("attacker", 1, "cpu", vision=kind == "deployable")

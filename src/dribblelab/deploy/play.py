@@ -8,9 +8,18 @@ import os
 import socket
 
 import torch
+from mjlab.rl import RslRlVecEnvWrapper
+from mjlab.viewer import NativeMujocoViewer, ViserPlayViewer
 
-from dribblelab.configs import DEFAULT_HOST, DEFAULT_PORT, PlayConfig
+from dribblelab.configs import DEFAULT_HOST, DEFAULT_PORT, EvalConfig, PlayConfig
+from dribblelab.device import resolve_device
 from dribblelab.errors import DribbleError
+from dribblelab.eval.policies import describe_policy, load_policy
+from dribblelab.eval.protocol import validate
+from dribblelab.sim.env import build_env
+from dribblelab.tasks.dribble.env_cfg import make_dribble_env_cfg
+from dribblelab.tasks.dribble.mdp import metrics
+from dribblelab.tasks.dribble.stages import CONDITIONS
 
 
 class ViewerPolicy:
@@ -22,8 +31,6 @@ class ViewerPolicy:
     self.env = env
 
   def __call__(self, obs) -> torch.Tensor:
-    from dribblelab.tasks.dribble.mdp import metrics
-
     started = (self.env.episode_length_buf == 0).nonzero().flatten()
     if len(started):
       self.policy.reset(started)
@@ -99,23 +106,12 @@ def start_viser_server(host: str = DEFAULT_HOST, port: int = DEFAULT_PORT):
 def play(cfg: PlayConfig) -> None:
   """Open the viewer on ``cfg.condition``; it runs until closed (or
   ``cfg.num_steps``)."""
-  from mjlab.rl import RslRlVecEnvWrapper
-  from mjlab.viewer import NativeMujocoViewer, ViserPlayViewer
-
-  from dribblelab.configs import EvalConfig
-  from dribblelab.device import resolve_device
-  from dribblelab.eval.policies import describe_policy, load_policy
-  from dribblelab.eval.protocol import validate
-  from dribblelab.tasks.dribble.env_cfg import make_dribble_env_cfg
-  from dribblelab.tasks.dribble.stages import CONDITIONS
-
   validate(EvalConfig(conditions=(cfg.condition,), num_envs=cfg.num_envs))
   kind = resolve_viewer(cfg.viewer)
   host, port, num_steps = cfg.host, cfg.port, cfg.num_steps
   if kind == "viser":
     check_listen_address(host, port)
   data, description = describe_policy(cfg.checkpoint, cfg.policy)
-  from dribblelab.sim.env import build_env
 
   env_cfg = make_dribble_env_cfg(
     CONDITIONS[cfg.condition], vision=description["policy"] == "deployable", play=True

@@ -15,15 +15,15 @@ import imageio.v2 as imageio
 import numpy as np
 import torch
 
+from dribblelab.tasks.dribble import env_cfg
+from dribblelab.tasks.dribble.mdp import observations
+
 INSET_SCALE = 2
 """The 108x192 depth image is shown at half size (54x96) in the top-right corner."""
 
 
 def depth_frames(env) -> torch.Tensor:
   """Preprocessed head depth [B, 1, H, W] in [0, 1] (as the policy sees it)."""
-  from dribblelab.tasks.dribble import env_cfg
-  from dribblelab.tasks.dribble.mdp import observations
-
   return observations.depth_image(
     env, env_cfg.DEPTH_SENSOR, env_cfg.DEPTH_NEAR_M, env_cfg.DEPTH_FAR_M
   )
@@ -40,8 +40,6 @@ def compose(rgb: np.ndarray, depth: np.ndarray) -> np.ndarray:
 
 
 def chase_rgb(env) -> np.ndarray:
-  from dribblelab.tasks.dribble import env_cfg
-
   rgb = env.scene[env_cfg.CHASE_SENSOR].data.rgb
   assert rgb is not None
   return rgb.cpu().numpy()

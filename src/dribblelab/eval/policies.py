@@ -13,8 +13,10 @@ from dribblelab.checkpoints import checkpoint_meta, infer_kind, load_checkpoint
 from dribblelab.configs import PolicyKind
 from dribblelab.errors import DribbleError
 from dribblelab.policy.build import actor_from_checkpoint, load_visual
+from dribblelab.policy.visual import acting_estimate, oracle_estimate
 from dribblelab.shipped import KIND_OF_NAME, SHIPPED_NAMES, shipped_checkpoint
 from dribblelab.spec import BALL_POS
+from dribblelab.tasks.dribble.env_cfg import HEAD_GROUP
 
 POLICY_KINDS: tuple[str, ...] = get_args(PolicyKind)
 
@@ -128,9 +130,6 @@ class DeployableEvalPolicy:
 
   @torch.no_grad()
   def act(self, obs, in_view: torch.Tensor) -> torch.Tensor:
-    from dribblelab.policy.visual import acting_estimate, oracle_estimate
-    from dribblelab.tasks.dribble.env_cfg import HEAD_GROUP
-
     depth = obs["depth"]
     if self.hidden is None:
       self.hidden = self.visual.initial_hidden(depth.shape[0], depth.device)

@@ -21,8 +21,10 @@ from dribblelab.arguments import require_writable_dir
 from dribblelab.checkpoints import file_sha256
 from dribblelab.configs import EvalConfig, require_out_of_view
 from dribblelab.console import EVAL_LOG_NAME, append_log, captured_stdout
+from dribblelab.device import resolve_device
 from dribblelab.errors import DribbleError
-from dribblelab.eval.policies import load_policy
+from dribblelab.eval.frames import TrialVideoRecorder
+from dribblelab.eval.policies import describe_policy, load_policy
 from dribblelab.eval.records import Outcome, read_records
 from dribblelab.eval.rollout import TrialObserver, build_eval_env, run_trials
 from dribblelab.eval.trials import RecordWriter, TrialAccumulator
@@ -136,9 +138,6 @@ class _Evaluation:
 
 def evaluate(cfg: EvalConfig) -> Path:
   """Run the protocol; returns the output folder (records, protocol.json)."""
-  from dribblelab.device import resolve_device
-  from dribblelab.eval.policies import describe_policy
-
   validate(cfg)
   device = resolve_device(cfg.device)
   sim = resolve_backend(cfg.sim, device)
@@ -214,8 +213,6 @@ def _run_batch(
       RecordWriter(run.out / "trials.jsonl", run.out / "trajectories", env.step_dt)
     ]
     if video:
-      from dribblelab.eval.frames import TrialVideoRecorder
-
       observers.append(TrialVideoRecorder(run.out / "videos", condition, trials, env))
     observers.append(_Progress(progress))
     run_trials(

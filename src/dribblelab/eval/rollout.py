@@ -18,6 +18,8 @@ from dribblelab.eval.policies import BaselinePolicy, EvalPolicy
 from dribblelab.eval.records import Outcome
 from dribblelab.eval.signals import measure, outcome_of
 from dribblelab.eval.trials import TrialAccumulator, accumulate
+from dribblelab.sim.env import build_env
+from dribblelab.tasks.dribble.env_cfg import make_dribble_env_cfg
 from dribblelab.tasks.dribble.mdp import metrics
 from dribblelab.tasks.dribble.mdp.scene_sampler import (
   SceneBatch,
@@ -50,9 +52,6 @@ def build_eval_env(
   """The play variant of a condition (no observation noise), with manual resets and
   no reward or metric terms, on physics backend ``sim``; ``head_mode`` as
   :func:`make_dribble_env_cfg`'s."""
-  from dribblelab.sim.env import build_env
-  from dribblelab.tasks.dribble.env_cfg import make_dribble_env_cfg
-
   cfg = make_dribble_env_cfg(
     CONDITIONS[condition], vision=vision, play=True, video=video, head_mode=head_mode
   )

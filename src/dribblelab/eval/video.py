@@ -10,20 +10,18 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from dribblelab.configs import VideoConfig
+from dribblelab.configs import EvalConfig, VideoConfig
+from dribblelab.device import resolve_device
+from dribblelab.errors import DribbleError
+from dribblelab.eval.frames import TrialVideoRecorder
+from dribblelab.eval.policies import describe_policy, load_policy
+from dribblelab.eval.protocol import validate
+from dribblelab.eval.rollout import build_eval_env, run_trials
 
 
 def render_trial(cfg: VideoConfig) -> Path:
   """One evaluation trial, rendered for at most ``cfg.seconds`` (or until it
   ends)."""
-  from dribblelab.configs import EvalConfig
-  from dribblelab.device import resolve_device
-  from dribblelab.errors import DribbleError
-  from dribblelab.eval.frames import TrialVideoRecorder
-  from dribblelab.eval.policies import describe_policy, load_policy
-  from dribblelab.eval.protocol import validate
-  from dribblelab.eval.rollout import build_eval_env, run_trials
-
   condition, seed, trial, seconds = cfg.condition, cfg.seed, cfg.trial, cfg.seconds
   validate(EvalConfig(conditions=(condition,)))
   if seconds <= 0:

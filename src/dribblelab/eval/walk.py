@@ -13,13 +13,21 @@ import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import imageio.v2 as imageio
 import torch
 
 from dribblelab.arguments import require_writable_dir
+from dribblelab.checkpoints import load_checkpoint
 from dribblelab.configs import WalkCheckConfig
 from dribblelab.console import EVAL_LOG_NAME, append_log, captured_stdout
+from dribblelab.device import resolve_device
 from dribblelab.errors import DribbleError
+from dribblelab.eval.frames import chase_rgb
 from dribblelab.files import atomic_output, atomic_write_text
+from dribblelab.policy.build import actor_from_checkpoint
+from dribblelab.sim import resolve_backend
+from dribblelab.sim.env import build_env
+from dribblelab.tasks.dribble.env_cfg import make_walk_env_cfg
 
 SETTLE_S = 2.0
 """Seconds allowed to get going before errors count."""
@@ -62,9 +70,6 @@ def _walk_env(
 ):
   """The walking env for the check; its manager tables go to ``log`` unless
   ``verbose``."""
-  from dribblelab.sim.env import build_env
-  from dribblelab.tasks.dribble.env_cfg import make_walk_env_cfg
-
   cfg = make_walk_env_cfg(play=True, video=video)
   command_cfg = cfg.commands["walk"]
   command_cfg.resampling_time_range = (1.0e9, 1.0e9)
@@ -93,8 +98,6 @@ def _command(env, speed: torch.Tensor, angle: torch.Tensor) -> dict:
 
 def _rollout(env, actor, obs, seconds: float, video: bool):
   """Run the actor; returns (fell [B], mean error [B], mean speed [B], frames)."""
-  from dribblelab.eval.frames import chase_rgb
-
   term = env.command_manager.get_term("walk")
   steps = round(seconds / env.step_dt)
   settle = round(SETTLE_S / env.step_dt)
@@ -126,11 +129,6 @@ def check_walker(cfg: WalkCheckConfig) -> Path:
   speed: rendering every env would cost far more than the check) into
   ``cfg.out`` (default: beside the checkpoint); the env's manager tables go to
   ``out/env.log`` unless ``cfg.verbose``."""
-  from dribblelab.checkpoints import load_checkpoint
-  from dribblelab.device import resolve_device
-  from dribblelab.policy.build import actor_from_checkpoint
-  from dribblelab.sim import resolve_backend
-
   checkpoint, speeds, seconds = cfg.checkpoint, cfg.speeds, cfg.seconds
   video, verbose = cfg.video, cfg.verbose
   out = cfg.out or checkpoint.parent / "walk_check"
@@ -170,8 +168,6 @@ def check_walker(cfg: WalkCheckConfig) -> Path:
     )
   out.mkdir(parents=True, exist_ok=True)
   if video:
-    import imageio.v2 as imageio
-
     env = _walk_env(1, seconds, device, sim, True, log, verbose)
     try:
       actor = actor_from_checkpoint(data, env, checkpoint)

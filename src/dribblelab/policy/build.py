@@ -6,7 +6,15 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from tensordict import TensorDict
+
 from dribblelab.errors import DribbleError
+from dribblelab.policy.actor import (
+  ACTOR_OBS_GROUPS,
+  PrivilegedEncoderModel,
+  action_distribution_cfg,
+)
+from dribblelab.policy.visual import VisualAdaptationModule
 
 
 def check_matches(
@@ -31,14 +39,6 @@ def check_matches(
 def build_actor(obs, num_actions: int):
   """A fresh phase-1 actor for observations ``obs`` (dict or TensorDict), of the
   architecture the runner trains (the same constants configure both)."""
-  from tensordict import TensorDict
-
-  from dribblelab.policy.actor import (
-    ACTOR_OBS_GROUPS,
-    PrivilegedEncoderModel,
-    action_distribution_cfg,
-  )
-
   batch = next(iter(obs.values())).shape[0]
   obs_td = (
     obs if isinstance(obs, TensorDict) else TensorDict(dict(obs), batch_size=[batch])
@@ -59,8 +59,6 @@ def actor_from_checkpoint(data: dict[str, Any], env, path: Path):
 
 
 def load_visual(data: dict[str, Any], path: Path, device: str):
-  from dribblelab.policy.visual import VisualAdaptationModule
-
   visual = VisualAdaptationModule()
   try:
     visual.load_state_dict(data["visual_state_dict"])

@@ -15,6 +15,8 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
+from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
 from dribblelab.errors import DribbleError
 from dribblelab.files import atomic_output, atomic_write_text
 from dribblelab.spec import (
@@ -77,8 +79,6 @@ class Curve:
 
 def _scalars(folder: Path) -> dict[str, dict[int, float]]:
   """tag -> {iteration: value}, merged over every event file in ``folder``."""
-  from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-
   merged: dict[str, dict[int, tuple[float, float]]] = {}
   for path in sorted(folder.glob("events.out.tfevents.*")):
     events = EventAccumulator(str(path), size_guidance={"scalars": 0})

@@ -7,10 +7,13 @@ from __future__ import annotations
 from collections.abc import Iterator
 from contextlib import contextmanager
 
+import mjlab.tasks  # noqa: F401  (registers the tasks of every installed package)
 from mjlab.envs import ManagerBasedRlEnv, ManagerBasedRlEnvCfg
 from mjlab.envs import manager_based_rl_env as _env_module
+from mjlab.tasks.registry import load_env_cfg
 
 from dribblelab.sim import resolve_backend
+from dribblelab.sim.mujoco_c import MujocoCSimulation, cap_torch_threads
 
 
 @contextmanager
@@ -33,7 +36,6 @@ def make_env(
   backend = resolve_backend(sim, device)
   if backend == "warp":
     return ManagerBasedRlEnv(cfg, device=device, **kwargs)
-  from dribblelab.sim.mujoco_c import MujocoCSimulation, cap_torch_threads
 
   cap_torch_threads()
   with _simulation_class(MujocoCSimulation):
@@ -48,9 +50,6 @@ def backend_of(env) -> str:
 
 def task_cfg(task_id: str, play: bool = False) -> ManagerBasedRlEnvCfg:
   """The config of a registered task (its play variant with ``play``)."""
-  import mjlab.tasks  # noqa: F401  (registers the tasks of every installed package)
-  from mjlab.tasks.registry import load_env_cfg
-
   return load_env_cfg(task_id, play=play)
 
 

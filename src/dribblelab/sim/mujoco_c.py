@@ -30,6 +30,7 @@ from typing import ParamSpec, TypeVar
 
 import numpy as np
 import torch
+from mjbatch import Batch
 from mjlab.sim.sim import Simulation
 
 from dribblelab.sim.raycast_depth import DepthCamera, RaycastDepthRenderer
@@ -108,7 +109,6 @@ class MujocoCSimulation(Simulation):
         "--sim warp on a GPU."
       )
     super().__init__(num_envs, cfg, model, device, **kwargs)
-    from mjbatch import Batch
 
     template = self._mj_model
     # No bounding-volume visualisation is needed and building it costs time.

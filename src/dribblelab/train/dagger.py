@@ -22,12 +22,14 @@ from rsl_rl.algorithms import PPO
 from rsl_rl.models import MLPModel
 from tensordict import TensorDict
 
+from dribblelab.checkpoints import load_checkpoint
 from dribblelab.policy.actor import (
   OBSTACLE_TERMS,
   PRIVILEGED_GROUP,
   PROPRIO_GROUP,
   privileged_slice,
 )
+from dribblelab.policy.build import check_matches
 from dribblelab.policy.probe import obstacle_near, obstacle_sensitivity
 from dribblelab.spec import (
   BALL_COMMAND,
@@ -36,6 +38,8 @@ from dribblelab.spec import (
   OBSTACLE_POS,
   OBSTACLE_PRESENT,
 )
+from dribblelab.tasks.dribble.mdp.geometry import detour_velocity
+from dribblelab.train.phase1 import widen_unseen_inputs
 
 
 def imitation_loss(
@@ -63,8 +67,6 @@ def with_detour_command(
   obstacle (:func:`geometry.detour_velocity`), computed from the observations
   alone: the ball and obstacle in the robot frame, the command's direction as the
   target's. What a stage-0 teacher would be told to do to go around."""
-  from dribblelab.tasks.dribble.mdp.geometry import detour_velocity
-
   proprio = observations[PROPRIO_GROUP]
   privileged = observations[PRIVILEGED_GROUP]
   command = proprio[..., BALL_COMMAND]
@@ -203,10 +205,6 @@ class DaggerPPO(PPO):
   def _start_from(self, path: Path) -> None:
     """The previous stage's actor and critic, as `dribble train` starts a stage:
     the agent config names them, so mjlab's own ``train`` starts there too."""
-    from dribblelab.checkpoints import load_checkpoint
-    from dribblelab.policy.build import check_matches
-    from dribblelab.train.phase1 import widen_unseen_inputs
-
     data = load_checkpoint(path, "init_checkpoint")
     for model, key in (
       (self.actor, "actor_state_dict"),
@@ -220,9 +218,6 @@ class DaggerPPO(PPO):
     """The frozen teacher from a checkpoint the agent config names: with it,
     mjlab's own ``train`` (and its ``--gpu-ids``, one teacher per process) runs
     stages 1-3 and the robust fine-tune as `dribble train` does."""
-    from dribblelab.checkpoints import load_checkpoint
-    from dribblelab.policy.build import check_matches
-
     data = load_checkpoint(path, "teacher_checkpoint")
     check_matches(data, self.actor, path, "teacher_checkpoint")
     teacher = copy.deepcopy(self.actor)

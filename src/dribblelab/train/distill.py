@@ -26,6 +26,8 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 import torch
+from tensordict import TensorDict
+from torch.utils.tensorboard import SummaryWriter
 
 from dribblelab.checkpoints import (
   DribbleError,
@@ -41,16 +43,20 @@ from dribblelab.device import resolve_device
 from dribblelab.errors import require_positive
 from dribblelab.files import atomic_write_text
 from dribblelab.policy.build import actor_from_checkpoint, load_visual
+from dribblelab.policy.visual import VisualAdaptationModule
 from dribblelab.sim import resolve_backend
+from dribblelab.sim.mujoco_c import on_all_cores
 from dribblelab.spec import (
   CONTROL_DT_S,
   ENDS_PREFIX,
   STUDENT_ENDS_PREFIX,
   TERMINATIONS,
 )
+from dribblelab.tasks.dribble.env_cfg import HEAD_GROUP, VISIBILITY_GROUP
+from dribblelab.tasks.dribble.stages import DEPTH_TASK_ID
 from dribblelab.train import data_parallel
 from dribblelab.train.distill_algorithm import Frames, LatentDistillation
-from dribblelab.train.phase1 import resolve_preset
+from dribblelab.train.phase1 import build_vec_env, resolve_preset
 from dribblelab.train.presets import PHASE2_PRESETS as DISTILL_PRESETS
 from dribblelab.train.presets import DistillPreset
 
@@ -176,10 +182,6 @@ def _init_visual(
 
 def distill(cfg: DistillConfig) -> Path:
   """Train phase 2 to its budget; returns RUN/phase2/final.pt."""
-  from dribblelab.policy.visual import VisualAdaptationModule
-  from dribblelab.tasks.dribble.stages import DEPTH_TASK_ID
-  from dribblelab.train.phase1 import build_vec_env
-
   require_positive(
     num_envs=cfg.num_envs,
     iterations=cfg.iterations,
@@ -342,9 +344,6 @@ def _learn(
   console line every PROGRESS_EVERY iterations (every one with ``verbose``),
   every ``save_interval``-th saved. ``save`` None: a process other than rank 0
   of a data-parallel run, which trains and writes nothing."""
-  from tensordict import TensorDict
-  from torch.utils.tensorboard import SummaryWriter
-
   env, iterations = trainer.env, budget.iterations
   writer = SummaryWriter(log_dir=str(out_dir), flush_secs=10) if save else None
   obs, _ = env.reset()
@@ -478,8 +477,6 @@ class DistillTrainer:
       cfg, actor, visual, optimizer, seq_len, num_mini_batches
     )
     if networks_on_all_cores:
-      from dribblelab.sim.mujoco_c import on_all_cores
-
       self.alg.act = on_all_cores(self.alg.act)
       self.alg.update = on_all_cores(self.alg.update)
     self.env, self.steps, self.seq_len = env, steps, seq_len
@@ -493,8 +490,6 @@ class DistillTrainer:
   def rollout(self, obs, mix: float) -> tuple[Any, list[torch.Tensor], Frames]:
     """``steps`` env steps; returns the last observation, the GRU state at each
     window's start and the frames the update learns from."""
-    from dribblelab.tasks.dribble.env_cfg import HEAD_GROUP, VISIBILITY_GROUP
-
     frames: dict[str, list[torch.Tensor]] = {
       k: [] for k in ("depth", "head", "privileged", "visible", "starts", "teacher")
     }

@@ -19,7 +19,9 @@ import torch
 from torch.nn.functional import binary_cross_entropy_with_logits as bce
 
 from dribblelab.configs import DistillConfig
+from dribblelab.policy.visual import acting_estimate, split_privileged
 from dribblelab.spec import BALL_POS, BALL_VEL
+from dribblelab.tasks.dribble.env_cfg import HEAD_GROUP, VISIBILITY_GROUP
 from dribblelab.train import data_parallel
 
 if TYPE_CHECKING:
@@ -62,9 +64,6 @@ class LatentDistillation:
     [B]). With ``out_of_view = ground-truth`` the student acts as evaluation runs
     it: on frames where the ball is out of view its latent and the head's aim take
     the true ball position in place of its estimate."""
-    from dribblelab.policy.visual import acting_estimate
-    from dribblelab.tasks.dribble.env_cfg import HEAD_GROUP, VISIBILITY_GROUP
-
     out = self.visual.step(obs["depth"], obs[HEAD_GROUP], hidden)
     z_student, *aim = acting_estimate(
       out,
@@ -82,8 +81,6 @@ class LatentDistillation:
   ) -> dict[str, torch.Tensor]:
     """Each term of L_adapt, unweighted (the obstacle terms only where one is),
     and the spread of the target latent over the window."""
-    from dribblelab.policy.visual import split_privileged
-
     with torch.no_grad():
       z_priv = self.actor.encode(privileged)
     truth = split_privileged(privileged)

@@ -7,6 +7,7 @@ stage's budget is spent, ``final.pt``. A stage with ``final.pt`` is finished.
 
 from __future__ import annotations
 
+import copy
 import json
 import shutil
 from dataclasses import asdict, dataclass, replace
@@ -15,6 +16,8 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from mjlab.rl import RslRlVecEnvWrapper
+from rsl_rl.modules import EmpiricalNormalization
 
 from dribblelab.checkpoints import (
   DribbleError,
@@ -32,9 +35,18 @@ from dribblelab.errors import require_positive
 from dribblelab.files import atomic_write_text
 from dribblelab.policy.build import check_matches
 from dribblelab.sim import resolve_backend
+from dribblelab.sim.env import build_env, task_cfg
 from dribblelab.spec import AVOIDANCE_NAMES
+from dribblelab.tasks.dribble.avoidance import apply_avoidance, avoidance_variant
+from dribblelab.tasks.dribble.rl_cfg import dribble_runner_cfg
+from dribblelab.tasks.dribble.stages import (
+  ROBUST_TASK_ID,
+  WALK_TASK_ID,
+  stage_task_id,
+)
 from dribblelab.train.presets import PHASE1_PRESETS as PRESETS
 from dribblelab.train.presets import ROBUST, STAGE_IDS, WALK
+from dribblelab.train.runner import DribbleRunner
 
 FRESH_LEARNING_RATE = 1.0e-3
 """PPO's initial step size for a policy from random weights (rsl_rl's default)."""
@@ -178,9 +190,6 @@ def inherited_learning_rate(init: dict[str, Any]) -> float | None:
 
 def runner_cfg_dict(stage: ResolvedStage) -> dict[str, Any]:
   """The rsl_rl runner configuration, as the dict rsl_rl consumes."""
-  from dribblelab.tasks.dribble.avoidance import avoidance_variant
-  from dribblelab.tasks.dribble.rl_cfg import dribble_runner_cfg
-
   cfg = dribble_runner_cfg()
   cfg.seed = stage.seed
   cfg.num_steps_per_env = stage.num_steps_per_env
@@ -219,11 +228,6 @@ def build_vec_env(
 ):
   """An mjlab env of ``task_id`` on backend ``sim`` with the rewards of avoidance
   variant ``avoidance``, wrapped for rsl_rl."""
-  from mjlab.rl import RslRlVecEnvWrapper
-
-  from dribblelab.sim.env import build_env, task_cfg
-  from dribblelab.tasks.dribble.avoidance import apply_avoidance
-
   env_cfg = task_cfg(task_id, play=play)
   apply_avoidance(env_cfg, avoidance)
   return RslRlVecEnvWrapper(build_env(env_cfg, num_envs, device, sim, seed=seed))
@@ -231,8 +235,6 @@ def build_vec_env(
 
 def make_teacher(runner, data: dict[str, Any]):
   """A frozen copy of the policy architecture holding the teacher's weights."""
-  import copy
-
   teacher = copy.deepcopy(runner.alg.get_policy())
   teacher.load_state_dict(data["actor_state_dict"])
   return teacher
@@ -253,8 +255,6 @@ def widen_unseen_inputs(model: torch.nn.Module) -> int:
   stage's states is unchanged. The count is kept too: the other inputs' statistics
   stay as trained.
   """
-  from rsl_rl.modules import EmpiricalNormalization
-
   normalizer = getattr(model, "obs_normalizer", None)
   if not isinstance(normalizer, EmpiricalNormalization):
     return 0
@@ -267,8 +267,6 @@ def widen_unseen_inputs(model: torch.nn.Module) -> int:
 
 def train_stage(cfg: TrainConfig) -> Path:
   """Train one stage to its budget; returns its final checkpoint."""
-  from dribblelab.train.runner import DribbleRunner
-
   stage = resolve_stage(cfg)
   task_id = task_of(stage.stage)
   # Read every input checkpoint before anything is written.
@@ -385,12 +383,6 @@ def train_stage(cfg: TrainConfig) -> Path:
 
 
 def task_of(stage: int | str) -> str:
-  from dribblelab.tasks.dribble.stages import (
-    ROBUST_TASK_ID,
-    WALK_TASK_ID,
-    stage_task_id,
-  )
-
   if stage == WALK:
     return WALK_TASK_ID
   return ROBUST_TASK_ID if stage == ROBUST else stage_task_id(int(stage))
