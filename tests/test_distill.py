@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import inspect
+import json
 import re
 import shutil
 
@@ -15,11 +16,13 @@ from dribblelab.checkpoints import DribbleError, load_checkpoint
 from dribblelab.configs import DistillConfig
 from dribblelab.policy.deployable import DeployablePolicy
 from dribblelab.policy.visual import (
+  FAST_FRAMES_PER_CALL,
   HIDDEN_DIM,
   LATENT_DIM,
   DepthCNN,
   VisualAdaptationModule,
   cnn_cost,
+  resolve_cnn_compute,
 )
 from dribblelab.train.distill import (
   DistillTrainer,
@@ -146,6 +149,54 @@ def test_latent_loss_falls_when_overfitting_a_fixed_batch():
     optimizer.step()
     losses.append(loss.item())
   assert losses[-1] < 0.1 * losses[0], (losses[0], losses[-1])
+
+
+def test_bf16_cnn_follows_fp32_and_chunks_change_nothing():
+  """The fast path's CNN (bf16 autocast, calls of 64 frames) gives the fp32
+  path's embeddings and gradients to bf16's precision, in fp32, and leaves the
+  weights alone; calls of 64 frames at fp32 give the one-call embedding."""
+  torch.manual_seed(0)
+  cnn = DepthCNN()
+  weights = {k: v.clone() for k, v in cnn.state_dict().items()}
+  depth = torch.rand(150, 1, H, W)  # not a multiple of 64: a short last call
+  reference = cnn(depth)
+  cnn.set_compute("fp32", FAST_FRAMES_PER_CALL)
+  assert torch.allclose(cnn(depth), reference, atol=1e-5)
+
+  def gradient(precision: str, frames_per_call: int | None) -> torch.Tensor:
+    cnn.set_compute(precision, frames_per_call)
+    cnn.zero_grad()
+    out = cnn(depth)
+    assert out.dtype == torch.float32
+    out.pow(2).sum().backward()
+    return torch.cat([p.grad.flatten() for p in cnn.parameters()])
+
+  cnn.set_compute("bf16", FAST_FRAMES_PER_CALL)
+  fast = cnn(depth)
+  assert fast.dtype == torch.float32
+  error = (fast - reference).norm() / reference.norm()
+  assert 0.0 < error < 0.02, error  # bf16 indeed ran, and its error is bf16's
+  g32, g16 = gradient("fp32", None), gradient("bf16", FAST_FRAMES_PER_CALL)
+  assert torch.nn.functional.cosine_similarity(g32, g16, dim=0) > 0.995
+  assert all(torch.equal(v, weights[k]) for k, v in cnn.state_dict().items())
+  assert set(cnn.state_dict()) == set(weights)  # nothing of the mode is saved
+
+
+def test_cnn_precision_names_resolve_per_device(monkeypatch):
+  import dribblelab.policy.visual as visual_module
+
+  assert resolve_cnn_compute("fp32", "cpu") == ("fp32", None)
+  assert resolve_cnn_compute("bf16", "cpu") == ("bf16", FAST_FRAMES_PER_CALL)
+  assert resolve_cnn_compute("bf16", "cuda:0") == ("bf16", None)
+  assert resolve_cnn_compute("auto", "cuda:0") == ("fp32", None)
+  monkeypatch.setattr(visual_module, "bf16_matmul_in_hardware", lambda: True)
+  assert resolve_cnn_compute("auto", "cpu") == ("bf16", FAST_FRAMES_PER_CALL)
+  monkeypatch.setattr(visual_module, "bf16_matmul_in_hardware", lambda: False)
+  assert resolve_cnn_compute("auto", "cpu") == ("fp32", None)
+  with pytest.raises(ValueError, match="fp16"):
+    resolve_cnn_compute("fp16", "cpu")  # type: ignore[arg-type]
+  with pytest.raises(ValueError, match="fp16"):
+    DepthCNN().set_compute("fp16")  # type: ignore[arg-type]
 
 
 class FakeHead:
@@ -552,6 +603,9 @@ def test_distill_smoke_writes_a_deployable_checkpoint(distilled_run):
   for key, value in stage3["actor_state_dict"].items():
     assert torch.equal(data["actor_state_dict"][key], value)
   assert list((distilled_run / "phase2").glob("events.out.tfevents.*"))
+  # The precision the CNN ran at is the resolved one, never "auto".
+  config = json.loads((distilled_run / "phase2" / "distill_config.json").read_text())
+  assert config["cnn_precision"] == resolve_cnn_compute("auto", "cpu")[0]
   # The curves read phase 2's training time and losses from these logs.
   from dribblelab.report.curves import stage_curve
 

@@ -7,6 +7,7 @@ with like; machines here are shared and noisy, so read ratios, not absolutes.
 
 from __future__ import annotations
 
+import functools
 import os
 import platform
 import statistics
@@ -32,16 +33,18 @@ from dribblelab.policy.actor import PRIVILEGED_GROUP, PROPRIO_GROUP
 from dribblelab.policy.build import build_actor
 from dribblelab.policy.deployable import DeployablePolicy
 from dribblelab.policy.visual import (
+  FAST_FRAMES_PER_CALL,
   HEAD_DIM,
   HIDDEN_DIM,
   DepthCNN,
   VisualAdaptationModule,
+  resolve_cnn_compute,
 )
 from dribblelab.robots.t1 import BODY_JOINTS, DEPTH_HEIGHT, DEPTH_WIDTH
 from dribblelab.sim import resolve_backend
 from dribblelab.sim.env import backend_of, build_env, task_cfg
 from dribblelab.sim.mujoco_c import physics_threads
-from dribblelab.spec import PRIVILEGED_DIM, PROPRIO_DIM
+from dribblelab.spec import PRIVILEGED_DIM, PROPRIO_DIM, CnnPrecisionName
 from dribblelab.tasks.dribble.stages import DEPTH_TASK_ID
 from dribblelab.train.distill import DistillTrainer, resolve_budget
 from dribblelab.train.phase1 import (
@@ -209,6 +212,8 @@ def training_rate(
 class DistillRate:
   sim: str
   num_envs: int
+  precision: str
+  """The CNN's precision and frames per call, e.g. ``bf16, 64 frames/call``."""
   samples_per_s: float
   rollout_s: float
   """Seconds per iteration in the rollout (physics, depth, the module acting)."""
@@ -224,10 +229,16 @@ CNN_BENCH_BATCH = 256
 """Frames per call in the CNN layout timing."""
 
 
-def distill_rate(num_envs: int, iterations: int, device: str, sim: str) -> DistillRate:
-  """Phase 2 at ``num_envs``: rollout and update as `dribble distill` runs them,
-  after one warm-up iteration, on a freshly initialised actor and visual module
-  (the rate does not depend on the weights)."""
+def distill_rate(
+  num_envs: int,
+  iterations: int,
+  device: str,
+  sim: str,
+  precision: CnnPrecisionName = "fp32",
+) -> DistillRate:
+  """Phase 2 at ``num_envs``: rollout and update as `dribble distill` runs them
+  with the CNN at ``precision``, after one warm-up iteration, on a freshly
+  initialised actor and visual module (the rate does not depend on the weights)."""
   # The env groups per window of the preset that trains on this device (cpu on a
   # CPU, paper on CUDA), as `dribble distill` splits them.
   preset = "cpu" if torch.device(device).type == "cpu" else "paper"
@@ -240,6 +251,8 @@ def distill_rate(num_envs: int, iterations: int, device: str, sim: str) -> Disti
     ).to(device)
     actor.requires_grad_(False)
     visual = VisualAdaptationModule().to(device)
+    compute = resolve_cnn_compute(precision, device)
+    visual.cnn.set_compute(*compute)
     trainer = DistillTrainer(
       DistillConfig(),
       env,
@@ -268,6 +281,7 @@ def distill_rate(num_envs: int, iterations: int, device: str, sim: str) -> Disti
   return DistillRate(
     sim,
     num_envs,
+    _compute_text(*compute),
     samples / wall,
     timings["rollout"] / iterations,
     timings["update"] / iterations,
@@ -275,22 +289,45 @@ def distill_rate(num_envs: int, iterations: int, device: str, sim: str) -> Disti
   )
 
 
+def _compute_text(precision: str, frames_per_call: int | None) -> str:
+  calls = (
+    "the batch in one call"
+    if frames_per_call is None
+    else (f"{frames_per_call} frames/call")
+  )
+  return f"{precision}, {calls}"
+
+
 def cnn_layouts(batch: int, repeats: int = 3) -> dict[str, tuple[float, float]]:
   """Milliseconds per frame of the visual module's CNN, forward and forward plus
-  backward, on a batch of depth frames, in torch's default (contiguous) layout
-  and in channels-last (the layout the module runs in), on every core."""
+  backward, on a batch of depth frames: in torch's default (contiguous) layout
+  and in channels-last (the layout the module runs in) at fp32, and channels-last
+  at bf16 as phase 2's fast path runs it, on every core."""
   threads = torch.get_num_threads()
   torch.set_num_threads(physics_threads())
   try:
     frames = torch.rand(batch, 1, DEPTH_HEIGHT, DEPTH_WIDTH)
     results = {}
-    for layout in (torch.contiguous_format, torch.channels_last):
-      cnn = DepthCNN().to(memory_format=layout)
+    variants = (
+      ("contiguous, fp32", torch.contiguous_format, ("fp32", None)),
+      ("channels-last, fp32", torch.channels_last, ("fp32", None)),
+      ("channels-last, bf16", torch.channels_last, ("bf16", None)),
+      (
+        f"channels-last, bf16, {FAST_FRAMES_PER_CALL} frames/call",
+        torch.channels_last,
+        ("bf16", FAST_FRAMES_PER_CALL),
+      ),
+    )
+    for name, layout, compute in variants:
+      cnn = DepthCNN().to(memory_format=layout).set_compute(*compute)
       x = frames.contiguous(memory_format=layout)
+      if layout is torch.channels_last:
+        forward = functools.partial(cnn, x)
+      else:
 
-      def forward(cnn=cnn, x=x) -> torch.Tensor:
-        # Past DepthCNN.forward, which would put the frames in channels-last.
-        return cnn.head(cnn.conv(x))
+        def forward(cnn=cnn, x=x) -> torch.Tensor:
+          # Past DepthCNN.forward, which would put the frames in channels-last.
+          return cnn.head(cnn.conv(x))
 
       def forward_backward(cnn=cnn, forward=forward) -> None:
         cnn.zero_grad()
@@ -299,7 +336,6 @@ def cnn_layouts(batch: int, repeats: int = 3) -> dict[str, tuple[float, float]]:
       with torch.no_grad():
         fwd = _ms_per_call(forward, repeats) / batch
       both = _ms_per_call(forward_backward, repeats) / batch
-      name = "channels-last" if layout is torch.channels_last else "contiguous"
       results[name] = (fwd, both)
   finally:
     torch.set_num_threads(threads)
@@ -428,14 +464,15 @@ def render_markdown(
       f"{DISTILL_BENCH_STEPS} frames, the envs split into groups as the device's "
       "preset splits them, one optimizer step each), rollout and update together:",
       "",
-      "| backend | envs | optimizer steps/it | samples/s | rollout [s/it] "
-      "| update [s/it] |",
-      "|:--|--:|--:|--:|--:|--:|",
+      "| backend | envs | CNN | optimizer steps/it | samples/s | rollout [s/it] "
+      "| update [s/it] | samples/s against the first row |",
+      "|:--|--:|:--|--:|--:|--:|--:|--:|",
     ]
     for d in distilling:
       lines.append(
-        f"| {d.sim} | {d.num_envs} | {d.optimizer_steps} | {d.samples_per_s:.0f} "
-        f"| {d.rollout_s:.2f} | {d.update_s:.2f} |"
+        f"| {d.sim} | {d.num_envs} | {d.precision} | {d.optimizer_steps} "
+        f"| {d.samples_per_s:.0f} | {d.rollout_s:.2f} | {d.update_s:.2f} "
+        f"| {d.samples_per_s / distilling[0].samples_per_s:.2f}x |"
       )
   if layouts:
     lines += [
@@ -443,7 +480,7 @@ def render_markdown(
       f"The visual module's CNN per {DEPTH_HEIGHT}x{DEPTH_WIDTH} depth frame (batch of "
       f"{CNN_BENCH_BATCH}, every core):",
       "",
-      "| layout | forward [ms/frame] | forward + backward [ms/frame] |",
+      "| layout, precision | forward [ms/frame] | forward + backward [ms/frame] |",
       "|:--|--:|--:|",
     ]
     for name, (fwd, both) in layouts.items():
@@ -469,6 +506,7 @@ def bench(cfg: BenchConfig) -> str:
   sims, tasks = cfg.sims, cfg.tasks
   train_envs, train_iterations = cfg.train_envs, cfg.train_iterations
   distill_envs, distill_iterations = cfg.distill_envs, cfg.distill_iterations
+  precisions = cfg.distill_precisions
   if not env_counts or min(env_counts) <= 0 or steps <= 0 or repeats <= 0:
     raise DribbleError("--env-counts, --steps and --repeats must all be positive.")
   if train_envs is not None and (train_envs <= 0 or train_iterations <= 0):
@@ -486,6 +524,7 @@ def bench(cfg: BenchConfig) -> str:
   if distill_envs is not None:
     command += (
       f" --distill-envs {distill_envs} --distill-iterations {distill_iterations}"
+      f" --distill-precisions {' '.join(precisions)}"
     )
   results = env_throughput(env_counts, steps, device, sims, tasks)
   training = [
@@ -493,8 +532,9 @@ def bench(cfg: BenchConfig) -> str:
     for sim in (sims if train_envs is not None else [])
   ]
   distilling = [
-    distill_rate(distill_envs, distill_iterations, device, sim)
+    distill_rate(distill_envs, distill_iterations, device, sim, precision)
     for sim in (sims if distill_envs is not None else [])
+    for precision in precisions
   ]
   layouts = cnn_layouts(CNN_BENCH_BATCH) if distill_envs is not None else None
   latency = policy_latency(repeats)

@@ -32,6 +32,7 @@ from dribblelab.spec import (
   CONDITIONS,
   IMITATION_COEF_DEFAULT,
   AvoidanceName,
+  CnnPrecisionName,
   Condition,
   ShippedName,
 )
@@ -250,6 +251,11 @@ class DistillConfig(SimConfig):
   teacher_mix_iterations: Annotated[int | None, NON_NEGATIVE] = None
   """Iterations after the hold over which that probability falls linearly to 0
   (default: the preset's; 100 on cpu, 200 at paper scale)."""
+  cnn_precision: CnnPrecisionName = "auto"
+  """How the CNN computes: fp32, bf16 (CPU autocast on fp32 weights, about 2x
+  faster forward and backward on this project's CPU, docs/benchmarks.md) or auto
+  (bf16 where the CPU multiplies bf16 in hardware: AMX or AVX512-BF16; fp32
+  elsewhere and on CUDA). Evaluation and export always run fp32."""
   out_of_view: OutOfView = "ground-truth"
   """How the student acts while the ball is out of the camera's view, as evaluation
   runs it: ground-truth (the paper's protocol) puts the true ball position in place
@@ -503,6 +509,9 @@ class BenchConfig:
   on each backend, and the visual CNN in both memory layouts."""
   distill_iterations: Annotated[int, COUNT] = 2
   """Timed phase-2 iterations (after one warm-up iteration)."""
+  distill_precisions: tuple[CnnPrecisionName, ...] = ("fp32", "bf16")
+  """CNN precisions to time phase 2 at, side by side in the same run (fp32 is the
+  path of sessions 1-11)."""
   repeats: Annotated[int, COUNT] = 200
   """Timed policy calls for the latency percentiles."""
   device: str = "auto"

@@ -26,6 +26,12 @@ AvoidanceName = Literal[
 ``paper`` is the paper's 25 reward terms and our imitation term, unchanged."""
 AVOIDANCE_NAMES: tuple[AvoidanceName, ...] = get_args(AvoidanceName)
 
+CnnPrecisionName = Literal["auto", "fp32", "bf16"]
+"""How phase 2 computes the visual module's CNN: ``fp32`` (the path of sessions 1-11),
+``bf16`` (CPU autocast, fp32 weights, the frames in calls of 64) or ``auto`` (bf16
+where the CPU multiplies bf16 in hardware, fp32 elsewhere and on CUDA)."""
+CNN_PRECISION_NAMES: tuple[CnnPrecisionName, ...] = get_args(CnnPrecisionName)
+
 ObstacleMode = Literal["absent", "static", "attacker"]
 OBSTACLE_MODE_IDS: dict[str, int] = {"absent": 0, "static": 1, "attacker": 2}
 """Integer id of each obstacle mode, as the scene sampler stores it."""

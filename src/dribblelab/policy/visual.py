@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Literal
 
 import torch
 import torch.nn as nn
@@ -25,6 +26,7 @@ from dribblelab.spec import (
   OBSTACLE_PRESENT,
   ORACLE_NONE,
   PRIVILEGED_LAYOUT,
+  CnnPrecisionName,
   privileged_slice,
 )
 
@@ -42,6 +44,39 @@ CONV_LAYERS = (
   (64, 64, 3, 2, 1),
 )
 """(in channels, out channels, kernel, stride, padding) of each convolution."""
+
+CnnPrecision = Literal["fp32", "bf16"]
+FAST_FRAMES_PER_CALL = 64
+"""Frames per convolution call on the fast path. The feature maps of a call then
+stay in the caches between a convolution and its ELU, forward and backward: on
+two cores, whose memory moves about 8 GB/s, the ELUs of a 1,024-frame call took
+40% of the CNN's time (docs/benchmarks.md, "Phase 2 at bf16")."""
+
+
+def bf16_matmul_in_hardware() -> bool:
+  """Whether this CPU multiplies bfloat16 in hardware (AMX tiles or AVX512-BF16),
+  where oneDNN's bf16 convolutions run about twice as fast as fp32 ones."""
+  cpu = getattr(torch, "cpu", None)
+  try:
+    return bool(cpu._is_amx_tile_supported() or cpu._is_avx512_bf16_supported())
+  except AttributeError:  # a torch without these probes: assume not
+    return False
+
+
+def resolve_cnn_compute(
+  name: CnnPrecisionName, device: str | torch.device
+) -> tuple[CnnPrecision, int | None]:
+  """The precision and frames per call a config's ``cnn_precision`` means on
+  ``device`` (:meth:`DepthCNN.set_compute`'s arguments)."""
+  on_cpu = torch.device(device).type == "cpu"
+  if name == "auto":
+    name = "bf16" if on_cpu and bf16_matmul_in_hardware() else "fp32"
+  if name == "fp32":
+    return "fp32", None
+  if name == "bf16":
+    # A GPU keeps its whole batch in one call: its caches are not the limit.
+    return "bf16", FAST_FRAMES_PER_CALL if on_cpu else None
+  raise ValueError(f"unknown CNN precision '{name}': auto, fp32 or bf16.")
 
 
 class DepthCNN(nn.Module):
@@ -62,13 +97,36 @@ class DepthCNN(nn.Module):
     with torch.no_grad():
       flat = self.conv(torch.zeros(1, 1, DEPTH_HEIGHT, DEPTH_WIDTH)).numel()
     self.head = nn.Sequential(nn.Flatten(), nn.Linear(flat, EMBED_DIM), nn.ELU())
+    self.precision: CnnPrecision = "fp32"
+    """How the layers compute (not saved with the weights, which stay fp32):
+    fp32, or bf16 under CPU autocast (fp32 weights, bf16 products)."""
+    self.frames_per_call: int | None = None
+    """Frames per call of the layers; None: the whole batch in one call."""
+
+  def set_compute(
+    self, precision: CnnPrecision, frames_per_call: int | None = None
+  ) -> DepthCNN:
+    """Choose how :meth:`forward` computes; the weights are untouched."""
+    if precision not in ("fp32", "bf16"):
+      raise ValueError(f"unknown CNN precision '{precision}': fp32 or bf16.")
+    self.precision, self.frames_per_call = precision, frames_per_call
+    return self
 
   def forward(self, depth: torch.Tensor) -> torch.Tensor:
-    """[B, 1, 108, 192] -> [B, 64]."""
+    """[B, 1, 108, 192] -> [B, 64], in fp32 whatever the precision inside."""
     # Channels-last convolutions are faster on a CPU (1.1x forward, 1.3x forward
     # and backward on two cores, `dribble bench --distill-envs`, docs/benchmarks.md);
     # the flattened features, and so the weights, are the same in either layout.
-    return self.head(self.conv(depth.contiguous(memory_format=torch.channels_last)))
+    depth = depth.contiguous(memory_format=torch.channels_last)
+    with torch.autocast(
+      depth.device.type, dtype=torch.bfloat16, enabled=self.precision == "bf16"
+    ):
+      if self.frames_per_call is None or depth.shape[0] <= self.frames_per_call:
+        embedding = self.head(self.conv(depth))
+      else:
+        chunks = depth.split(self.frames_per_call)
+        embedding = torch.cat([self.head(self.conv(c)) for c in chunks])
+    return embedding.float()
 
 
 def cnn_cost(cnn: DepthCNN) -> tuple[int, int]:

@@ -43,7 +43,7 @@ from dribblelab.device import resolve_device
 from dribblelab.errors import require_positive
 from dribblelab.files import atomic_write_text
 from dribblelab.policy.build import actor_from_checkpoint, load_visual
-from dribblelab.policy.visual import VisualAdaptationModule
+from dribblelab.policy.visual import VisualAdaptationModule, resolve_cnn_compute
 from dribblelab.sim import resolve_backend
 from dribblelab.sim.mujoco_c import on_all_cores
 from dribblelab.spec import (
@@ -234,8 +234,11 @@ def distill(cfg: DistillConfig) -> Path:
           "start afresh."
         )
       start = int(seed_data["iter"]) + 1
+    precision, frames_per_call = resolve_cnn_compute(cfg.cnn_precision, device)
+    visual.cnn.set_compute(precision, frames_per_call)
     data_parallel.broadcast_module(visual)
     config = _run_config(cfg, budget, source, device, sim)
+    config["cnn_precision"] = precision
     config["processes"] = data_parallel.world_size()
     if main:
       if cfg.overwrite and out_dir.exists():
