@@ -12,7 +12,7 @@ from typing import Any
 
 import tyro
 
-from dribblelab.arguments import check_arguments, require_writable_dir
+from dribblelab.arguments import check_arguments
 
 # Only configs are imported up here (no torch, no mjlab): `dribble --help` and the
 # parsing of every command answer at once; each handler imports its work.
@@ -54,23 +54,16 @@ def _eval(cfg: EvalConfig) -> None:
 
 
 def _report(cfg: ReportConfig) -> None:
-  from dribblelab.report.report import build_report
+  from dribblelab.report.report import report
 
-  for path in build_report(cfg.eval_dir, strict_dir=cfg.strict):
+  for path in report(cfg):
     print(f"[dribble] wrote {path}")
 
 
 def _curves(cfg: CurvesConfig) -> None:
-  from dribblelab.report.curves import check_comparable, write_comparison, write_curves
+  from dribblelab.report.curves import curves
 
-  out = cfg.out or cfg.run_dir / "curves"
-  require_writable_dir(out, "--out")
-  if cfg.compare:
-    check_comparable([cfg.run_dir, *cfg.compare])  # before anything is written
-  written = write_curves(cfg.run_dir, out)
-  if cfg.compare:
-    written += write_comparison([cfg.run_dir, *cfg.compare], out)
-  for path in written:
+  for path in curves(cfg):
     print(f"[dribble] wrote {path}")
 
 
@@ -126,17 +119,9 @@ def _curriculum(cfg: CurriculumConfig) -> None:
 
 
 def _ship(cfg: ShipConfig) -> None:
-  from dribblelab.deploy.export import export_shipped
-  from dribblelab.shipped import ship
+  from dribblelab.deploy.export import ship_checkpoint
 
-  entry = ship(
-    cfg.checkpoint,
-    cfg.name,
-    cfg.command,
-    notes=cfg.notes,
-    overwrite=cfg.overwrite,
-    export_onnx=export_shipped if cfg.onnx else None,
-  )
+  entry = ship_checkpoint(cfg)
   print(f"[dribble] shipped {entry.name}: {entry.file}, sha256 {entry.sha256}")
   if entry.onnx:
     print(f"[dribble] and its ONNX export: {entry.onnx}, sha256 {entry.onnx_sha256}")

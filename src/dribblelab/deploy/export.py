@@ -21,13 +21,14 @@ from dribblelab.checkpoints import (
   infer_kind,
   load_checkpoint,
 )
-from dribblelab.configs import ExportConfig
+from dribblelab.configs import ExportConfig, ShipConfig
 from dribblelab.console import captured_stdout
 from dribblelab.eval.rollout import build_eval_env
 from dribblelab.files import atomic_output, atomic_write_text
 from dribblelab.policy.build import actor_from_checkpoint, load_visual
 from dribblelab.policy.deployable import DeployablePolicy
 from dribblelab.robots import t1
+from dribblelab.shipped import ShippedModel, ship
 from dribblelab.tasks.dribble import env_cfg, stages
 from dribblelab.tasks.dribble.mdp import geometry
 
@@ -294,3 +295,16 @@ def export_shipped(weights: Path, name: str, directory: Path) -> Path:
     onnx_path.replace(directory / f"{name}.onnx")
     sidecar_path.replace(directory / f"{name}.json")
   return directory / f"{name}.onnx"
+
+
+def ship_checkpoint(cfg: ShipConfig) -> ShippedModel:
+  """`dribble ship`: ``cfg.checkpoint``'s inference weights under ``cfg.name``,
+  with their ONNX export unless ``cfg.onnx`` is off."""
+  return ship(
+    cfg.checkpoint,
+    cfg.name,
+    cfg.command,
+    notes=cfg.notes,
+    overwrite=cfg.overwrite,
+    export_onnx=export_shipped if cfg.onnx else None,
+  )

@@ -47,10 +47,11 @@ CONV_LAYERS = (
 
 CnnPrecision = Literal["fp32", "bf16"]
 FAST_FRAMES_PER_CALL = 64
-"""Frames per convolution call on the fast path. The feature maps of a call then
-stay in the caches between a convolution and its ELU, forward and backward: on
-two cores, whose memory moves about 8 GB/s, the ELUs of a 1,024-frame call took
-40% of the CNN's time (docs/benchmarks.md, "Phase 2 at bf16")."""
+"""Frames per convolution call on the fast path: at bf16, forward and backward of
+1,024 frames took 0.54 ms per frame in calls of 16 or 64 frames against 0.68 in
+one call (two cores, docs/benchmarks.md, "Phase 2 at bf16"), smaller feature maps
+fitting the caches between a convolution and its ELU (ELUs were 40% of the
+one-call time)."""
 
 
 def bf16_matmul_in_hardware() -> bool:

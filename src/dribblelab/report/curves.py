@@ -17,6 +17,8 @@ from pathlib import Path
 
 from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
+from dribblelab.arguments import require_writable_dir
+from dribblelab.configs import CurvesConfig
 from dribblelab.errors import DribbleError
 from dribblelab.files import atomic_output, atomic_write_text
 from dribblelab.spec import (
@@ -522,4 +524,17 @@ def write_comparison(run_dirs: list[Path], out: Path) -> list[Path]:
       "with the same stage folder (walk/, stage0-3/, robust/, phase2/, phase2_robust/) as "
       "--run-dir."
     )
+  return written
+
+
+def curves(cfg: CurvesConfig) -> list[Path]:
+  """`dribble curves`: a run's curves into ``cfg.out`` (default RUN/curves), and
+  with ``cfg.compare`` the runs side by side; returns the written paths."""
+  out = cfg.out or cfg.run_dir / "curves"
+  require_writable_dir(out, "--out")
+  if cfg.compare:
+    check_comparable([cfg.run_dir, *cfg.compare])  # before anything is written
+  written = write_curves(cfg.run_dir, out)
+  if cfg.compare:
+    written += write_comparison([cfg.run_dir, *cfg.compare], out)
   return written

@@ -20,6 +20,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Circle
 
+from dribblelab.configs import ReportConfig
 from dribblelab.errors import BadRecordsError, MissingInputError
 from dribblelab.eval.records import TrialRecord, read_records
 from dribblelab.files import atomic_output, atomic_write_text
@@ -740,3 +741,9 @@ def build_report(eval_dir: Path, strict_dir: Path | None = None) -> list[Path]:
   if trajectories:
     written.append(plot_trajectories(trajectories, eval_dir / "trajectories.png"))
   return written
+
+
+def report(cfg: ReportConfig) -> list[Path]:
+  """`dribble report`: the tables and plots of ``cfg.eval_dir`` (with the strict
+  rows of ``cfg.strict``); returns the written paths."""
+  return build_report(cfg.eval_dir, strict_dir=cfg.strict)
