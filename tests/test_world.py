@@ -420,3 +420,25 @@ def test_blocked_flag_on_hand_built_geometry(depth_env):
   assert clearance[0].item() == pytest.approx(
     math.hypot(1.0, 0.5) - 0.11 - 0.22, abs=0.01
   )
+
+
+def test_depth_image_maps_misses_to_far_and_clips_to_near_far():
+  """The observation's depth on a frame built by hand: misses (0) read as far,
+  values clip to [near, far], everything divided by far; bit for bit the
+  reference formula (a where, then a clamp, then a division)."""
+  from types import SimpleNamespace
+
+  from dribblelab.tasks.dribble.mdp.observations import depth_image
+
+  raw = torch.tensor([0.0, 0.05, 0.3, 2.5, 7.0, 11.0, 0.0]).view(1, 1, 7, 1)
+  raw = raw.permute(0, 2, 3, 1).contiguous()  # [B, H, W, 1], the sensor's layout
+  sensor = SimpleNamespace(data=SimpleNamespace(depth=raw.clone()))
+  env = SimpleNamespace(scene={"cam": sensor})
+  image = depth_image(env, "cam", near=0.1, far=10.0)
+  expected = torch.tensor([1.0, 0.01, 0.03, 0.25, 0.7, 1.0, 1.0]).view(1, 1, 7, 1)
+  assert image.shape == (1, 1, 7, 1)
+  assert torch.allclose(image, expected)
+  permuted = raw.permute(0, 3, 1, 2)
+  reference = torch.where(permuted <= 0.0, torch.full_like(permuted, 10.0), permuted)
+  assert torch.equal(image, reference.clamp(min=0.1, max=10.0) / 10.0)
+  assert torch.equal(sensor.data.depth, raw)  # the sensor's frame is untouched

@@ -488,14 +488,34 @@ class DistillTrainer:
     self.episode_start = torch.ones(env.num_envs, dtype=torch.bool, device=env.device)
     self.use_teacher = torch.zeros(env.num_envs, 1, dtype=torch.bool, device=env.device)
     self.episodes = EpisodeEnds()
+    self._frames: Frames | None = None
+
+  def _frame_storage(self, obs) -> Frames:
+    """The rollout's frames [steps, B, ...], allocated at the first rollout and
+    refilled by every later one. A fresh stack of a rollout's depth frames (680 MB
+    at 256 envs x 32 steps) is a fresh mapping of memory each iteration, whose
+    page faults cost more than the copy itself (docs/benchmarks.md)."""
+    if self._frames is None:
+      like = {
+        "depth": obs["depth"],
+        "head": obs[HEAD_GROUP],
+        "privileged": obs["privileged"],
+        "visible": obs[VISIBILITY_GROUP],
+        "starts": self.episode_start,
+        "teacher": self.use_teacher,
+      }
+      self._frames = {
+        k: torch.empty((self.steps, *v.shape), dtype=v.dtype, device=v.device)
+        for k, v in like.items()
+      }
+    return self._frames
 
   @torch.no_grad()
   def rollout(self, obs, mix: float) -> tuple[Any, list[torch.Tensor], Frames]:
     """``steps`` env steps; returns the last observation, the GRU state at each
-    window's start and the frames the update learns from."""
-    frames: dict[str, list[torch.Tensor]] = {
-      k: [] for k in ("depth", "head", "privileged", "visible", "starts", "teacher")
-    }
+    window's start and the frames the update learns from (refilled by the next
+    rollout: copy what must outlive the iteration)."""
+    frames = self._frame_storage(obs)
     window_starts = []
     for t in range(self.steps):
       if t % self.seq_len == 0:
@@ -509,18 +529,18 @@ class DistillTrainer:
       action, out, aim = self.alg.act(obs, self.hidden, self.use_teacher)
       self.hidden = out.hidden
       self.head.set_ball_estimate(*aim)
-      frames["depth"].append(obs["depth"])
-      frames["head"].append(obs[HEAD_GROUP])
-      frames["privileged"].append(obs["privileged"])
-      frames["visible"].append(obs[VISIBILITY_GROUP])
-      frames["starts"].append(self.episode_start.clone())
-      frames["teacher"].append(self.use_teacher.clone())
+      frames["depth"][t].copy_(obs["depth"])
+      frames["head"][t].copy_(obs[HEAD_GROUP])
+      frames["privileged"][t].copy_(obs["privileged"])
+      frames["visible"][t].copy_(obs[VISIBILITY_GROUP])
+      frames["starts"][t].copy_(self.episode_start)
+      frames["teacher"][t].copy_(self.use_teacher)
       length = self.env.episode_length_buf + 1
       next_obs, _, terminated, timed_out, _ = self.env.step(action)
       self.episode_start = terminated | timed_out
       self.episodes.add(self.env, self.episode_start, self.use_teacher[:, 0], length)
       obs = type(obs)(next_obs, batch_size=obs.batch_size)
-    return obs, window_starts, {k: torch.stack(v) for k, v in frames.items()}
+    return obs, window_starts, frames
 
   def iteration(self, obs, mix: float) -> tuple[dict[str, float], Any]:
     """One rollout and its updates; returns the logs (short names are

@@ -84,5 +84,8 @@ def depth_image(
   depth = sensor.data.depth
   assert depth is not None, f"Camera '{sensor_name}' renders no depth."
   depth = depth.permute(0, 3, 1, 2)  # [B, 1, H, W]
-  depth = torch.where(depth <= 0.0, torch.full_like(depth, far), depth)
-  return depth.clamp(min=near, max=far) / far
+  # One new tensor, changed in place: the same values as clamping a copy with the
+  # misses set to far (far lies in [near, far]), at a quarter of the allocations.
+  image = depth.clamp(min=near, max=far)
+  image.masked_fill_(depth <= 0.0, far)
+  return image.div_(far)
