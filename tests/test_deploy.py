@@ -252,13 +252,26 @@ def test_bench_runs_at_its_smallest_size(tmp_path):
   assert "physics" in cells[5] and "managers" in cells[5]
   assert "| mujoco | 2 |" in text and "| warp | 2 |" in text
   assert "onnxruntime" in text and "pytorch" in text
-  # Phase 2's rate on each backend, and the CNN in both layouts, all measured.
+  # Phase 2's rate on each backend at each CNN precision (the first row the
+  # ratios' base), and the CNN in both layouts and both precisions, all measured.
   phase2 = text.split("Training throughput, phase 2")[1].split("visual module's CNN")[0]
   for sim in ("mujoco", "warp"):
-    row = next(line for line in phase2.splitlines() if f"| {sim} | 2 |" in line)
-    assert all(float(c) > 0 for c in row.strip("|").split("|")[2:])
-    # The cpu preset's 8 env groups, capped at the 2 envs: one step per env.
-    assert row.strip("|").split("|")[2].strip() == "2"
-  for layout in ("contiguous", "channels-last"):
+    for precision in ("fp32, the batch in one call", "bf16, 64 frames/call"):
+      row = next(
+        line for line in phase2.splitlines() if f"| {sim} | 2 | {precision} |" in line
+      )
+      cells = [c.strip() for c in row.strip("|").split("|")]
+      # The cpu preset's 8 env groups, capped at the 2 envs: one step per env.
+      assert cells[3] == "2"
+      assert all(float(c) > 0 for c in cells[4:7])
+      assert float(cells[7].rstrip("x")) > 0
+  first = next(line for line in phase2.splitlines() if "| 2 | fp32" in line)
+  assert first.rstrip().endswith("| 1.00x |")
+  for layout in (
+    "contiguous, fp32",
+    "channels-last, fp32",
+    "channels-last, bf16",
+    "channels-last, bf16, 64 frames/call",
+  ):
     row = next(line for line in text.splitlines() if f"| {layout} |" in line)
     assert all(float(c) > 0 for c in row.strip("|").split("|")[1:])
