@@ -290,12 +290,10 @@ def distill_rate(
 
 
 def _compute_text(precision: str, frames_per_call: int | None) -> str:
-  calls = (
-    "the batch in one call"
-    if frames_per_call is None
-    else (f"{frames_per_call} frames/call")
-  )
-  return f"{precision}, {calls}"
+  """How the CNN computed, for the table: e.g. ``bf16, 64 frames/call``."""
+  if frames_per_call is None:
+    return f"{precision}, the batch in one call"
+  return f"{precision}, {frames_per_call} frames/call"
 
 
 def cnn_layouts(batch: int, repeats: int = 3) -> dict[str, tuple[float, float]]:

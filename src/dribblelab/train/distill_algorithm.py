@@ -13,21 +13,14 @@ saves.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import torch
 from torch.nn.functional import binary_cross_entropy_with_logits as bce
 
 from dribblelab.configs import DistillConfig
-from dribblelab.policy.visual import acting_estimate, split_privileged
+from dribblelab.policy.visual import VisualOutput, acting_estimate, split_privileged
 from dribblelab.spec import BALL_POS, BALL_VEL
 from dribblelab.tasks.dribble.env_cfg import HEAD_GROUP, VISIBILITY_GROUP
 from dribblelab.train import data_parallel
-
-if TYPE_CHECKING:
-  # The visual module's file imports the robot, hence mjlab: kept out of this
-  # module's import so that the pipeline's import stays light.
-  from dribblelab.policy.visual import VisualOutput
 
 Frames = dict[str, torch.Tensor]
 """A rollout's frames [T, B, ...] by name: ``depth``, ``head``, ``privileged``,
