@@ -192,9 +192,12 @@ class DaggerPPO(PPO):
     self._ppo_learning_rate: float | None = None
     self.teacher: MLPModel | None = None
     if init_checkpoint:
-      self._start_from(Path(init_checkpoint))
+      path = Path(init_checkpoint)
+      self.start_from(load_checkpoint(path, "init_checkpoint"), path, "init_checkpoint")
     if teacher_checkpoint:
-      self._teacher_from(Path(teacher_checkpoint))
+      path = Path(teacher_checkpoint)
+      data = load_checkpoint(path, "teacher_checkpoint")
+      self.teacher_from(data, path, "teacher_checkpoint")
     if freeze_encoder:
       # The robust fine-tune: the latent phase 2 learned stays the one the actor
       # reads. Adam skips parameters without a gradient.
@@ -202,25 +205,30 @@ class DaggerPPO(PPO):
         parameter.requires_grad_(False)
     self._probe_generator = torch.Generator().manual_seed(0)
 
-  def _start_from(self, path: Path) -> None:
-    """The previous stage's actor and critic, as `dribble train` starts a stage:
-    the agent config names them, so mjlab's own ``train`` starts there too."""
-    data = load_checkpoint(path, "init_checkpoint")
-    for model, key in (
-      (self.actor, "actor_state_dict"),
-      (self.critic, "critic_state_dict"),
+  def start_from(self, data: dict, path: Path, what: str) -> dict[str, int]:
+    """Start the stage from the previous stage's actor and critic in ``data`` (read
+    from ``path``, named ``what`` in errors), their never-varied inputs widened
+    (:func:`widen_unseen_inputs`); returns how many inputs each model widened.
+    `dribble train` calls it with the checkpoint it read up front, mjlab's own
+    ``train`` through the agent config's ``init_checkpoint``."""
+    widened = {}
+    for name, model, key in (
+      ("actor", self.get_policy(), "actor_state_dict"),
+      ("critic", self.critic, "critic_state_dict"),
     ):
-      check_matches(data, model, path, "init_checkpoint", key)
+      check_matches(data, model, path, what, key)
       model.load_state_dict(data[key])
-      widen_unseen_inputs(model)
+      widened[name] = widen_unseen_inputs(model)
+    return widened
 
-  def _teacher_from(self, path: Path) -> None:
-    """The frozen teacher from a checkpoint the agent config names: with it,
-    mjlab's own ``train`` (and its ``--gpu-ids``, one teacher per process) runs
-    stages 1-3 and the robust fine-tune as `dribble train` does."""
-    data = load_checkpoint(path, "teacher_checkpoint")
-    check_matches(data, self.actor, path, "teacher_checkpoint")
-    teacher = copy.deepcopy(self.actor)
+  def teacher_from(self, data: dict, path: Path, what: str) -> None:
+    """Attach the frozen teacher whose actor ``data`` holds (read from ``path``):
+    a copy of this actor's architecture with its weights. With the agent config's
+    ``teacher_checkpoint``, mjlab's own ``train`` (and its ``--gpu-ids``, one
+    teacher per process) runs stages 1-3 and the robust fine-tune as `dribble
+    train` does."""
+    check_matches(data, self.get_policy(), path, what)
+    teacher = copy.deepcopy(self.get_policy())
     teacher.load_state_dict(data["actor_state_dict"])
     self.set_teacher(teacher)
 

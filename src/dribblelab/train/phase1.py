@@ -7,7 +7,6 @@ stage's budget is spent, ``final.pt``. A stage with ``final.pt`` is finished.
 
 from __future__ import annotations
 
-import copy
 import json
 import shutil
 from dataclasses import asdict, dataclass, replace
@@ -233,13 +232,6 @@ def build_vec_env(
   return RslRlVecEnvWrapper(build_env(env_cfg, num_envs, device, sim, seed=seed))
 
 
-def make_teacher(runner, data: dict[str, Any]):
-  """A frozen copy of the policy architecture holding the teacher's weights."""
-  teacher = copy.deepcopy(runner.alg.get_policy())
-  teacher.load_state_dict(data["actor_state_dict"])
-  return teacher
-
-
 def widen_unseen_inputs(model: torch.nn.Module) -> int:
   """Give unit variance to the inputs ``model``'s normaliser never saw vary; returns
   how many it widened.
@@ -350,21 +342,17 @@ def train_stage(cfg: TrainConfig) -> Path:
     append_log(here / LOG_NAME, env_tables.getvalue() + runner_tables.getvalue())
 
     if teacher_data is not None:
-      runner.alg.set_teacher(make_teacher(runner, teacher_data))
+      runner.alg.teacher_from(teacher_data, stage.teacher, "--teacher checkpoint")
     if resume_data is not None:
       runner.load_state(resume_data)
       start = runner.current_learning_iteration
     else:
       if init_data is not None:
-        runner.alg.get_policy().load_state_dict(init_data["actor_state_dict"])
-        runner.alg.critic.load_state_dict(init_data["critic_state_dict"])
-        for name, model in (
-          ("actor", runner.alg.get_policy()),
-          ("critic", runner.alg.critic),
-        ):
-          if widened := widen_unseen_inputs(model):
+        widened = runner.alg.start_from(init_data, stage.init, "--init checkpoint")
+        for name, count in widened.items():
+          if count:
             print(
-              f"[dribble] {name}: {widened} inputs the previous stage never saw "
+              f"[dribble] {name}: {count} inputs the previous stage never saw "
               "vary are normalised with unit variance."
             )
       start = 0
