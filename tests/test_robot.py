@@ -10,6 +10,7 @@ import math
 import socket
 import subprocess
 import sys
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -266,17 +267,16 @@ def test_booster_lowcmd_is_built_in_the_hardware_order(sidecar):
   assert low.cmd_type == transport.sdk.LowCmdType.SERIAL
 
 
-@pytest.mark.slow
-def test_the_runtime_observation_equals_the_simulators(sidecar):
-  """The runtime's observation, built from the simulated robot's raw readings,
-  is the actor observation the simulator itself computes."""
-  import torch
-
+@contextmanager
+def _simulated_robot(condition: str):
+  """One simulated env of ``condition``, its head commanded as the robot's is, and
+  the runtime's view of it with odometry started at the robot's pose; yields
+  (env, robot, the first observation) and closes the env after."""
   from dribblelab.eval.robot_sim import RemoteRobot, RobotSimConfig
   from dribblelab.eval.rollout import build_eval_env
 
   env = build_eval_env(
-    "static", 1, "cpu", vision=True, sim="mujoco", head_mode="commanded"
+    condition, 1, "cpu", vision=True, sim="mujoco", head_mode="commanded"
   )
   try:
     obs, _ = env.reset()
@@ -284,6 +284,18 @@ def test_the_runtime_observation_equals_the_simulators(sidecar):
       env, None, RobotSimConfig(out=Path("unused"), onnx=ONNX, odom_drift=0)
     )
     robot.odometry.start(*robot._pose())
+    yield env, robot, obs
+  finally:
+    env.close()
+
+
+@pytest.mark.slow
+def test_the_runtime_observation_equals_the_simulators(sidecar):
+  """The runtime's observation, built from the simulated robot's raw readings,
+  is the actor observation the simulator itself computes."""
+  import torch
+
+  with _simulated_robot("static") as (env, robot, obs):
     for step in range(5):
       action = torch.full((1, 21), 0.1 * step)
       obs, *_ = env.step(action)
@@ -295,8 +307,6 @@ def test_the_runtime_observation_equals_the_simulators(sidecar):
     assert ours == pytest.approx(obs["actor"][0].numpy(), abs=1e-5)
     depth = preprocess_depth(reading["depth_m"], sidecar.depth)
     assert depth == pytest.approx(obs["depth"].numpy(), abs=1e-6)
-  finally:
-    env.close()
 
 
 @pytest.mark.slow
@@ -350,20 +360,9 @@ def test_the_runtime_keeps_step_with_the_simulator_over_an_episode(sidecar, sess
   from the true ball, does."""
   import torch
 
-  from dribblelab.eval.robot_sim import RemoteRobot, RobotSimConfig
-  from dribblelab.eval.rollout import build_eval_env
   from dribblelab.robots import t1
 
-  env = build_eval_env(
-    "no_obstacle", 1, "cpu", vision=True, sim="mujoco", head_mode="commanded"
-  )
-  try:
-    obs, _ = env.reset()
-    robot = RemoteRobot(
-      env, None, RobotSimConfig(out=Path("unused"), onnx=ONNX, odom_drift=0)
-    )
-    xy, yaw = robot._pose()
-    robot.odometry.start(xy, yaw)
+  with _simulated_robot("no_obstacle") as (env, robot, obs):
     term = env.command_manager.get_term("target")
     target = robot.odometry.to_start_frame(term.target_w[0].numpy(), 0.0)[:2]
     runtime = Runtime(
@@ -394,5 +393,3 @@ def test_the_runtime_keeps_step_with_the_simulator_over_an_episode(sidecar, sess
       )
     # After the module's first estimates the two commands point alike.
     assert np.median(angles[5:]) < 15.0, angles
-  finally:
-    env.close()
