@@ -263,6 +263,8 @@ def _no_files(path: Path) -> bool:
       {"stage": 0, "init": Path("missing.pt"), "from_scratch": True},
       "contradict each other",
     ),
+    ({"stage": 2, "phantom_share": 0.2}, "robust fine-tune only"),
+    ({"stage": "robust", "phantom_share": 1.5}, r"must lie in \[0, 1\]"),
   ],
 )
 def test_bad_requests_fail_clearly_and_write_nothing(tmp_path, kwargs, message):

@@ -11,6 +11,7 @@ import torch
 
 from dribblelab.checkpoints import DribbleError, load_checkpoint
 from dribblelab.configs import DistillConfig, TrainConfig
+from dribblelab.sim.env import task_cfg
 from dribblelab.spec import (
   BALL_POS,
   BALL_VEL,
@@ -18,10 +19,12 @@ from dribblelab.spec import (
   OBSTACLE_PRESENT,
   OBSTACLE_VEL,
 )
+from dribblelab.tasks.dribble.env_cfg import set_phantom_share
 from dribblelab.tasks.dribble.mdp.privileged_errors import (
   PrivilegedErrors,
   perturbed_privileged,
 )
+from dribblelab.tasks.dribble.stages import ROBUST_TASK_ID, stage_task_id
 
 NUM = 4000
 
@@ -82,6 +85,22 @@ def test_a_phantom_obstacle_is_reported_where_there_is_none():
   assert torch.equal(term.perturb(truth)[:, OBSTACLE_POS], seen[:, OBSTACLE_POS])
   term.reset(torch.arange(NUM))
   assert not torch.equal(term.perturb(truth)[:, OBSTACLE_POS], seen[:, OBSTACLE_POS])
+
+
+def test_the_phantom_share_of_the_robust_task_can_be_lowered():
+  torch.manual_seed(2)
+  cfg = task_cfg(ROBUST_TASK_ID)
+  set_phantom_share(cfg, 0.2)
+  errors = cfg.observations["privileged"].terms["perturbed"].params["errors"]
+  assert errors == PrivilegedErrors(phantom_share=0.2)  # the other sizes kept
+  seen = _term(errors).perturb(_truth(present=False))
+  phantom = seen[:, OBSTACLE_PRESENT].squeeze(-1) == 1.0
+  assert 0.17 < float(phantom.float().mean()) < 0.23
+  # The registered task keeps the reference's share for the next build.
+  fresh = task_cfg(ROBUST_TASK_ID).observations["privileged"].terms["perturbed"]
+  assert fresh.params["errors"].phantom_share == 0.5
+  with pytest.raises(DribbleError, match="robust fine-tune"):
+    set_phantom_share(task_cfg(stage_task_id(3)), 0.2)
 
 
 def test_zero_errors_give_the_truth():

@@ -135,6 +135,10 @@ class TrainConfig(SimConfig):
   """Iterations at the stage's start that learn by DAgger's supervised update
   alone (the imitation term toward the teacher, no PPO surrogate); default: the
   avoidance variant's (60 for dagger, 0 for the others)."""
+  phantom_share: float | None = None
+  """Robust stage only: share of obstacle-free episodes whose privileged inputs
+  report a phantom obstacle (default 0.5, the reference fine-tune's). Fewer
+  phantoms train the obstacle inputs away less."""
   init: Annotated[Path | None, INPUT_FILE] = None
   """Checkpoint to start from; default for stage N>0: the run's stage N-1 final.pt,
   for stage 0: the run's walk/final.pt when it exists (see --from-scratch), for

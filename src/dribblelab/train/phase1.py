@@ -37,6 +37,7 @@ from dribblelab.sim import resolve_backend
 from dribblelab.sim.env import build_env, task_cfg
 from dribblelab.spec import AVOIDANCE_NAMES
 from dribblelab.tasks.dribble.avoidance import apply_avoidance, avoidance_variant
+from dribblelab.tasks.dribble.env_cfg import set_phantom_share
 from dribblelab.tasks.dribble.rl_cfg import dribble_runner_cfg
 from dribblelab.tasks.dribble.stages import (
   ROBUST_TASK_ID,
@@ -71,6 +72,7 @@ class ResolvedStage:
   imitation_coef: float
   avoidance: str
   imitation_warmup: int | None
+  phantom_share: float | None
   device: str
   seed: int
   init: Path | None
@@ -115,6 +117,16 @@ def resolve_stage(cfg: TrainConfig) -> ResolvedStage:
     raise DribbleError(
       f"--avoidance {cfg.avoidance}: choose one of {', '.join(AVOIDANCE_NAMES)}."
     )
+  if cfg.phantom_share is not None:
+    if cfg.stage != ROBUST:
+      raise DribbleError(
+        f"--phantom-share applies to the robust fine-tune only, not to stage "
+        f"{cfg.stage}: drop it or pass --stage robust."
+      )
+    if not 0.0 <= cfg.phantom_share <= 1.0:
+      raise DribbleError(
+        f"--phantom-share must lie in [0, 1], got {cfg.phantom_share}."
+      )
   run_dir = cfg.run_dir if cfg.run_dir is not None else default_run_dir()
   here = stage_dir(run_dir, cfg.stage)
   resume_from = resume_point(here, cfg.resume, cfg.overwrite, f"stage {cfg.stage}")
@@ -165,6 +177,7 @@ def resolve_stage(cfg: TrainConfig) -> ResolvedStage:
     imitation_coef=cfg.imitation_coef,
     avoidance=cfg.avoidance,
     imitation_warmup=cfg.imitation_warmup,
+    phantom_share=cfg.phantom_share,
     device=device,
     seed=cfg.seed,
     init=init,
@@ -224,11 +237,15 @@ def build_vec_env(
   play: bool = False,
   sim: str = "auto",
   avoidance: str = "paper",
+  phantom_share: float | None = None,
 ):
   """An mjlab env of ``task_id`` on backend ``sim`` with the rewards of avoidance
-  variant ``avoidance``, wrapped for rsl_rl."""
+  variant ``avoidance``, wrapped for rsl_rl; ``phantom_share`` replaces the
+  task's share of phantom obstacles in perturbed privileged inputs."""
   env_cfg = task_cfg(task_id, play=play)
   apply_avoidance(env_cfg, avoidance)
+  if phantom_share is not None:
+    set_phantom_share(env_cfg, phantom_share)
   return RslRlVecEnvWrapper(build_env(env_cfg, num_envs, device, sim, seed=seed))
 
 
@@ -298,6 +315,7 @@ def train_stage(cfg: TrainConfig) -> Path:
       stage.seed,
       sim=stage.sim,
       avoidance=stage.avoidance,
+      phantom_share=stage.phantom_share,
     )
   meta = {
     "stage": stage.stage,

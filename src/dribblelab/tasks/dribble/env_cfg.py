@@ -4,6 +4,7 @@ evaluation conditions. Rewards, with the paper's weights, are in one table here.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 from mjlab.envs import ManagerBasedRlEnvCfg
 from mjlab.envs import mdp as envs_mdp
@@ -23,6 +24,7 @@ from mjlab.utils.noise import UniformNoiseCfg as Unoise
 from mjlab.utils.spec_config import MaterialCfg, TextureCfg
 from mjlab.viewer import ViewerConfig
 
+from dribblelab.errors import DribbleError
 from dribblelab.robots import t1
 from dribblelab.scene import get_ball_cfg, get_obstacle_cfg
 from dribblelab.spec import CONTROL_DT_S
@@ -195,6 +197,18 @@ def _privileged_group(errors: PrivilegedErrors | None) -> ObservationGroupCfg:
     return ObservationGroupCfg(terms=_privileged_terms(), enable_corruption=False)
   term = ObservationTermCfg(func=perturbed_privileged, params={"errors": errors})
   return ObservationGroupCfg(terms={"perturbed": term}, enable_corruption=False)
+
+
+def set_phantom_share(env_cfg: ManagerBasedRlEnvCfg, share: float) -> None:
+  """Give ``env_cfg``'s perturbed privileged inputs ``share`` phantom obstacles;
+  refused on a task whose privileged inputs are the truth."""
+  term = env_cfg.observations["privileged"].terms.get("perturbed")
+  if term is None:
+    raise DribbleError(
+      "a phantom share applies only to a task whose privileged inputs carry the "
+      "visual module's errors (the robust fine-tune)."
+    )
+  term.params["errors"] = replace(term.params["errors"], phantom_share=share)
 
 
 def _observations(
