@@ -251,18 +251,20 @@ def test_culled_depth_equals_full_ray_casting():
     env.scene["robot"].write_joint_position_to_sim(joints)
     env.sim.forward()
     renderer = env.sim._depth
-    model, data = env.sim.mj_model, renderer._datas[0]
+    model, data = env.sim.mj_model, mujoco.MjData(env.sim.mj_model)
     camera = renderer._cameras[0]
     unit, planar, groups = renderer._rays[0]
     qpos = env.sim._bound("qpos")
+    mocap_pos, mocap_quat = env.sim._bound("mocap_pos"), env.sim._bound("mocap_quat")
+    renderer.render(qpos, mocap_pos, mocap_quat)
+    culled = renderer.depth[camera.cam_id][..., 0].reshape(env.num_envs, -1).numpy()
     sky = 0
     for i in range(env.num_envs):
       data.qpos[:] = qpos[i]
-      data.mocap_pos[:] = env.sim._bound("mocap_pos")[i]
-      data.mocap_quat[:] = env.sim._bound("mocap_quat")[i]
+      data.mocap_pos[:] = mocap_pos[i]
+      data.mocap_quat[:] = mocap_quat[i]
       mujoco.mj_kinematics(model, data)
       mujoco.mj_camlight(model, data)
-      culled = renderer._cast(data, camera, unit, planar, groups)
       rotation = data.cam_xmat[camera.cam_id].reshape(3, 3)
       directions = np.ascontiguousarray(unit @ rotation.T).reshape(-1)
       dist = np.empty(unit.shape[0])
@@ -282,7 +284,7 @@ def test_culled_depth_equals_full_ray_casting():
         100.0,
       )
       full = np.where(geom >= 0, dist * planar, 0.0).astype(np.float32)
-      np.testing.assert_allclose(culled.reshape(-1), full, atol=1e-5, rtol=0)
+      np.testing.assert_allclose(culled[i], full, atol=1e-5, rtol=0)
       sky += int((full == 0).sum())
     assert sky > 0  # the sky was in view somewhere
   finally:

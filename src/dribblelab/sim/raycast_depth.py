@@ -20,6 +20,9 @@ import torch
 
 BLOCK = 4
 """Pixel blocks of this side share one culling test (the image sides divide by it)."""
+ENVS_PER_PASS = 16
+"""Envs whose frames one vectorised pass computes: few enough that their float64
+images (166 kB each) stay in the cache between numpy's passes over them."""
 RAY_CUTOFF_M = 100.0
 """Bounded geoms farther than this are ignored (far beyond any depth the task clips
 to); as in MuJoCo's ray casting, the cutoff does not apply to infinite planes."""
@@ -55,6 +58,67 @@ def pixel_rays(
   return rays / norm[:, None], 1.0 / norm
 
 
+@dataclass
+class CullShapes:
+  """What the culling tests a list of geoms by, in each geom's own frame: spheres
+  whose union holds it (a sphere itself, a chain along a capsule's or cylinder's
+  axis, else its bounding sphere), or for a box its eight corners. ``*_owner``:
+  the geom's index in the list."""
+
+  sphere_owner: np.ndarray
+  sphere_offset: np.ndarray
+  sphere_radius: np.ndarray
+  box_owner: np.ndarray
+  box_corners: np.ndarray
+  """[boxes, 8, 3] corner offsets."""
+
+
+BOX_EDGES = np.array(
+  [(a, b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1]
+)
+"""The 12 edges of a box whose corner c has signs (bit 2, bit 1, bit 0) of c."""
+NEAR_M = 1e-9
+"""Boxes are cut at this distance ahead of the camera before they are projected."""
+
+
+def cull_shapes(model: mujoco.MjModel, geom_ids: list[int]) -> CullShapes:
+  """The shapes of ``geom_ids``. A capsule of radius r is covered by spheres at
+  most r apart along its axis, from end to end: a point within r of the axis lies
+  within r of the axis point beside it, that point within r / 2 of a chain sphere's
+  centre, so spheres of radius r sqrt(5) / 2 hold the capsule; a cylinder lies
+  inside the capsule of its radius and length."""
+  owner, offset, radius, box_owner, corners = [], [], [], [], []
+  signs = np.array([[(c >> 2) & 1, (c >> 1) & 1, c & 1] for c in range(8)]) * 2 - 1
+  for index, g in enumerate(geom_ids):
+    kind, size = model.geom_type[g], model.geom_size[g]
+    if kind == mujoco.mjtGeom.mjGEOM_BOX:
+      box_owner.append(index)
+      corners.append(signs * size[:3])
+      continue
+    if kind == mujoco.mjtGeom.mjGEOM_SPHERE:
+      chain = [((0.0, 0.0, 0.0), size[0])]
+    elif kind in (mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_CYLINDER):
+      r, half = size[0], size[1]
+      gaps = max(1, math.ceil(2.0 * half / r))
+      chain = [
+        ((0.0, 0.0, z), r * math.sqrt(1.0 + (2.0 * half / gaps / r) ** 2 / 4.0))
+        for z in np.linspace(-half, half, gaps + 1)
+      ]
+    else:
+      chain = [((0.0, 0.0, 0.0), model.geom_rbound[g])]
+    for centre, r in chain:
+      owner.append(index)
+      offset.append(centre)
+      radius.append(r)
+  return CullShapes(
+    sphere_owner=np.array(owner, dtype=np.int64),
+    sphere_offset=np.array(offset, dtype=np.float64).reshape(-1, 3),
+    sphere_radius=np.array(radius, dtype=np.float64),
+    box_owner=np.array(box_owner, dtype=np.int64),
+    box_corners=np.array(corners, dtype=np.float64).reshape(-1, 8, 3),
+  )
+
+
 class RaycastDepthRenderer:
   """Renders every depth camera of every env from the envs' ``qpos`` and mocap poses."""
 
@@ -79,6 +143,7 @@ class RaycastDepthRenderer:
     self._planes_ids = self._plane_geoms(groups0)
     self._coarse: dict[tuple[int, int, int], tuple[np.ndarray, float]] = {}
     self._bounded: dict[bytes, np.ndarray | None] = {}
+    self._shapes: dict[bytes, CullShapes] = {}
     self.depth = {
       cam.cam_id: torch.zeros(num_envs, cam.height, cam.width, 1) for cam in cameras
     }
@@ -105,80 +170,160 @@ class RaycastDepthRenderer:
     mocap_pos: np.ndarray,
     mocap_quat: np.ndarray,
   ) -> None:
-    model = self._model
-    for env in env_ids:
-      data.qpos[:] = qpos[env]
-      if model.nmocap:
-        data.mocap_pos[:] = mocap_pos[env]
-        data.mocap_quat[:] = mocap_quat[env]
-      mujoco.mj_kinematics(model, data)
-      mujoco.mj_camlight(model, data)
-      for cam, (unit, planar, groups) in zip(self._cameras, self._rays, strict=True):
-        frame = self._cast(data, cam, unit, planar, groups)
-        self.depth[cam.cam_id][env, :, :, 0] = torch.from_numpy(frame)
+    """Render the consecutive envs ``env_ids`` with one ``MjData``, in passes of
+    ``ENVS_PER_PASS``."""
+    for start in range(0, env_ids.size, ENVS_PER_PASS):
+      ids = env_ids[start : start + ENVS_PER_PASS]
+      self._render_pass(data, ids, qpos, mocap_pos, mocap_quat)
 
-  def _cast(
+  def _render_pass(
     self,
     data: mujoco.MjData,
-    cam: DepthCamera,
-    unit: np.ndarray,
-    planar: np.ndarray,
-    groups: np.ndarray,
-  ) -> np.ndarray:
-    """One frame. Every ray is first met with the ground planes analytically;
-    MuJoCo's ray casting then runs only on the rays that pass near some other geom
-    (inside the image box of its bounding sphere), which is where it could hit
-    anything else. Most of a frame is ground or sky, and ``mj_multiRay`` tests
-    every ray against every geom, so this gives the same image several times
-    faster."""
-    origin = data.cam_xpos[cam.cam_id].copy()
-    rotation = data.cam_xmat[cam.cam_id].reshape(3, 3)  # columns: camera axes
-    dist = self._planes(data, origin, rotation, unit)
-    near = self._near_geoms(data, cam, origin, rotation, groups)
-    if near.any():
-      rays = np.flatnonzero(near.reshape(-1))
-      subset = np.ascontiguousarray(unit[rays] @ rotation.T).reshape(-1)
-      hit = np.empty(rays.size)
-      geom = np.empty(rays.size, dtype=np.int32)
-      mujoco.mj_multiRay(
-        self._model,
-        data,
-        origin,
-        subset,
-        groups,
-        1,
-        -1,
-        geom,
-        hit,
-        None,
-        rays.size,
-        RAY_CUTOFF_M,
-      )
-      dist[rays] = np.where(geom >= 0, hit, np.inf)
-    depth = np.where(np.isfinite(dist), dist * planar, 0.0)
-    return depth.astype(np.float32).reshape(cam.height, cam.width)
+    env_ids: np.ndarray,
+    qpos: np.ndarray,
+    mocap_pos: np.ndarray,
+    mocap_quat: np.ndarray,
+  ) -> None:
+    """One pass over a few envs. Every ray is first met with the ground planes
+    analytically; MuJoCo's ray casting then runs only on the rays that pass near
+    some other geom (``_near_geoms``), where it could hit anything else. Most of a
+    frame is ground or sky, and ``mj_multiRay`` tests every ray against every
+    geom, so this gives the same image several times faster. numpy's work runs
+    once over the pass's frames (arrays of a few thousand values cost more per
+    call than in arithmetic, and hold the GIL); only the ray casting, which needs
+    each env's kinematics in ``data``, runs env by env."""
+    lo, hi = int(env_ids[0]), int(env_ids[-1]) + 1
+    assert hi - lo == env_ids.size, "envs are rendered in consecutive chunks"
+    poses = [self._posed(data, env, qpos, mocap_pos, mocap_quat) for env in env_ids]
+    for cam, (unit, planar, groups) in zip(self._cameras, self._rays, strict=True):
+      origins = np.stack([self._camera_pose(d, cam)[0] for d in poses])  # [N, 3]
+      rotations = np.stack([self._camera_pose(d, cam)[1] for d in poses])  # [N, 3, 3]
+      depth = self._plane_depth(cam, poses, origins, rotations)  # [N, H*W]
+      near = self._near_geoms(cam, poses, origins, rotations, groups)  # [N, H*W]
+      for row, env in enumerate(env_ids):
+        if not near[row].any():
+          continue
+        self._set_state(data, env, qpos, mocap_pos, mocap_quat)
+        rays = np.flatnonzero(near[row])
+        hit, geom = self._multi_ray(
+          data, origins[row], rotations[row], unit[rays], groups
+        )
+        depth[row, rays] = np.where(geom >= 0, hit * planar[rays], 0.0)
+      frames = torch.from_numpy(depth.astype(np.float32))
+      self.depth[cam.cam_id][lo:hi, :, :, 0] = frames.view(-1, cam.height, cam.width)
 
-  def _planes(
+  def _set_state(
+    self,
+    data: mujoco.MjData,
+    env: int,
+    qpos: np.ndarray,
+    mocap_pos: np.ndarray,
+    mocap_quat: np.ndarray,
+  ) -> None:
+    """Put env ``env``'s kinematics (geom and camera poses) into ``data``."""
+    data.qpos[:] = qpos[env]
+    if self._model.nmocap:
+      data.mocap_pos[:] = mocap_pos[env]
+      data.mocap_quat[:] = mocap_quat[env]
+    mujoco.mj_kinematics(self._model, data)
+    mujoco.mj_camlight(self._model, data)
+
+  def _posed(
+    self,
+    data: mujoco.MjData,
+    env: int,
+    qpos: np.ndarray,
+    mocap_pos: np.ndarray,
+    mocap_quat: np.ndarray,
+  ) -> dict[str, np.ndarray]:
+    """The poses the vectorised steps read from env ``env``: cameras, geoms."""
+    self._set_state(data, env, qpos, mocap_pos, mocap_quat)
+    return {
+      "cam_xpos": data.cam_xpos.copy(),
+      "cam_xmat": data.cam_xmat.copy(),
+      "geom_xpos": data.geom_xpos.copy(),
+      "geom_xmat": data.geom_xmat.copy(),
+    }
+
+  @staticmethod
+  def _camera_pose(
+    pose: dict[str, np.ndarray], cam: DepthCamera
+  ) -> tuple[np.ndarray, np.ndarray]:
+    """Camera position and rotation (columns: camera axes in the world)."""
+    return pose["cam_xpos"][cam.cam_id], pose["cam_xmat"][cam.cam_id].reshape(3, 3)
+
+  def _multi_ray(
     self,
     data: mujoco.MjData,
     origin: np.ndarray,
     rotation: np.ndarray,
     unit: np.ndarray,
+    groups: np.ndarray,
+  ) -> tuple[np.ndarray, np.ndarray]:
+    """MuJoCo's ray casting of the camera-frame rays ``unit`` [R, 3]: distance
+    along each ray and the geom hit (-1: none)."""
+    # einsum, not @: OpenBLAS would spread this small product over threads of its
+    # own, which compete with the renderer's threads for the same two cores.
+    directions = np.einsum("rk,jk->rj", unit, rotation).reshape(-1)
+    hit = np.empty(unit.shape[0])
+    geom = np.empty(unit.shape[0], dtype=np.int32)
+    mujoco.mj_multiRay(
+      self._model,
+      data,
+      np.ascontiguousarray(origin),
+      directions,
+      groups,
+      1,
+      -1,
+      geom,
+      hit,
+      None,
+      unit.shape[0],
+      RAY_CUTOFF_M,
+    )
+    return hit, geom
+
+  def _plane_depth(
+    self,
+    cam: DepthCamera,
+    poses: list[dict[str, np.ndarray]],
+    origins: np.ndarray,
+    rotations: np.ndarray,
   ) -> np.ndarray:
-    """Distance along each ray (``unit``, camera frame) to the nearest infinite
-    plane geom seen from its front side, as MuJoCo's ray casting does; inf where
-    none is hit."""
-    dist = np.full(unit.shape[0], np.inf)
+    """Planar depth [N, H*W] of the nearest infinite plane geom seen from its front
+    side, as MuJoCo's ray casting meets it; 0 where a ray meets none (the sky).
+
+    The ray through pixel (u, v) runs along R (u, v, -1) in the world, so it meets
+    the plane n . x = n . p at planar depth -h / (a u + b v - c), with h the
+    camera's height above the plane and (a, b, c) = R^T n: a denominator that is a
+    column term plus a row term, computed in float64 on the [N, H, W] grid."""
+    focal = focal_px(cam.height, float(self._model.cam_fovy[cam.cam_id]))
+    u = (np.arange(cam.width) + 0.5 - 0.5 * cam.width) / focal  # [W]
+    v = -(np.arange(cam.height) + 0.5 - 0.5 * cam.height) / focal  # [H]
+    count = origins.shape[0]
+    depth: np.ndarray | None = None
     for g in self._planes_ids:
-      normal = data.geom_xmat[g].reshape(3, 3)[:, 2]
-      facing = unit @ (rotation.T @ normal)  # < 0: the ray meets the front side
-      height = float(normal @ (origin - data.geom_xpos[g]))
-      if height <= 0.0:
-        continue  # the camera is behind the plane: it sees none of it
-      with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.where(facing < 0.0, -height / facing, np.inf)
-      np.minimum(dist, t, out=dist)
-    return dist
+      normals = np.stack([pose["geom_xmat"][g].reshape(3, 3)[:, 2] for pose in poses])
+      centres = np.stack([pose["geom_xpos"][g] for pose in poses])
+      height = np.einsum("nk,nk->n", normals, origins - centres)  # [N]
+      local = np.einsum("nkj,nk->nj", rotations, normals)  # [N, 3]: R^T n
+      facing = (
+        local[:, None, None, 0] * u[None, None, :]
+        + (local[:, 1, None] * v[None, :] - local[:, 2, None])[:, :, None]
+      )  # [N, H, W] < 0: the ray meets the front side
+      # A camera behind the plane (height <= 0) sees none of it.
+      facing[height <= 0.0] = 0.0
+      meets = facing < 0.0
+      t = np.zeros_like(facing)
+      np.divide(-height[:, None, None], facing, out=t, where=meets)
+      if depth is None:
+        depth = t
+      else:  # the nearer of two planes where both are met
+        nearer = meets & ((depth == 0.0) | (t < depth))
+        depth = np.where(nearer, t, depth)
+    if depth is None:
+      return np.zeros((count, cam.height * cam.width))
+    return depth.reshape(count, -1)
 
   def _plane_geoms(self, groups: np.ndarray) -> list[int]:
     model = self._model
@@ -192,38 +337,154 @@ class RaycastDepthRenderer:
 
   def _near_geoms(
     self,
-    data: mujoco.MjData,
     cam: DepthCamera,
-    origin: np.ndarray,
-    rotation: np.ndarray,
+    poses: list[dict[str, np.ndarray]],
+    origins: np.ndarray,
+    rotations: np.ndarray,
     groups: np.ndarray,
   ) -> np.ndarray:
-    """[H, W] True for pixels whose ray may hit a geom other than an infinite
-    plane.
-
-    A ray from outside a geom's bounding sphere (centre c, radius r) can hit it
-    only within the angle asin(r / |c|) of c. That is tested on one ray per
-    ``BLOCK`` x ``BLOCK`` block of pixels, with the angle widened by the most a
-    pixel's ray in the block can deviate from the block's, so the mask never
-    misses a pixel that MuJoCo's ray casting would hit.
-    """
-    coarse, widen = self._coarse_rays(cam)
-    everywhere = np.ones((cam.height, cam.width), dtype=bool)
+    """[N, H*W] True for pixels whose ray may hit a geom other than an infinite
+    plane: the union of the pixel rectangles that hold the image of each of the
+    geoms' culling shapes (``cull_shapes``), each with a pixel of margin on every
+    side for the rounding of its edges."""
+    count = origins.shape[0]
     key = groups.tobytes()
     if key not in self._bounded:
       self._bounded[key] = self._bounded_geoms(groups)
     geoms = self._bounded[key]
-    if geoms is None:
-      return everywhere  # a finite plane or an unbounded geom: cast every ray
-    radius = self._model.geom_rbound[geoms]  # [G]
-    centre = (data.geom_xpos[geoms] - origin) @ rotation  # [G, 3] camera frame
+    if geoms is None:  # a finite plane or an unbounded geom: cast every ray
+      return np.ones((count, cam.height * cam.width), dtype=bool)
+    shapes = self._shapes[key]
+    xpos = np.stack([pose["geom_xpos"][geoms] for pose in poses])  # [N, G, 3]
+    xmat = np.stack([pose["geom_xmat"][geoms] for pose in poses]).reshape(
+      count, -1, 3, 3
+    )
+    mask = np.zeros((count, cam.height, cam.width), dtype=bool)
+    self._mask_spheres(cam, shapes, xpos, xmat, origins, rotations, mask)
+    self._mask_boxes(cam, shapes, xpos, xmat, origins, rotations, mask)
+    return mask.reshape(count, -1)
+
+  def _mask_spheres(
+    self,
+    cam: DepthCamera,
+    shapes: CullShapes,
+    xpos: np.ndarray,
+    xmat: np.ndarray,
+    origins: np.ndarray,
+    rotations: np.ndarray,
+    mask: np.ndarray,
+  ) -> None:
+    """A sphere wholly in front of the camera is seen only within the pixel
+    rectangle between the planes through the camera tangent to it along each
+    image axis; one wholly behind is not seen; one across the camera's plane is
+    tested as a cone (``_cone_blocks``)."""
+    owner, radius = shapes.sphere_owner, shapes.sphere_radius
+    if owner.size == 0:
+      return
+    world = xpos[:, owner] + np.einsum(
+      "nsij,sj->nsi", xmat[:, owner], shapes.sphere_offset
+    )
+    # Camera frame, R^T (x - origin) row by row; the camera looks along -z.
+    local = np.einsum("nsk,nkj->nsj", world - origins[:, None, :], rotations)
+    ahead = -local[..., 2]  # [N, S]
+    front = ahead > radius * (1.0 + 1e-9) + 1e-9
+    across = ~front & (ahead >= -radius)
+    focal = focal_px(cam.height, float(self._model.cam_fovy[cam.cam_id]))
+    col0, col1 = self._tangent_span(local[..., 0], ahead, radius, focal, cam.width)
+    # Image rows run down while the camera's y runs up.
+    row0, row1 = self._tangent_span(-local[..., 1], ahead, radius, focal, cam.height)
+    front &= (row0 < row1) & (col0 < col1)  # some of it inside the image
+    for n, k in zip(*np.nonzero(front), strict=True):
+      mask[n, row0[n, k] : row1[n, k], col0[n, k] : col1[n, k]] = True
+    for n in np.flatnonzero(across.any(axis=-1)):
+      ids = np.flatnonzero(across[n])
+      mask[n] |= self._cone_blocks(cam, local[n, ids], radius[ids])
+
+  def _mask_boxes(
+    self,
+    cam: DepthCamera,
+    shapes: CullShapes,
+    xpos: np.ndarray,
+    xmat: np.ndarray,
+    origins: np.ndarray,
+    rotations: np.ndarray,
+    mask: np.ndarray,
+  ) -> None:
+    """A box cut at ``NEAR_M`` ahead of the camera is a convex polytope whose
+    vertices are its corners ahead of the cut and its edges' crossings of it; its
+    image lies within the pixel rectangle of those vertices' images."""
+    owner = shapes.box_owner
+    if owner.size == 0:
+      return
+    world = xpos[:, owner, None] + np.einsum(
+      "nbij,bcj->nbci", xmat[:, owner], shapes.box_corners
+    )
+    local = np.einsum("nbck,nkj->nbcj", world - origins[:, None, None, :], rotations)
+    ahead = -local[..., 2]  # [N, B, 8]
+    first, second = BOX_EDGES[:, 0], BOX_EDGES[:, 1]
+    za, zb = ahead[..., first], ahead[..., second]  # [N, B, 12]
+    crosses = (za > NEAR_M) != (zb > NEAR_M)
+    with np.errstate(divide="ignore", invalid="ignore"):
+      share = np.where(crosses, (NEAR_M - za) / (zb - za), 0.0)[..., None]
+    cut = local[..., first, :2] + share * (
+      local[..., second, :2] - local[..., first, :2]
+    )
+    lateral = np.concatenate([local[..., :2], cut], axis=-2)  # [N, B, 20, 2]
+    depth = np.concatenate([ahead, np.full(crosses.shape, NEAR_M)], axis=-1)
+    vertex = np.concatenate([ahead > NEAR_M, crosses], axis=-1)  # [N, B, 20]
+    focal = focal_px(cam.height, float(self._model.cam_fovy[cam.cam_id]))
+    with np.errstate(divide="ignore", invalid="ignore"):
+      col = lateral[..., 0] / depth * focal + 0.5 * cam.width - 0.5
+      row = -lateral[..., 1] / depth * focal + 0.5 * cam.height - 0.5
+    seen = vertex.any(axis=-1)  # [N, B]: some of the box ahead of the cut
+    spans = []
+    for coord, size in ((row, cam.height), (col, cam.width)):
+      low = np.where(vertex, coord, np.inf).min(axis=-1)
+      high = np.where(vertex, coord, -np.inf).max(axis=-1)
+      spans.append(
+        (
+          np.clip(np.nan_to_num(np.ceil(low) - 1.0), 0, size).astype(np.int64),
+          np.clip(np.nan_to_num(np.floor(high) + 2.0), 0, size).astype(np.int64),
+        )
+      )
+    (row0, row1), (col0, col1) = spans
+    seen &= (row0 < row1) & (col0 < col1)  # some of it inside the image
+    for n, b in zip(*np.nonzero(seen), strict=True):
+      mask[n, row0[n, b] : row1[n, b], col0[n, b] : col1[n, b]] = True
+
+  @staticmethod
+  def _tangent_span(
+    lateral: np.ndarray, ahead: np.ndarray, radius: np.ndarray, focal: float, size: int
+  ) -> tuple[np.ndarray, np.ndarray]:
+    """First and one-past-last pixel index, along one image axis, between the two
+    planes through the camera tangent to spheres (``lateral`` and ``ahead``: the
+    centre's coordinates along that axis and along the view) wholly in front."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+      bearing = np.arctan2(lateral, ahead)
+      half = np.arcsin(np.minimum(radius / np.hypot(lateral, ahead), 1.0))
+      low = np.tan(bearing - half) * focal + 0.5 * size - 0.5
+      high = np.tan(bearing + half) * focal + 0.5 * size - 0.5
+    # Spheres not in front give NaN here and are not read.
+    first = np.clip(np.nan_to_num(np.ceil(low) - 1.0), 0, size).astype(np.int64)
+    last = np.clip(np.nan_to_num(np.floor(high) + 2.0), 0, size).astype(np.int64)
+    return first, last
+
+  def _cone_blocks(
+    self, cam: DepthCamera, centre: np.ndarray, radius: np.ndarray
+  ) -> np.ndarray:
+    """[H, W] True where a ray may hit one of the spheres (``centre`` [G, 3],
+    camera frame) that the camera is outside of: a ray can hit a sphere only
+    within the angle asin(r / |c|) of c. Tested on one ray per ``BLOCK`` x
+    ``BLOCK`` block of pixels, with the angle widened by the most a pixel's ray in
+    the block can deviate from the block's; all True inside a sphere."""
+    coarse, widen = self._coarse_rays(cam)
     distance = np.linalg.norm(centre, axis=-1)
     if np.any(distance <= radius):
-      return everywhere  # the camera is inside a bounding sphere
+      return np.ones((cam.height, cam.width), dtype=bool)
     reach = np.arcsin(radius / distance) + widen
     if np.any(reach >= math.pi):
-      return everywhere
-    cosine = coarse @ (centre / distance[:, None]).T  # [blocks, G]
+      return np.ones((cam.height, cam.width), dtype=bool)
+    cosine = np.einsum("bk,gk->bg", coarse, centre / distance[:, None])
     hits = np.any(cosine >= np.cos(reach), axis=-1)
     blocks = hits.reshape(cam.height // BLOCK, cam.width // BLOCK)
     return np.repeat(np.repeat(blocks, BLOCK, axis=0), BLOCK, axis=1)
@@ -240,6 +501,7 @@ class RaycastDepthRenderer:
     for g in ids:
       if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE or model.geom_rbound[g] <= 0:
         return None
+    self._shapes[groups.tobytes()] = cull_shapes(model, ids)
     return np.array(ids, dtype=np.int64)
 
   def _coarse_rays(self, cam: DepthCamera) -> tuple[np.ndarray, float]:
