@@ -11,6 +11,7 @@ import torch
 
 from dribblelab.checkpoints import DribbleError, load_checkpoint
 from dribblelab.configs import DistillConfig, TrainConfig
+from dribblelab.policy.visual import VisualAdaptationModule
 from dribblelab.sim.env import task_cfg
 from dribblelab.spec import (
   BALL_POS,
@@ -206,3 +207,32 @@ def test_phase2_continues_from_weights_without_optimizer_state(
     not torch.equal(continued["visual_state_dict"][k], v)
     for k, v in trained["visual_state_dict"].items()
   ), "the continued iteration trained no weight of the module"
+
+
+def test_phase2_warm_starts_from_a_module_of_another_encoder(distilled_run, tmp_path):
+  """--warm-start-visual: a fresh phase 2 (iteration 0) from a module trained for
+  another actor's latent, which --init-visual refuses."""
+  from dribblelab.train.distill import distill
+
+  trained = load_checkpoint(distilled_run / "phase2" / "final.pt")
+  common = dict(
+    checkpoint=distilled_run / "stage0" / "final.pt",  # another encoder
+    warm_start_visual=distilled_run / "phase2" / "final.pt",
+    out_dir=tmp_path / "phase2_warm",
+    iterations=1,
+    preset="smoke",
+    device="cpu",
+  )
+  both = dict(common, init_visual=distilled_run / "phase2" / "final.pt")
+  with pytest.raises(DribbleError, match="pass one of them"):
+    distill(DistillConfig(**both))
+  assert not (tmp_path / "phase2_warm").exists()
+
+  warm = load_checkpoint(distill(DistillConfig(**common)))
+  assert warm["iter"] == 0
+  key = "cnn.conv.0.weight"
+  start, after = trained["visual_state_dict"][key], warm["visual_state_dict"][key]
+  fresh = VisualAdaptationModule().state_dict()[key]
+  # One iteration moved the weights it started from a little, not to a fresh draw.
+  assert not torch.equal(after, start)
+  assert (after - start).norm() < 0.1 * (fresh - start).norm()

@@ -217,6 +217,11 @@ class DistillConfig(SimConfig):
   (models/shipped-deployable.pt) work too; Adam then starts afresh. Refused
   unless the two actors share the privileged encoder, whose latent the module
   was trained to produce."""
+  warm_start_visual: Annotated[Path | None, INPUT_FILE] = None
+  """Start a fresh phase 2 (iteration 0, Adam afresh, the preset's teacher
+  schedule) from the visual module's weights in this phase-2 checkpoint or shipped
+  policy, for an actor of any encoder: what its CNN learned about depth images is
+  kept, and it learns to produce the new actor's latent."""
   preset: PresetName = "auto"
   """smoke (CPU, minutes), cpu (real training on a 2-core CPU, hours) or paper (GPU
   scale); auto picks paper on CUDA and smoke otherwise."""

@@ -180,6 +180,24 @@ def _init_visual(
   return data
 
 
+def _warm_start(cfg: DistillConfig) -> dict[str, Any] | None:
+  """The phase-2 checkpoint whose visual module --warm-start-visual starts from."""
+  if cfg.warm_start_visual is None:
+    return None
+  if cfg.init_visual is not None:
+    raise DribbleError(
+      "--init-visual continues a module and --warm-start-visual starts a fresh one "
+      "from its weights: pass one of them."
+    )
+  data = load_checkpoint(cfg.warm_start_visual, "--warm-start-visual checkpoint")
+  if "visual_state_dict" not in data:
+    raise DribbleError(
+      f"--warm-start-visual '{cfg.warm_start_visual}' is not a phase-2 checkpoint: "
+      "pass a RUN/phase2/model_<it>.pt, final.pt or a shipped deployable policy."
+    )
+  return data
+
+
 def distill(cfg: DistillConfig) -> Path:
   """Train phase 2 to its budget; returns RUN/phase2/final.pt."""
   require_positive(
@@ -203,6 +221,7 @@ def distill(cfg: DistillConfig) -> Path:
   out_dir = cfg.out_dir or (cfg.run_dir or source.parent.parent) / PHASE2_DIR
   resume_from, resume_data = _resume(cfg, out_dir)
   # A resumed run continues from its own checkpoint; --init-visual only seeds one.
+  warm_data = _warm_start(cfg)
   init_data = None if resume_data else _init_visual(cfg, teacher_data, source)
 
   seed = cfg.seed + data_parallel.rank()  # each process its own scenes
@@ -215,6 +234,9 @@ def distill(cfg: DistillConfig) -> Path:
     for parameter in actor.parameters():
       parameter.requires_grad_(False)
     visual = VisualAdaptationModule().to(device)
+    if warm_data is not None and resume_data is None:
+      assert cfg.warm_start_visual is not None
+      visual = load_visual(warm_data, cfg.warm_start_visual, device)
     optimizer = torch.optim.Adam(visual.parameters(), lr=cfg.learning_rate)
     start = 0
     seed_data, seed_path = (
