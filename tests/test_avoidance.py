@@ -222,9 +222,10 @@ def test_the_guided_teacher_is_told_the_command_bent_around_the_blocker():
 @pytest.mark.slow
 def test_the_probe_reads_a_shipped_actor_on_a_real_rollout():
   """`dribble probe`'s measurement end to end: the shipped privileged actor drives
-  static scenes on MuJoCo C; its action answers the ball far more than today's
-  blind obstacle response (issue 25 measured 0.53 and 0.005), and the figures
-  come from near-obstacle steps of the rollout."""
+  static scenes on MuJoCo C; its action answers the ball more than the obstacle
+  (issue 25 measured 0.40 and 0.083 for it, 0.53 and 0.005 for the blind actor
+  shipped before), it answers the blocker moving at all, and the figures come
+  from near-obstacle steps of the rollout."""
   from dribblelab.configs import ProbeConfig
   from dribblelab.eval.probe import probe_policy
 
@@ -241,7 +242,7 @@ def test_the_probe_reads_a_shipped_actor_on_a_real_rollout():
   assert result["near_samples"] > 20
   assert 2.0 < result["action_norm"] < 10.0
   assert result["ball_moved"] > 0.2
-  assert 0.0 <= result["obstacle_moved"] < result["ball_moved"]
+  assert 0.03 < result["obstacle_moved"] < result["ball_moved"]
   assert result["obstacle_absent"] > result["obstacle_moved"]
 
 
