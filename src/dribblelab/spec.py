@@ -158,8 +158,9 @@ policy, only the phase-1 encoder's latent on the module's estimate."""
 
 ShippedName = Literal["shipped-privileged", "shipped-deployable", "shipped-stage3"]
 """The policies that ship in the package (``models/manifest.json``).
-shipped-privileged: the final privileged policy (the actor of shipped-deployable,
-on the simulator's state); shipped-deployable: camera and joints only;
+shipped-privileged: the final privileged policy (since session 13 the avoidance
+recipe's robust fine-tune, on the simulator's state); shipped-deployable: camera
+and joints only (its actor the earlier robust fine-tune);
 shipped-stage3: the curriculum's stage 3, the paper's final privileged policy,
 which phase 2 distilled."""
 SHIPPED_NAMES: tuple[ShippedName, ...] = get_args(ShippedName)
