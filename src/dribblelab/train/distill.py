@@ -220,7 +220,8 @@ def distill(cfg: DistillConfig) -> Path:
   source, teacher_data = _teacher(cfg)
   out_dir = cfg.out_dir or (cfg.run_dir or source.parent.parent) / PHASE2_DIR
   resume_from, resume_data = _resume(cfg, out_dir)
-  # A resumed run continues from its own checkpoint; --init-visual only seeds one.
+  # A resumed run continues from its own checkpoint; --init-visual and
+  # --warm-start-visual only seed a new one (both are checked either way).
   warm_data = _warm_start(cfg)
   init_data = None if resume_data else _init_visual(cfg, teacher_data, source)
 
