@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 
+import mujoco
+import numpy as np
 import pytest
 
 os.environ.setdefault("MJLAB_WARP_QUIET", "1")
@@ -15,6 +17,33 @@ def build_env(task_id: str, num_envs: int = 2, play: bool = True, sim: str = "wa
   env = sim_env.build_env(sim_env.task_cfg(task_id, play=play), num_envs, "cpu", sim)
   env.reset()
   return env
+
+
+def cast_every_ray(model, data, cam_id: int, rays) -> tuple[np.ndarray, np.ndarray]:
+  """The reference the depth renderer's culling is held to: MuJoCo's ray casting
+  of every pixel's ray from camera ``cam_id`` of ``data`` (its kinematics done),
+  ``rays`` the renderer's (unit rays, planar factors, geom groups). Returns the
+  planar depth [H*W] (float32, 0 = miss) and the geom each ray hit (-1: none)."""
+  unit, planar, groups = rays
+  rotation = data.cam_xmat[cam_id].reshape(3, 3)
+  directions = np.ascontiguousarray(unit @ rotation.T).reshape(-1)
+  dist = np.empty(unit.shape[0])
+  geom = np.empty(unit.shape[0], dtype=np.int32)
+  mujoco.mj_multiRay(
+    model,
+    data,
+    data.cam_xpos[cam_id].copy(),
+    directions,
+    groups,
+    1,
+    -1,
+    geom,
+    dist,
+    None,
+    unit.shape[0],
+    100.0,
+  )
+  return np.where(geom >= 0, dist * planar, 0.0).astype(np.float32), geom
 
 
 @pytest.fixture(scope="session")

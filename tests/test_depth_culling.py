@@ -6,6 +6,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 import pytest
+from conftest import cast_every_ray
 
 from dribblelab.sim.raycast_depth import DepthCamera, RaycastDepthRenderer, cull_shapes
 
@@ -41,30 +42,11 @@ def scene():
   renderer.close()
 
 
-def _full_casting(model, data, renderer) -> np.ndarray:
+def _full_casting(model, data, renderer) -> tuple[np.ndarray, np.ndarray]:
   """Every ray through MuJoCo's ray casting: planar depth [H*W], 0 = miss."""
-  unit, planar, groups = renderer._rays[0]
   mujoco.mj_kinematics(model, data)
   mujoco.mj_camlight(model, data)
-  rotation = data.cam_xmat[0].reshape(3, 3)
-  directions = np.ascontiguousarray(unit @ rotation.T).reshape(-1)
-  dist = np.empty(unit.shape[0])
-  geom = np.empty(unit.shape[0], dtype=np.int32)
-  mujoco.mj_multiRay(
-    model,
-    data,
-    data.cam_xpos[0].copy(),
-    directions,
-    groups,
-    1,
-    -1,
-    geom,
-    dist,
-    None,
-    unit.shape[0],
-    100.0,
-  )
-  return np.where(geom >= 0, dist * planar, 0.0).astype(np.float32), geom
+  return cast_every_ray(model, data, 0, renderer._rays[0])
 
 
 def test_culled_frames_equal_casting_every_ray(scene):

@@ -238,7 +238,7 @@ def test_culled_depth_equals_full_ray_casting():
   the sky, the robot's own body, the ball and the obstacle in view."""
   import mujoco
   import numpy as np
-  from conftest import build_env
+  from conftest import build_env, cast_every_ray
 
   env = build_env("Dribble-T1-Depth", 6, sim="mujoco")
   try:
@@ -253,7 +253,6 @@ def test_culled_depth_equals_full_ray_casting():
     renderer = env.sim._depth
     model, data = env.sim.mj_model, mujoco.MjData(env.sim.mj_model)
     camera = renderer._cameras[0]
-    unit, planar, groups = renderer._rays[0]
     qpos = env.sim._bound("qpos")
     mocap_pos, mocap_quat = env.sim._bound("mocap_pos"), env.sim._bound("mocap_quat")
     renderer.render(qpos, mocap_pos, mocap_quat)
@@ -265,25 +264,7 @@ def test_culled_depth_equals_full_ray_casting():
       data.mocap_quat[:] = mocap_quat[i]
       mujoco.mj_kinematics(model, data)
       mujoco.mj_camlight(model, data)
-      rotation = data.cam_xmat[camera.cam_id].reshape(3, 3)
-      directions = np.ascontiguousarray(unit @ rotation.T).reshape(-1)
-      dist = np.empty(unit.shape[0])
-      geom = np.empty(unit.shape[0], dtype=np.int32)
-      mujoco.mj_multiRay(
-        model,
-        data,
-        data.cam_xpos[camera.cam_id].copy(),
-        directions,
-        groups,
-        1,
-        -1,
-        geom,
-        dist,
-        None,
-        unit.shape[0],
-        100.0,
-      )
-      full = np.where(geom >= 0, dist * planar, 0.0).astype(np.float32)
+      full, _ = cast_every_ray(model, data, camera.cam_id, renderer._rays[0])
       np.testing.assert_allclose(culled[i], full, atol=1e-5, rtol=0)
       sky += int((full == 0).sum())
     assert sky > 0  # the sky was in view somewhere

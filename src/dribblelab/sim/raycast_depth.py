@@ -119,6 +119,31 @@ def cull_shapes(model: mujoco.MjModel, geom_ids: list[int]) -> CullShapes:
   )
 
 
+def _pixel_span(
+  low: np.ndarray, high: np.ndarray, size: int
+) -> tuple[np.ndarray, np.ndarray]:
+  """First and one-past-last pixel index along an image axis of ``size`` pixels
+  whose centres lie between ``low`` and ``high`` (pixel coordinates), with a pixel
+  of margin on each side for rounding; empty where nothing of it is inside."""
+  first = np.clip(np.nan_to_num(np.ceil(low) - 1.0), 0, size).astype(np.int64)
+  last = np.clip(np.nan_to_num(np.floor(high) + 2.0), 0, size).astype(np.int64)
+  return first, last
+
+
+def _fill_rectangles(
+  mask: np.ndarray,
+  which: np.ndarray,
+  rows: tuple[np.ndarray, np.ndarray],
+  cols: tuple[np.ndarray, np.ndarray],
+) -> None:
+  """Set ``mask`` [N, H, W] True inside the pixel rectangle (row and column
+  spans, each [N, K]) of every shape ``which`` [N, K] marks."""
+  (row0, row1), (col0, col1) = rows, cols
+  which = which & (row0 < row1) & (col0 < col1)  # some of it inside the image
+  for n, k in zip(*np.nonzero(which), strict=True):
+    mask[n, row0[n, k] : row1[n, k], col0[n, k] : col1[n, k]] = True
+
+
 class RaycastDepthRenderer:
   """Renders every depth camera of every env from the envs' ``qpos`` and mocap poses."""
 
@@ -359,14 +384,16 @@ class RaycastDepthRenderer:
     xmat = np.stack([pose["geom_xmat"][geoms] for pose in poses]).reshape(
       count, -1, 3, 3
     )
+    focal = focal_px(cam.height, float(self._model.cam_fovy[cam.cam_id]))
     mask = np.zeros((count, cam.height, cam.width), dtype=bool)
-    self._mask_spheres(cam, shapes, xpos, xmat, origins, rotations, mask)
-    self._mask_boxes(cam, shapes, xpos, xmat, origins, rotations, mask)
+    self._mask_spheres(cam, focal, shapes, xpos, xmat, origins, rotations, mask)
+    self._mask_boxes(cam, focal, shapes, xpos, xmat, origins, rotations, mask)
     return mask.reshape(count, -1)
 
   def _mask_spheres(
     self,
     cam: DepthCamera,
+    focal: float,
     shapes: CullShapes,
     xpos: np.ndarray,
     xmat: np.ndarray,
@@ -389,13 +416,10 @@ class RaycastDepthRenderer:
     ahead = -local[..., 2]  # [N, S]
     front = ahead > radius * (1.0 + 1e-9) + 1e-9
     across = ~front & (ahead >= -radius)
-    focal = focal_px(cam.height, float(self._model.cam_fovy[cam.cam_id]))
-    col0, col1 = self._tangent_span(local[..., 0], ahead, radius, focal, cam.width)
+    cols = self._tangent_span(local[..., 0], ahead, radius, focal, cam.width)
     # Image rows run down while the camera's y runs up.
-    row0, row1 = self._tangent_span(-local[..., 1], ahead, radius, focal, cam.height)
-    front &= (row0 < row1) & (col0 < col1)  # some of it inside the image
-    for n, k in zip(*np.nonzero(front), strict=True):
-      mask[n, row0[n, k] : row1[n, k], col0[n, k] : col1[n, k]] = True
+    rows = self._tangent_span(-local[..., 1], ahead, radius, focal, cam.height)
+    _fill_rectangles(mask, front, rows, cols)
     for n in np.flatnonzero(across.any(axis=-1)):
       ids = np.flatnonzero(across[n])
       mask[n] |= self._cone_blocks(cam, local[n, ids], radius[ids])
@@ -403,6 +427,7 @@ class RaycastDepthRenderer:
   def _mask_boxes(
     self,
     cam: DepthCamera,
+    focal: float,
     shapes: CullShapes,
     xpos: np.ndarray,
     xmat: np.ndarray,
@@ -432,25 +457,16 @@ class RaycastDepthRenderer:
     lateral = np.concatenate([local[..., :2], cut], axis=-2)  # [N, B, 20, 2]
     depth = np.concatenate([ahead, np.full(crosses.shape, NEAR_M)], axis=-1)
     vertex = np.concatenate([ahead > NEAR_M, crosses], axis=-1)  # [N, B, 20]
-    focal = focal_px(cam.height, float(self._model.cam_fovy[cam.cam_id]))
     with np.errstate(divide="ignore", invalid="ignore"):
       col = lateral[..., 0] / depth * focal + 0.5 * cam.width - 0.5
       row = -lateral[..., 1] / depth * focal + 0.5 * cam.height - 0.5
-    seen = vertex.any(axis=-1)  # [N, B]: some of the box ahead of the cut
     spans = []
     for coord, size in ((row, cam.height), (col, cam.width)):
       low = np.where(vertex, coord, np.inf).min(axis=-1)
       high = np.where(vertex, coord, -np.inf).max(axis=-1)
-      spans.append(
-        (
-          np.clip(np.nan_to_num(np.ceil(low) - 1.0), 0, size).astype(np.int64),
-          np.clip(np.nan_to_num(np.floor(high) + 2.0), 0, size).astype(np.int64),
-        )
-      )
-    (row0, row1), (col0, col1) = spans
-    seen &= (row0 < row1) & (col0 < col1)  # some of it inside the image
-    for n, b in zip(*np.nonzero(seen), strict=True):
-      mask[n, row0[n, b] : row1[n, b], col0[n, b] : col1[n, b]] = True
+      spans.append(_pixel_span(low, high, size))
+    # Boxes with some of them ahead of the cut.
+    _fill_rectangles(mask, vertex.any(axis=-1), *spans)
 
   @staticmethod
   def _tangent_span(
@@ -465,9 +481,7 @@ class RaycastDepthRenderer:
       low = np.tan(bearing - half) * focal + 0.5 * size - 0.5
       high = np.tan(bearing + half) * focal + 0.5 * size - 0.5
     # Spheres not in front give NaN here and are not read.
-    first = np.clip(np.nan_to_num(np.ceil(low) - 1.0), 0, size).astype(np.int64)
-    last = np.clip(np.nan_to_num(np.floor(high) + 2.0), 0, size).astype(np.int64)
-    return first, last
+    return _pixel_span(low, high, size)
 
   def _cone_blocks(
     self, cam: DepthCamera, centre: np.ndarray, radius: np.ndarray
