@@ -38,6 +38,7 @@ from dribblelab.sim.env import build_env, task_cfg
 from dribblelab.spec import AVOIDANCE_NAMES
 from dribblelab.tasks.dribble.avoidance import apply_avoidance, avoidance_variant
 from dribblelab.tasks.dribble.env_cfg import set_phantom_share
+from dribblelab.tasks.dribble.mdp.privileged_errors import PrivilegedErrors
 from dribblelab.tasks.dribble.rl_cfg import dribble_runner_cfg
 from dribblelab.tasks.dribble.stages import (
   ROBUST_TASK_ID,
@@ -123,10 +124,10 @@ def resolve_stage(cfg: TrainConfig) -> ResolvedStage:
         f"--phantom-share applies to the robust fine-tune only, not to stage "
         f"{cfg.stage}: drop it or pass --stage robust."
       )
-    if not 0.0 <= cfg.phantom_share <= 1.0:
-      raise DribbleError(
-        f"--phantom-share must lie in [0, 1], got {cfg.phantom_share}."
-      )
+    try:  # the errors' own check of the share, before anything is written
+      PrivilegedErrors(phantom_share=cfg.phantom_share)
+    except ValueError as exc:
+      raise DribbleError(f"--phantom-share: {exc}") from exc
   run_dir = cfg.run_dir if cfg.run_dir is not None else default_run_dir()
   here = stage_dir(run_dir, cfg.stage)
   resume_from = resume_point(here, cfg.resume, cfg.overwrite, f"stage {cfg.stage}")
