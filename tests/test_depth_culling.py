@@ -12,7 +12,8 @@ from dribblelab.sim.raycast_depth import DepthCamera, RaycastDepthRenderer, cull
 
 # A camera 1 m up looking 20 degrees down (the sky above the horizon) at: a sphere, a tilted capsule, a cylinder
 # lying across the view, a box that reaches from behind the camera to in front of
-# it (beside and below it, as the T1's trunk is), and a box wholly behind it.
+# it (beside and below it, as the T1's trunk is), a sphere across the camera's plane
+# at the image's edge (as the T1's hands are), and a box wholly behind it.
 SCENE = """
 <mujoco>
   <worldbody>
@@ -22,6 +23,7 @@ SCENE = """
     <geom name="post" type="capsule" size="0.22 0.6" pos="3 -0.8 0.8" euler="25 10 0"/>
     <geom name="log" type="cylinder" size="0.08 0.5" pos="2 0.6 0.1" euler="90 0 40"/>
     <geom name="trunk" type="box" size="0.3 0.15 0.2" pos="0 0 0.55"/>
+    <geom name="hand" type="sphere" size="0.1" pos="0.03 0.17 0.9"/>
     <geom name="behind" type="box" size="0.2 0.2 0.2" pos="-1.5 0 1"/>
   </worldbody>
 </mujoco>
@@ -56,7 +58,7 @@ def test_culled_frames_equal_casting_every_ray(scene):
   full, geom = _full_casting(model, data, renderer)
   names = {mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in geom}
   # Every kind of geom is in view, the ground and the sky too.
-  assert {"ground", "ball", "post", "log", "trunk"} <= names and (geom < 0).any()
+  assert {"ground", "ball", "post", "log", "trunk", "hand"} <= names and (geom < 0).any()
   for frame in frames:
     np.testing.assert_allclose(frame, full, atol=1e-5, rtol=0)
 

@@ -420,9 +420,9 @@ class RaycastDepthRenderer:
     # Image rows run down while the camera's y runs up.
     rows = self._tangent_span(-local[..., 1], ahead, radius, focal, cam.height)
     _fill_rectangles(mask, front, rows, cols)
-    for n in np.flatnonzero(across.any(axis=-1)):
-      ids = np.flatnonzero(across[n])
-      mask[n] |= self._cone_blocks(cam, local[n, ids], radius[ids])
+    if across.any():
+      frame, sphere = np.nonzero(across)
+      self._mask_cones(cam, frame, local[frame, sphere], radius[sphere], mask)
 
   def _mask_boxes(
     self,
@@ -483,25 +483,38 @@ class RaycastDepthRenderer:
     # Spheres not in front give NaN here and are not read.
     return _pixel_span(low, high, size)
 
-  def _cone_blocks(
-    self, cam: DepthCamera, centre: np.ndarray, radius: np.ndarray
-  ) -> np.ndarray:
-    """[H, W] True where a ray may hit one of the spheres (``centre`` [G, 3],
-    camera frame) that the camera is outside of: a ray can hit a sphere only
-    within the angle asin(r / |c|) of c. Tested on one ray per ``BLOCK`` x
-    ``BLOCK`` block of pixels, with the angle widened by the most a pixel's ray in
-    the block can deviate from the block's; all True inside a sphere."""
+  def _mask_cones(
+    self,
+    cam: DepthCamera,
+    frame: np.ndarray,
+    centre: np.ndarray,
+    radius: np.ndarray,
+    mask: np.ndarray,
+  ) -> None:
+    """Set ``mask`` [N, H, W] True where a ray may hit one of the spheres (sphere i:
+    ``centre[i]`` in the camera frame, ``radius[i]``, in ``frame[i]``) across the
+    camera's plane: outside a sphere, a ray can hit it only within the angle
+    asin(r / |c|) of c. Tested on one ray per ``BLOCK`` x ``BLOCK`` block of
+    pixels, with the angle widened by the most a pixel's ray in the block can
+    deviate from the block's; all True in a frame whose camera is inside one."""
     coarse, widen = self._coarse_rays(cam)
     distance = np.linalg.norm(centre, axis=-1)
-    if np.any(distance <= radius):
-      return np.ones((cam.height, cam.width), dtype=bool)
-    reach = np.arcsin(radius / distance) + widen
-    if np.any(reach >= math.pi):
-      return np.ones((cam.height, cam.width), dtype=bool)
-    cosine = np.einsum("bk,gk->bg", coarse, centre / distance[:, None])
-    hits = np.any(cosine >= np.cos(reach), axis=-1)
-    blocks = hits.reshape(cam.height // BLOCK, cam.width // BLOCK)
-    return np.repeat(np.repeat(blocks, BLOCK, axis=0), BLOCK, axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+      reach = np.arcsin(np.minimum(radius / distance, 1.0)) + widen
+    whole = (distance <= radius) | (reach >= math.pi)
+    mask[frame[whole]] = True
+    cone = ~whole
+    if not cone.any():
+      return
+    unit = centre[cone] / distance[cone, None]
+    hits = np.einsum("bk,gk->gb", coarse, unit) >= np.cos(reach[cone])[:, None]
+    blocks = np.zeros((mask.shape[0], coarse.shape[0]), dtype=bool)
+    np.logical_or.at(blocks, frame[cone], hits)
+    # Each block's test holds for its BLOCK x BLOCK pixels.
+    pixels = mask.reshape(
+      mask.shape[0], cam.height // BLOCK, BLOCK, cam.width // BLOCK, BLOCK
+    )
+    pixels |= blocks.reshape(mask.shape[0], cam.height // BLOCK, 1, -1, 1)
 
   def _bounded_geoms(self, groups: np.ndarray) -> np.ndarray | None:
     """Ids of the rendered geoms other than infinite planes; None if one of them
