@@ -38,6 +38,7 @@ BASE: dict[str, dict[str, str]] = {
   "eval": {"policy": "zero"},
   "ablate": {"run_dir": "{dir}"},
   "report": {"eval_dir": "{dir}"},
+  "compare": {"first": "{dir}", "second": "{dir}"},
   "curves": {"run_dir": "{dir}"},
   "walk-check": {"checkpoint": "{ok}"},
   "ship": {"checkpoint": "{ok}", "name": "shipped-stage3", "command": "x"},

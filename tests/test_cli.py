@@ -56,6 +56,7 @@ HELP: dict[str, tuple[str, ...]] = {
   ),
   "ablate": ("--run-dir", "--seeds", "--trials", "--sim"),
   "report": ("--strict",),
+  "compare": ("--out",),
   "curves": ("--run-dir", "--out", "--compare"),
   "walk-check": ("--speeds", "--video"),
   "ship": (
@@ -126,7 +127,7 @@ def test_every_config_field_has_a_docstring():
         if not documented:
           missing.append(f"{node.name}.{statement.target.id}")
   assert not missing, missing
-  assert len(configs) == 17
+  assert len(configs) == 18
 
 
 def test_the_run_directory_is_a_flag_everywhere():

@@ -18,6 +18,7 @@ from dribblelab.arguments import check_arguments
 # parsing of every command answer at once; each handler imports its work.
 from dribblelab.configs import (
   AblateConfig,
+  CompareConfig,
   CurriculumConfig,
   CurvesConfig,
   DistillConfig,
@@ -34,6 +35,7 @@ from dribblelab.errors import DribbleError
 
 __all__ = [
   "AblateConfig",
+  "CompareConfig",
   "CurriculumConfig",
   "CurvesConfig",
   "PipelineConfig",
@@ -65,6 +67,14 @@ def _curves(cfg: CurvesConfig) -> None:
 
   for path in curves(cfg):
     print(f"[dribble] wrote {path}")
+
+
+def _compare(cfg: CompareConfig) -> None:
+  from dribblelab.report.compare import compare
+
+  print(compare(cfg), end="")
+  if cfg.out is not None:
+    print(f"[dribble] wrote {cfg.out}")
 
 
 def _walk_check(cfg: WalkCheckConfig) -> None:
@@ -143,6 +153,7 @@ def _commands() -> dict[str, tuple[type, Any]]:
     "eval": (EvalConfig, _eval),
     "ablate": (AblateConfig, _ablate),
     "report": (ReportConfig, _report),
+    "compare": (CompareConfig, _compare),
     "curves": (CurvesConfig, _curves),
     "walk-check": (WalkCheckConfig, _walk_check),
     "probe": (ProbeConfig, _probe),

@@ -353,6 +353,20 @@ class CurvesConfig:
   folder."""
 
 
+@dataclass
+class CompareConfig:
+  """Rank two evaluations on paired trials (the same condition, seed and trial):
+  success, falls and contact per condition, the trials only one policy won, and an
+  exact sign test on them."""
+
+  first: Annotated[Path, tyro.conf.Positional, INPUT_DIR]
+  """A folder written by `dribble eval` (trials.jsonl, protocol.json)."""
+  second: Annotated[Path, tyro.conf.Positional, INPUT_DIR]
+  """Another, of the same protocol, scenes and batch size."""
+  out: Annotated[Path | None, OUTPUT_FILE] = None
+  """Also write the table as markdown to this file."""
+
+
 @dataclass(kw_only=True)
 class WalkCheckConfig(SimConfig):
   """Check a walking-stage checkpoint: fixed heading-frame velocity commands in 5

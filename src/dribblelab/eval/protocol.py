@@ -251,6 +251,9 @@ def write_protocol(
     "seeds": cfg.seeds,
     "first_seed": cfg.first_seed,
     "trials": cfg.trials,
+    # Outcomes depend on how many trials share a batch (floating-point order), so
+    # `dribble compare` pairs only evaluations of one batch size.
+    "num_envs": cfg.num_envs,
     "conditions": list(cfg.conditions),
     "success_radius_m": SUCCESS_RADIUS,
     "ball_lost_distance_m": {
