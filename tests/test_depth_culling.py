@@ -58,7 +58,8 @@ def test_culled_frames_equal_casting_every_ray(scene):
   full, geom = _full_casting(model, data, renderer)
   names = {mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in geom}
   # Every kind of geom is in view, the ground and the sky too.
-  assert {"ground", "ball", "post", "log", "trunk", "hand"} <= names and (geom < 0).any()
+  assert {"ground", "ball", "post", "log", "trunk", "hand"} <= names
+  assert (geom < 0).any()
   for frame in frames:
     np.testing.assert_allclose(frame, full, atol=1e-5, rtol=0)
 
