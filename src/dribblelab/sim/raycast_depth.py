@@ -234,8 +234,8 @@ class RaycastDepthRenderer:
           data, origins[row], rotations[row], unit[rays], groups
         )
         depth[row, rays] = np.where(geom >= 0, hit * planar[rays], 0.0)
-      frames = torch.from_numpy(depth.astype(np.float32))
-      self.depth[cam.cam_id][lo:hi, :, :, 0] = frames.view(-1, cam.height, cam.width)
+      frames = self.depth[cam.cam_id][lo:hi, :, :, 0].numpy()
+      np.copyto(frames, depth.reshape(frames.shape), casting="same_kind")
 
   def _set_state(
     self,
@@ -336,15 +336,17 @@ class RaycastDepthRenderer:
         local[:, None, None, 0] * u[None, None, :]
         + (local[:, 1, None] * v[None, :] - local[:, 2, None])[:, :, None]
       )  # [N, H, W] < 0: the ray meets the front side
+      with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.divide(-height[:, None, None], facing)
+      # Above the plane (height > 0) the depth is positive exactly where the ray
+      # meets its front side; elsewhere it is negative, -inf or NaN: the sky.
+      np.maximum(t, 0.0, out=t)
       # A camera behind the plane (height <= 0) sees none of it.
-      facing[height <= 0.0] = 0.0
-      meets = facing < 0.0
-      t = np.zeros_like(facing)
-      np.divide(-height[:, None, None], facing, out=t, where=meets)
+      t[height <= 0.0] = 0.0
       if depth is None:
         depth = t
       else:  # the nearer of two planes where both are met
-        nearer = meets & ((depth == 0.0) | (t < depth))
+        nearer = (t > 0.0) & ((depth == 0.0) | (t < depth))
         depth = np.where(nearer, t, depth)
     if depth is None:
       return np.zeros((count, cam.height * cam.width))
