@@ -12,7 +12,12 @@ from rsl_rl.algorithms import PPO
 from rsl_rl.storage import RolloutStorage
 from tensordict import TensorDict
 
-from dribblelab.checkpoints import DribbleError, final_checkpoint, load_checkpoint
+from dribblelab.checkpoints import (
+  DribbleError,
+  final_checkpoint,
+  load_checkpoint,
+  resume_point,
+)
 from dribblelab.policy.actor import PrivilegedEncoderModel
 from dribblelab.train.dagger import (
   DaggerPPO,
@@ -203,6 +208,21 @@ def test_stage_initialisation_loads_the_previous_weights(
     assert torch.equal(seen["actor"][key], value), key
   for key, value in teacher.items():
     assert torch.equal(seen["teacher"][key], value), key
+
+
+def test_resume_goes_on_from_a_final_checkpoint_past_the_last_interval(tmp_path):
+  """A run finished at iteration 399 with its last interval save at 390: extended
+  with --resume and a larger budget, it goes on from final.pt, not 9 iterations
+  back (which would also train those again and overwrite the finished final.pt)."""
+  actor = {"w": torch.zeros(1)}
+  torch.save({"actor_state_dict": actor, "iter": 390}, tmp_path / "model_390.pt")
+  torch.save({"actor_state_dict": actor, "iter": 380}, tmp_path / "model_380.pt")
+  assert resume_point(tmp_path, True, False, "phase 2") == tmp_path / "model_390.pt"
+  torch.save({"actor_state_dict": actor, "iter": 399}, tmp_path / "final.pt")
+  assert resume_point(tmp_path, True, False, "phase 2") == tmp_path / "final.pt"
+  # A final.pt of an earlier run, older than the interval checkpoints: not it.
+  torch.save({"actor_state_dict": actor, "iter": 100}, tmp_path / "final.pt")
+  assert resume_point(tmp_path, True, False, "phase 2") == tmp_path / "model_390.pt"
 
 
 @pytest.mark.slow

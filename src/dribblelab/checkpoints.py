@@ -164,6 +164,18 @@ def checkpoint_meta(data: dict[str, Any]) -> dict[str, Any]:
   return dict(infos.get(META_KEY) or {})
 
 
+def _latest(interval: Path, final: Path) -> Path:
+  """``final`` where it saved a later iteration than the last interval checkpoint
+  ``interval`` (a run extended past its budget goes on from its last iteration,
+  not from up to a save interval before it), else ``interval``."""
+  if not final.is_file():
+    return interval
+  match = _MODEL_RE.match(interval.name)
+  assert match is not None, interval
+  saved = load_checkpoint(final, "final checkpoint").get("iter")
+  return final if isinstance(saved, int) and saved > int(match.group(1)) else interval
+
+
 def resume_point(
   directory: Path, resume: bool, overwrite: bool, what: str
 ) -> Path | None:
@@ -178,7 +190,7 @@ def resume_point(
         f"--resume: '{directory}' has no model_<it>.pt checkpoint to resume from; "
         "drop --resume."
       )
-    return checkpoints[-1]
+    return _latest(checkpoints[-1], directory / FINAL_NAME)
   if not overwrite and ((directory / FINAL_NAME).exists() or checkpoints):
     raise DribbleError(
       f"{what} already has checkpoints in '{directory}': pass --resume to continue it, "
