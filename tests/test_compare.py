@@ -105,6 +105,19 @@ def test_an_unrecorded_batch_size_is_said(tmp_path):
   assert "not recorded" in compare(CompareConfig(first=a, second=old))
 
 
+def test_a_folder_from_before_the_oracle_key_pairs_as_without_oracle(tmp_path):
+  ends = {"static": ["success"] * 10}
+  a = _folder(tmp_path, "a", ends)
+  older = _folder(tmp_path, "older", ends)
+  protocol = json.loads((older / "protocol.json").read_text())
+  del protocol["oracle"]
+  (older / "protocol.json").write_text(json.dumps(protocol))
+  assert "| static | 10 |" in compare(CompareConfig(first=a, second=older))
+  oracle = _folder(tmp_path, "oracle", ends, oracle=["ball_pos"])
+  with pytest.raises(DribbleError, match="oracle"):
+    compare(CompareConfig(first=older, second=oracle))
+
+
 def test_the_command_exits_2_on_a_folder_that_is_no_evaluation(tmp_path, capsys):
   a = _folder(tmp_path, "a", {"static": ["success"] * 10})
   empty = tmp_path / "empty"

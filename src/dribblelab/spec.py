@@ -18,6 +18,9 @@ HORIZON_S = 30.0
 """Trial timeout; failed trials count at this time in T2T-C (the paper)."""
 SUCCESS_RADIUS_M = 0.75
 """Ball-target distance that counts as reaching the target (the paper)."""
+IDENTITY_DEFAULTS: dict[str, Any] = {"oracle": []}
+"""Keys of an evaluation's ``protocol.json`` newer than some folders', with the
+value every evaluation had before the key existed."""
 
 AvoidanceName = Literal[
   "paper", "gated", "detour", "masked", "guided", "guided-near", "dagger"
@@ -160,7 +163,7 @@ ShippedName = Literal["shipped-privileged", "shipped-deployable", "shipped-stage
 """The policies that ship in the package (``models/manifest.json``).
 shipped-privileged: the final privileged policy (since session 13 the avoidance
 recipe's robust fine-tune, on the simulator's state); shipped-deployable: camera
-and joints only (its actor the earlier robust fine-tune);
+and joints only (since session 14 its actor is shipped-privileged's);
 shipped-stage3: the curriculum's stage 3, the paper's final privileged policy,
 which phase 2 distilled."""
 SHIPPED_NAMES: tuple[ShippedName, ...] = get_args(ShippedName)

@@ -31,7 +31,7 @@ from dribblelab.eval.trials import RecordWriter, TrialAccumulator
 from dribblelab.files import OutputLock, atomic_write_text
 from dribblelab.sim import resolve_backend
 from dribblelab.spec import CONDITIONS as ALL_CONDITIONS
-from dribblelab.spec import ORACLE_NONE, PRIVILEGED_LAYOUT
+from dribblelab.spec import IDENTITY_DEFAULTS, ORACLE_NONE, PRIVILEGED_LAYOUT
 from dribblelab.tasks.dribble.stages import CONDITIONS, EPISODE_LENGTH_S, SUCCESS_RADIUS
 
 
@@ -87,11 +87,6 @@ def protocol_identity(
     "oracle": sorted(cfg.oracle),
     "horizon_s": EPISODE_LENGTH_S,
   }
-
-
-IDENTITY_DEFAULTS: dict[str, Any] = {"oracle": []}
-"""Identity keys newer than some folders' ``protocol.json``, with the value every
-evaluation had before the key existed."""
 
 
 def check_protocol(out: Path, identity: dict[str, Any]) -> None:

@@ -20,7 +20,7 @@ from dribblelab.configs import CompareConfig
 from dribblelab.errors import DribbleError
 from dribblelab.eval.records import TrialRecord, read_records
 from dribblelab.files import atomic_write_text
-from dribblelab.spec import CONDITIONS
+from dribblelab.spec import CONDITIONS, IDENTITY_DEFAULTS
 
 MIN_PAIRED_TRIALS = 100
 """Fewer paired trials per condition than this do not rank two policies: attacker
@@ -98,10 +98,11 @@ def check_comparable(first: dict[str, Any], second: dict[str, Any]) -> list[str]
   """Raise :class:`DribbleError` where two ``protocol.json`` differ in what makes
   their outcomes comparable; returns notes on what cannot be checked."""
   for key in SAME_PROTOCOL_KEYS:
-    if first.get(key) != second.get(key):
+    a, b = (p.get(key, IDENTITY_DEFAULTS.get(key)) for p in (first, second))
+    if a != b:
       raise DribbleError(
-        f"the two evaluations differ in {key} ({first.get(key)!r} against "
-        f"{second.get(key)!r}): compare evaluations of one protocol."
+        f"the two evaluations differ in {key} ({a!r} against {b!r}): compare "
+        "evaluations of one protocol."
       )
   batch = first.get("num_envs"), second.get("num_envs")
   if None in batch:
