@@ -103,6 +103,23 @@ def test_the_paper_variant_leaves_the_rewards_as_they_are_and_detour_adds_its_te
     apply_avoidance(detour, "around")
 
 
+def test_the_firm_variant_triples_the_costs_and_widens_the_balls_ramp():
+  dagger = make_dribble_env_cfg(stages.STAGES[2])
+  apply_avoidance(dagger, "dagger")
+  firm = make_dribble_env_cfg(stages.STAGES[2])
+  apply_avoidance(firm, "firm")
+  for subject in ("robot", "ball"):
+    name = f"{subject}_obstacle_proximity"
+    assert firm.rewards[name].weight == 3 * dagger.rewards[name].weight
+    assert firm.rewards[name].params["inner"] == dagger.rewards[name].params["inner"]
+  ball_dagger = dagger.rewards["ball_obstacle_proximity"].params
+  ball_firm = firm.rewards["ball_obstacle_proximity"].params
+  assert ball_firm["outer"] - ball_firm["inner"] == pytest.approx(0.6)
+  assert ball_dagger["outer"] - ball_dagger["inner"] == pytest.approx(0.4)
+  robot_firm = firm.rewards["robot_obstacle_proximity"].params
+  assert robot_firm == dagger.rewards["robot_obstacle_proximity"].params
+
+
 def _with_obstacles(obs: TensorDict, distances: list[float]) -> TensorDict:
   """``obs`` with obstacle i present at ``distances[i]`` ahead (inf: absent)."""
   obs = obs.clone()

@@ -251,6 +251,17 @@ def test_bench_runs_at_its_smallest_size(tmp_path):
   assert low - 0.05 <= float(cells[4].rstrip("x")) <= high + 0.05
   assert "physics" in cells[5] and "managers" in cells[5]
   assert "| mujoco | 2 |" in text and "| warp | 2 |" in text
+  # Stage-0 PPO on each backend with the update at each precision, all measured.
+  phase1 = text.split("Training throughput, stage-0 PPO")[1].split("phase 2")[0]
+  for sim in ("mujoco", "warp"):
+    for precision in ("fp32", "bf16"):
+      row = next(
+        line for line in phase1.splitlines() if f"| {sim} | 2 | {precision} |" in line
+      )
+      cells = [c.strip() for c in row.strip("|").split("|")]
+      assert all(float(c) > 0 for c in cells[3:6])
+  first = next(line for line in phase1.splitlines() if "| 2 | fp32" in line)
+  assert first.rstrip().endswith("| 1.00x |")
   assert "onnxruntime" in text and "pytorch" in text
   # Phase 2's rate on each backend at each CNN precision (the first row the
   # ratios' base), and the CNN in both layouts and both precisions, all measured.

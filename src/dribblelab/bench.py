@@ -44,7 +44,12 @@ from dribblelab.robots.t1 import BODY_JOINTS, DEPTH_HEIGHT, DEPTH_WIDTH
 from dribblelab.sim import resolve_backend
 from dribblelab.sim.env import backend_of, build_env, task_cfg
 from dribblelab.sim.mujoco_c import physics_threads
-from dribblelab.spec import PRIVILEGED_DIM, PROPRIO_DIM, CnnPrecisionName
+from dribblelab.spec import (
+  PRIVILEGED_DIM,
+  PROPRIO_DIM,
+  CnnPrecisionName,
+  UpdatePrecisionName,
+)
 from dribblelab.tasks.dribble.stages import DEPTH_TASK_ID
 from dribblelab.train.distill import DistillTrainer, resolve_budget
 from dribblelab.train.phase1 import (
@@ -156,6 +161,8 @@ def env_throughput(
 class TrainingRate:
   sim: str
   num_envs: int
+  precision: str
+  """The update's precision (``fp32`` or ``bf16``, ``train.mixed_precision``)."""
   samples_per_s: float
   collection_s: float
   """Seconds per iteration collecting (env steps and policy inference)."""
@@ -164,10 +171,15 @@ class TrainingRate:
 
 
 def training_rate(
-  num_envs: int, iterations: int, device: str, sim: str
+  num_envs: int,
+  iterations: int,
+  device: str,
+  sim: str,
+  precision: UpdatePrecisionName = "fp32",
 ) -> TrainingRate:
   """Stage-0 PPO at ``num_envs``: collection and update together, after one
-  warm-up iteration, in the configuration `dribble train` uses."""
+  warm-up iteration, in the configuration `dribble train` uses, the update at
+  ``precision``."""
   _uncap_torch_threads()
 
   with tempfile.TemporaryDirectory() as tmp:
@@ -182,6 +194,7 @@ def training_rate(
         sim=sim,  # type: ignore[arg-type]
         save_interval=10_000,
         from_scratch=True,
+        update_precision=precision,
       )
     )
     env = build_vec_env("Dribble-T1-Stage0", num_envs, device, 0, sim=stage.sim)
@@ -202,6 +215,7 @@ def training_rate(
   return TrainingRate(
     stage.sim,
     num_envs,
+    stage.update_precision,
     samples / wall,
     wall / iterations - per_it_update,
     per_it_update,
@@ -447,13 +461,15 @@ def render_markdown(
       "Training throughput, stage-0 PPO (rsl_rl, 24 steps/env, 5 epochs x 4 "
       "minibatches), collection and update together:",
       "",
-      "| backend | envs | samples/s | collection [s/it] | update [s/it] |",
-      "|:--|--:|--:|--:|--:|",
+      "| backend | envs | update | samples/s | collection [s/it] | update [s/it] "
+      "| samples/s against the first row |",
+      "|:--|--:|:--|--:|--:|--:|--:|",
     ]
     for t in training:
       lines.append(
-        f"| {t.sim} | {t.num_envs} | {t.samples_per_s:.0f} | {t.collection_s:.2f} "
-        f"| {t.update_s:.2f} |"
+        f"| {t.sim} | {t.num_envs} | {t.precision} | {t.samples_per_s:.0f} "
+        f"| {t.collection_s:.2f} | {t.update_s:.2f} "
+        f"| {t.samples_per_s / training[0].samples_per_s:.2f}x |"
       )
   if distilling:
     lines += [
@@ -518,7 +534,10 @@ def bench(cfg: BenchConfig) -> str:
     f"--sims {' '.join(sims)} --tasks {' '.join(tasks)}"
   )
   if train_envs is not None:
-    command += f" --train-envs {train_envs} --train-iterations {train_iterations}"
+    command += (
+      f" --train-envs {train_envs} --train-iterations {train_iterations}"
+      f" --train-precisions {' '.join(cfg.train_precisions)}"
+    )
   if distill_envs is not None:
     command += (
       f" --distill-envs {distill_envs} --distill-iterations {distill_iterations}"
@@ -526,8 +545,9 @@ def bench(cfg: BenchConfig) -> str:
     )
   results = env_throughput(env_counts, steps, device, sims, tasks)
   training = [
-    training_rate(train_envs, train_iterations, device, sim)
+    training_rate(train_envs, train_iterations, device, sim, precision)
     for sim in (sims if train_envs is not None else [])
+    for precision in cfg.train_precisions
   ]
   distilling = [
     distill_rate(distill_envs, distill_iterations, device, sim, precision)

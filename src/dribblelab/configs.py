@@ -35,6 +35,7 @@ from dribblelab.spec import (
   CnnPrecisionName,
   Condition,
   ShippedName,
+  UpdatePrecisionName,
 )
 
 StageId = Literal["walk", 0, 1, 2, 3, "robust"]
@@ -128,9 +129,10 @@ class TrainConfig(SimConfig):
   proximity costs) or masked (detour's rewards, the imitation term on the state
   with the obstacle absent for student and teacher alike), guided (detour's
   rewards, the teacher told the command bent around the blocker), guided-near
-  (the bend held beside the blocker too) or dagger (guided-near, its first 60
-  iterations DAgger's supervised update alone). Only stages with obstacles (2,
-  3, robust) feel it."""
+  (the bend held beside the blocker too), dagger (guided-near, its first 60
+  iterations DAgger's supervised update alone) or firm (dagger, its obstacle
+  costs 3x and the ball's reaching 0.6 m). Only stages with obstacles (2, 3,
+  robust) feel it."""
   imitation_warmup: Annotated[int | None, NON_NEGATIVE] = None
   """Iterations at the stage's start that learn by DAgger's supervised update
   alone (the imitation term toward the teacher, no PPO surrogate); default: the
@@ -139,6 +141,11 @@ class TrainConfig(SimConfig):
   """Robust stage only: share of obstacle-free episodes whose privileged inputs
   report a phantom obstacle (default 0.5, the reference fine-tune's). Fewer
   phantoms train the obstacle inputs away less."""
+  update_precision: UpdatePrecisionName = "fp32"
+  """How PPO's update computes its MLPs: fp32, or bf16 (CPU autocast on fp32
+  weights, each model's output layer kept fp32; about 2.4x faster per minibatch
+  on a CPU with bf16 matrix units, docs/benchmarks.md), or auto (bf16 on such a
+  CPU). The rollout's policy always runs in fp32."""
   init: Annotated[Path | None, INPUT_FILE] = None
   """Checkpoint to start from; default for stage N>0: the run's stage N-1 final.pt,
   for stage 0: the run's walk/final.pt when it exists (see --from-scratch), for
@@ -527,6 +534,9 @@ class BenchConfig:
   """Also time stage-0 PPO training at this many envs on each backend."""
   train_iterations: Annotated[int, COUNT] = 3
   """Timed PPO iterations (after one warm-up iteration)."""
+  train_precisions: tuple[UpdatePrecisionName, ...] = ("fp32", "bf16")
+  """Precisions of PPO's update to time stage-0 training at, side by side in the
+  same run (fp32 is the path of sessions 1-14)."""
   distill_envs: Annotated[int | None, COUNT] = None
   """Also time phase-2 training (depth rollout and TBPTT update) at this many envs
   on each backend, and the visual CNN in both memory layouts."""

@@ -23,7 +23,7 @@ IDENTITY_DEFAULTS: dict[str, Any] = {"oracle": []}
 value every evaluation had before the key existed."""
 
 AvoidanceName = Literal[
-  "paper", "gated", "detour", "masked", "guided", "guided-near", "dagger"
+  "paper", "gated", "detour", "masked", "guided", "guided-near", "dagger", "firm"
 ]
 """Named obstacle-avoidance variants of stages 2-3 (``tasks.dribble.avoidance``):
 ``paper`` is the paper's 25 reward terms and our imitation term, unchanged."""
@@ -34,6 +34,12 @@ CnnPrecisionName = Literal["auto", "fp32", "bf16"]
 ``bf16`` (CPU autocast, fp32 weights, the frames in calls of 64) or ``auto`` (bf16
 where the CPU multiplies bf16 in hardware, fp32 elsewhere and on CUDA)."""
 CNN_PRECISION_NAMES: tuple[CnnPrecisionName, ...] = get_args(CnnPrecisionName)
+
+UpdatePrecisionName = Literal["auto", "fp32", "bf16"]
+"""How phase 1's PPO update computes its MLPs: ``fp32`` (the path of sessions 1-14),
+``bf16`` (CPU autocast on fp32 weights, each model's output layer in fp32;
+``train.mixed_precision``) or ``auto`` (bf16 on a CPU with bf16 matrix units)."""
+UPDATE_PRECISION_NAMES: tuple[UpdatePrecisionName, ...] = get_args(UpdatePrecisionName)
 
 ObstacleMode = Literal["absent", "static", "attacker"]
 OBSTACLE_MODE_IDS: dict[str, int] = {"absent": 0, "static": 1, "attacker": 2}

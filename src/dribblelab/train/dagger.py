@@ -15,6 +15,7 @@ term plugs into that hook, so PPO's ``update`` is used unchanged.
 from __future__ import annotations
 
 import copy
+from contextlib import AbstractContextManager, nullcontext
 from pathlib import Path
 
 import torch
@@ -39,6 +40,7 @@ from dribblelab.spec import (
   OBSTACLE_PRESENT,
 )
 from dribblelab.tasks.dribble.mdp.geometry import detour_velocity
+from dribblelab.train.mixed_precision import bf16_except_outputs
 from dribblelab.train.phase1 import widen_unseen_inputs
 
 
@@ -177,9 +179,15 @@ class DaggerPPO(PPO):
     init_checkpoint: str | None = None,
     teacher_checkpoint: str | None = None,
     freeze_encoder: bool = False,
+    update_precision: str = "fp32",
     **kwargs,
   ) -> None:
     super().__init__(*args, **kwargs)
+    if update_precision not in ("fp32", "bf16"):
+      raise ValueError(
+        f"update_precision must be fp32 or bf16, got '{update_precision}'"
+      )
+    self.update_precision = update_precision
     self.imitation_coef = imitation_coef
     self.imitation_gate_m = imitation_gate_m
     self.imitation_student_masked = imitation_student_masked
@@ -251,6 +259,26 @@ class DaggerPPO(PPO):
       self.storage.observations.flatten(0, 1),
       self._probe_generator,
     )
+    with self._update_compute():
+      losses = self._update_by_phase()
+    self.iteration += 1
+    if sensitivity == sensitivity:  # NaN where no obstacle came near (stages 0-1)
+      losses["obstacle_sensitivity"] = sensitivity
+    if "symmetry" in losses:
+      losses["imitation"] = losses.pop("symmetry")
+    return losses
+
+  def _update_compute(self) -> AbstractContextManager:
+    """fp32, or bf16 with every model's output layer in fp32 (``mixed_precision``)."""
+    if self.update_precision == "fp32":
+      return nullcontext()
+    models = [self.actor, self.critic]
+    if self.teacher is not None:
+      models.append(self.teacher)
+    return bf16_except_outputs(models)
+
+  def _update_by_phase(self) -> dict[str, float]:
+    """DAgger's supervised update during the warm-up iterations, PPO's after."""
     if self.teacher is not None and self.iteration < self.imitation_warmup_iterations:
       if self._ppo_learning_rate is None:
         self._ppo_learning_rate = self.learning_rate
@@ -264,11 +292,6 @@ class DaggerPPO(PPO):
         for group in self.optimizer.param_groups:
           group["lr"] = self.learning_rate
       losses = super().update()
-    self.iteration += 1
-    if sensitivity == sensitivity:  # NaN where no obstacle came near (stages 0-1)
-      losses["obstacle_sensitivity"] = sensitivity
-    if "symmetry" in losses:
-      losses["imitation"] = losses.pop("symmetry")
     return losses
 
   def _imitation_update(self) -> dict[str, float]:

@@ -45,6 +45,7 @@ from dribblelab.tasks.dribble.stages import (
   WALK_TASK_ID,
   stage_task_id,
 )
+from dribblelab.train.mixed_precision import resolve_update_precision
 from dribblelab.train.presets import PHASE1_PRESETS as PRESETS
 from dribblelab.train.presets import ROBUST, STAGE_IDS, WALK
 from dribblelab.train.runner import DribbleRunner
@@ -74,6 +75,8 @@ class ResolvedStage:
   avoidance: str
   imitation_warmup: int | None
   phantom_share: float | None
+  update_precision: str
+  """fp32 or bf16, resolved for the device."""
   device: str
   seed: int
   init: Path | None
@@ -179,6 +182,7 @@ def resolve_stage(cfg: TrainConfig) -> ResolvedStage:
     avoidance=cfg.avoidance,
     imitation_warmup=cfg.imitation_warmup,
     phantom_share=cfg.phantom_share,
+    update_precision=resolve_update_precision(cfg.update_precision, device),
     device=device,
     seed=cfg.seed,
     init=init,
@@ -226,6 +230,7 @@ def runner_cfg_dict(stage: ResolvedStage) -> dict[str, Any]:
     else stage.imitation_warmup
   )
   cfg.algorithm.freeze_encoder = stage.stage == ROBUST
+  cfg.algorithm.update_precision = stage.update_precision
   cfg.upload_model = False
   return asdict(cfg)
 

@@ -38,7 +38,12 @@ blocker. Each variant changes one or both of those causes:
 - ``dagger``: ``guided-near``, and the stage's first 60 iterations learn by
   DAgger's supervised update alone (the imitation term, no PPO surrogate): by
   regression alone on the guided teacher a student's response rose to 0.1 in
-  about 1,000 updates, where beside PPO it only fell.
+  about 1,000 updates, where beside PPO it only fell;
+- ``firm``: ``dagger`` with obstacle costs three times as strong and the ball's
+  ramp reaching 0.6 m outside touching: under ``dagger``'s fine-tune the ball
+  still touched the blocker in most static trials where the robot did (issue 25,
+  development seeds), passing it with a median 0.35 m of clearance, so the
+  costs steer the ball wider before the robot follows it in.
 """
 
 from __future__ import annotations
@@ -81,6 +86,10 @@ class AvoidanceVariant:
   """Weight (< 0) of the robot-obstacle and ball-obstacle proximity costs, each a
   ramp from 0 (0.5 m, ball 0.4 m, outside touching) to 1 (touching). For scale:
   the three tracking terms pay at most 7 per second."""
+  robot_proximity_reach_m: float = 0.5
+  """How far outside touching the robot's proximity cost starts."""
+  ball_proximity_reach_m: float = 0.4
+  """How far outside touching the ball's proximity cost starts."""
 
 
 AVOIDANCE_VARIANTS: dict[str, AvoidanceVariant] = {
@@ -108,6 +117,14 @@ AVOIDANCE_VARIANTS: dict[str, AvoidanceVariant] = {
     proximity_weight=-4.0,
     imitation_warmup_iterations=60,
   ),
+  "firm": AvoidanceVariant(
+    imitation_detour=True,
+    detour_clearance_m=0.9,
+    detour_near_m=0.9,
+    proximity_weight=-12.0,
+    ball_proximity_reach_m=0.6,
+    imitation_warmup_iterations=60,
+  ),
 }
 assert tuple(AVOIDANCE_VARIANTS) == AVOIDANCE_NAMES, "one row per name of spec"
 
@@ -133,10 +150,18 @@ def apply_avoidance(cfg: ManagerBasedRlEnvCfg, name: AvoidanceName | str) -> Non
     cfg.rewards["robot_obstacle_proximity"] = RewardTermCfg(
       func=rewards.obstacle_proximity,
       weight=variant.proximity_weight,
-      params={"subject": "robot", "inner": robot_touch, "outer": robot_touch + 0.5},
+      params={
+        "subject": "robot",
+        "inner": robot_touch,
+        "outer": robot_touch + variant.robot_proximity_reach_m,
+      },
     )
     cfg.rewards["ball_obstacle_proximity"] = RewardTermCfg(
       func=rewards.obstacle_proximity,
       weight=variant.proximity_weight,
-      params={"subject": "ball", "inner": ball_touch, "outer": ball_touch + 0.4},
+      params={
+        "subject": "ball",
+        "inner": ball_touch,
+        "outer": ball_touch + variant.ball_proximity_reach_m,
+      },
     )

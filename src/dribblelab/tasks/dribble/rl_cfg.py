@@ -56,6 +56,8 @@ class DaggerPpoCfg(RslRlPpoAlgorithmCfg):
   """The frozen stage-0 teacher of stages 1-3 and the robust fine-tune: given
   here, mjlab's own ``train Dribble-T1-Stage2 --agent.algorithm.teacher-checkpoint
   PATH`` (with ``--gpu-ids``) trains the stage with it attached."""
+  update_precision: str = "fp32"
+  """fp32, or bf16 with each model's output layer in fp32 (``train.mixed_precision``)."""
   class_name: str = "dribblelab.train.dagger:DaggerPPO"
 
 
