@@ -54,10 +54,11 @@ def test_paired_counts_and_the_exact_sign_test(tmp_path):
   text = compare(CompareConfig(first=a, second=b, out=tmp_path / "cmp.md"))
   static = next(line for line in text.splitlines() if line.startswith("| static"))
   # SR 89 / 81, FR 10 / 19 (falls touch the obstacle), discordant 9 / 1, and
-  # p = 2 * (C(10,0) + C(10,1)) / 2^10 = 22 / 1024.
+  # p = 2 * (C(10,0) + C(10,1)) / 2^10 = 22 / 1024. Touched by the second only in
+  # the 9 trials it fell in alone: p = 2 / 2^9.
   assert static == (
     "| static | 100 | 89% / 81% | 10% / 19% | 10% / 19% | 9 / 1 | 0.0215 "
-    "| first better |"
+    "| first better | 0 / 9 | 0.00391 |"
   )
   attacker = next(line for line in text.splitlines() if line.startswith("| attacker"))
   assert "| 20 |" in attacker and "not ranked" in attacker

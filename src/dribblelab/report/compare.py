@@ -48,14 +48,20 @@ class PairedCondition:
   only_first: int
   """Trials the first policy won and the second did not."""
   only_second: int
+  touched_only_first: int = 0
+  """Trials where the first policy touched the obstacle and the second did not."""
+  touched_only_second: int = 0
 
   @property
   def p_value(self) -> float:
-    """Exact two-sided sign test of the discordant trials (1.0 with none)."""
-    discordant = self.only_first + self.only_second
-    if discordant == 0:
-      return 1.0
-    return float(binomtest(self.only_first, discordant, 0.5).pvalue)
+    """Exact two-sided sign test of the trials only one policy won."""
+    return sign_test(self.only_first, self.only_second)
+
+  @property
+  def contact_p_value(self) -> float:
+    """Exact two-sided sign test of the trials only one policy touched the
+    obstacle in."""
+    return sign_test(self.touched_only_first, self.touched_only_second)
 
   @property
   def verdict(self) -> str:
@@ -64,6 +70,14 @@ class PairedCondition:
     if self.p_value >= SIGNIFICANCE:
       return "no difference shown"
     return "first better" if self.only_first > self.only_second else "second better"
+
+
+def sign_test(first: int, second: int) -> float:
+  """Exact two-sided sign test of discordant pairs counted ``first`` and
+  ``second`` ways (1.0 with none)."""
+  if first + second == 0:
+    return 1.0
+  return float(binomtest(first, first + second, 0.5).pvalue)
 
 
 def _protocol(folder: Path) -> dict[str, Any]:
@@ -134,6 +148,10 @@ def pair_conditions(
       return sum(test(a) for a, _ in pairs), sum(test(b) for _, b in pairs)
 
     won = [(a["outcome"] == "success", b["outcome"] == "success") for a, b in pairs]
+    touched = [
+      (a["robot_obstacle_contacts"] > 0, b["robot_obstacle_contacts"] > 0)
+      for a, b in pairs
+    ]
     out.append(
       PairedCondition(
         condition=condition,
@@ -143,6 +161,8 @@ def pair_conditions(
         contacts=count(lambda r: r["robot_obstacle_contacts"] > 0),
         only_first=sum(a and not b for a, b in won),
         only_second=sum(b and not a for a, b in won),
+        touched_only_first=sum(a and not b for a, b in touched),
+        touched_only_second=sum(b and not a for a, b in touched),
       )
     )
   return out
@@ -157,21 +177,25 @@ def compare_table(rows: list[PairedCondition]) -> str:
   lines = [
     "| condition | paired trials | SR first / second | FR first / second "
     "| contact first / second | won by first only / second only | sign test p "
-    "| verdict |",
-    "|:--|--:|:--|:--|:--|:--|--:|:--|",
+    "| verdict | touched by first only / second only | contact sign test p |",
+    "|:--|--:|:--|:--|:--|:--|--:|:--|:--|--:|",
   ]
   for row in rows:
     n = row.paired
-    contact = (
-      " / ".join(_percent(c, n) for c in row.contacts)
-      if row.condition != "no_obstacle"
-      else "-"
+    has_obstacle = row.condition != "no_obstacle"
+    contact = " / ".join(_percent(c, n) for c in row.contacts) if has_obstacle else "-"
+    touched = (
+      f"{row.touched_only_first} / {row.touched_only_second} | "
+      f"{row.contact_p_value:.3g}"
+      if has_obstacle
+      else "- | -"
     )
     lines.append(
       f"| {row.condition} | {n} | "
       f"{' / '.join(_percent(c, n) for c in row.successes)} | "
       f"{' / '.join(_percent(c, n) for c in row.falls)} | {contact} | "
-      f"{row.only_first} / {row.only_second} | {row.p_value:.3g} | {row.verdict} |"
+      f"{row.only_first} / {row.only_second} | {row.p_value:.3g} | {row.verdict} "
+      f"| {touched} |"
     )
   return "\n".join(lines) + "\n"
 
