@@ -50,6 +50,21 @@ def test_hidden_layers_compute_in_bf16_and_the_output_layer_in_fp32():
   assert not output_layer(actor)._forward_pre_hooks  # the hooks are gone
 
 
+def test_a_step_inside_the_block_is_seen_by_the_next_forward():
+  # The update's optimizer steps happen inside the block: a forward after one
+  # must compute with the new weights, not a bf16 copy cast before it.
+  obs, actor, _ = make_models(seed=0)
+  hidden = actor.mlp[0]
+  with torch.no_grad(), bf16_except_outputs([actor]):
+    before = actor(obs)
+    hidden.weight.mul_(2.0)  # what optimizer.step() does: in place
+    after = actor(obs)
+    hidden.weight.div_(2.0)
+    again = actor(obs)
+  assert (after - before).abs().max().item() > 0.1
+  assert torch.equal(again, before)
+
+
 def test_the_output_layer_in_fp32_keeps_the_action_mean_near_fp32s():
   obs, actor, _ = make_models(seed=0)
   with torch.no_grad():

@@ -49,7 +49,8 @@ def output_layer(model: nn.Module) -> nn.Module:
 @contextmanager
 def bf16_except_outputs(models: Sequence[nn.Module]) -> Iterator[None]:
   """CPU autocast to bf16 over the block, except that the output layer of each of
-  ``models`` computes in fp32 on fp32 inputs (gradients flow through both)."""
+  ``models`` computes in fp32 on fp32 inputs (gradients flow through both). The
+  block may hold optimizer steps: every forward casts the weights as they are."""
   handles = []
   stacks: list[ExitStack] = []
 
@@ -67,7 +68,12 @@ def bf16_except_outputs(models: Sequence[nn.Module]) -> Iterator[None]:
     handles.append(layer.register_forward_pre_hook(leave_autocast))
     handles.append(layer.register_forward_hook(back_to_autocast))
   try:
-    with torch.autocast("cpu", dtype=torch.bfloat16):
+    # No cache of the bf16 weight copies: autocast's cache lives as long as the
+    # block, and the block spans every optimizer step of an update, so a cached
+    # copy would run every minibatch on the weights of the first (PPO's ratio and
+    # KL then never see the steps, and the adaptive schedule raises the step size
+    # without end: measured, stage 0 fell apart within 10 iterations).
+    with torch.autocast("cpu", dtype=torch.bfloat16, cache_enabled=False):
       try:
         yield
       finally:
