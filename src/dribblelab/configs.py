@@ -141,11 +141,12 @@ class TrainConfig(SimConfig):
   """Robust stage only: share of obstacle-free episodes whose privileged inputs
   report a phantom obstacle (default 0.5, the reference fine-tune's). Fewer
   phantoms train the obstacle inputs away less."""
-  update_precision: UpdatePrecisionName = "fp32"
-  """How PPO's update computes its MLPs: fp32, or bf16 (CPU autocast on fp32
-  weights, each model's output layer kept fp32; about 2.4x faster per minibatch
-  on a CPU with bf16 matrix units, docs/benchmarks.md), or auto (bf16 on such a
-  CPU). The rollout's policy always runs in fp32."""
+  update_precision: UpdatePrecisionName = "auto"
+  """How PPO's update computes its MLPs: fp32 (the path of sessions 1-14), bf16
+  (CPU autocast on fp32 weights, each model's output layer kept fp32; the update
+  about 2x faster on a CPU with bf16 matrix units, the same learning curve in a
+  check: docs/benchmarks.md) or auto (bf16 on such a CPU, fp32 elsewhere and on
+  CUDA). The rollout's policy always runs in fp32."""
   init: Annotated[Path | None, INPUT_FILE] = None
   """Checkpoint to start from; default for stage N>0: the run's stage N-1 final.pt,
   for stage 0: the run's walk/final.pt when it exists (see --from-scratch), for
