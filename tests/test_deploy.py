@@ -221,6 +221,12 @@ def test_play_starts_the_headless_viser_viewer(monkeypatch):
   assert all(a.shape[0] == 1 and not a.any() for a in actions)
 
 
+def _row_cells(table: str, start: str) -> list[str]:
+  """The cells of the first line of ``table`` that contains ``start``."""
+  row = next(line for line in table.splitlines() if start in line)
+  return [c.strip() for c in row.strip("|").split("|")]
+
+
 def test_bench_runs_at_its_smallest_size(tmp_path):
   from dribblelab.bench import bench
 
@@ -255,10 +261,7 @@ def test_bench_runs_at_its_smallest_size(tmp_path):
   phase1 = text.split("Training throughput, stage-0 PPO")[1].split("phase 2")[0]
   for sim in ("mujoco", "warp"):
     for precision in ("fp32", "bf16"):
-      row = next(
-        line for line in phase1.splitlines() if f"| {sim} | 2 | {precision} |" in line
-      )
-      cells = [c.strip() for c in row.strip("|").split("|")]
+      cells = _row_cells(phase1, f"| {sim} | 2 | {precision} |")
       assert all(float(c) > 0 for c in cells[3:6])
   first = next(line for line in phase1.splitlines() if "| 2 | fp32" in line)
   assert first.rstrip().endswith("| 1.00x |")
@@ -268,10 +271,7 @@ def test_bench_runs_at_its_smallest_size(tmp_path):
   phase2 = text.split("Training throughput, phase 2")[1].split("visual module's CNN")[0]
   for sim in ("mujoco", "warp"):
     for precision in ("fp32, the batch in one call", "bf16, 64 frames/call"):
-      row = next(
-        line for line in phase2.splitlines() if f"| {sim} | 2 | {precision} |" in line
-      )
-      cells = [c.strip() for c in row.strip("|").split("|")]
+      cells = _row_cells(phase2, f"| {sim} | 2 | {precision} |")
       # The cpu preset's 8 env groups, capped at the 2 envs: one step per env.
       assert cells[3] == "2"
       assert all(float(c) > 0 for c in cells[4:7])

@@ -35,10 +35,11 @@ CnnPrecisionName = Literal["auto", "fp32", "bf16"]
 where the CPU multiplies bf16 in hardware, fp32 elsewhere and on CUDA)."""
 CNN_PRECISION_NAMES: tuple[CnnPrecisionName, ...] = get_args(CnnPrecisionName)
 
-UpdatePrecisionName = Literal["auto", "fp32", "bf16"]
-"""How phase 1's PPO update computes its MLPs: ``fp32`` (the path of sessions 1-14),
-``bf16`` (CPU autocast on fp32 weights, each model's output layer in fp32;
-``train.mixed_precision``) or ``auto`` (bf16 on a CPU with bf16 matrix units)."""
+UpdatePrecisionName = CnnPrecisionName
+"""The same three names for how phase 1's PPO update computes its MLPs: ``fp32``
+(the path of sessions 1-14), ``bf16`` (CPU autocast on fp32 weights, each model's
+output layer in fp32; ``train.mixed_precision``) or ``auto`` (bf16 on a CPU with
+bf16 matrix units)."""
 
 ObstacleMode = Literal["absent", "static", "attacker"]
 OBSTACLE_MODE_IDS: dict[str, int] = {"absent": 0, "static": 1, "attacker": 2}

@@ -64,20 +64,30 @@ def bf16_matmul_in_hardware() -> bool:
     return False
 
 
+def resolve_precision(
+  name: CnnPrecisionName, device: str | torch.device, what: str
+) -> CnnPrecision:
+  """``fp32`` or ``bf16``: what a config's precision ``name`` means on ``device``
+  (``auto``: bf16 on a CPU that multiplies bf16 in hardware, fp32 elsewhere and
+  on CUDA). ``what`` names the setting in the error."""
+  if name == "auto":
+    on_cpu = torch.device(device).type == "cpu"
+    return "bf16" if on_cpu and bf16_matmul_in_hardware() else "fp32"
+  if name in ("fp32", "bf16"):
+    return name
+  raise ValueError(f"unknown {what} precision '{name}': auto, fp32 or bf16.")
+
+
 def resolve_cnn_compute(
   name: CnnPrecisionName, device: str | torch.device
 ) -> tuple[CnnPrecision, int | None]:
   """The precision and frames per call a config's ``cnn_precision`` means on
   ``device`` (:meth:`DepthCNN.set_compute`'s arguments)."""
-  on_cpu = torch.device(device).type == "cpu"
-  if name == "auto":
-    name = "bf16" if on_cpu and bf16_matmul_in_hardware() else "fp32"
-  if name == "fp32":
+  if resolve_precision(name, device, "CNN") == "fp32":
     return "fp32", None
-  if name == "bf16":
-    # A GPU keeps its whole batch in one call: its caches are not the limit.
-    return "bf16", FAST_FRAMES_PER_CALL if on_cpu else None
-  raise ValueError(f"unknown CNN precision '{name}': auto, fp32 or bf16.")
+  # A GPU keeps its whole batch in one call: its caches are not the limit.
+  on_cpu = torch.device(device).type == "cpu"
+  return "bf16", FAST_FRAMES_PER_CALL if on_cpu else None
 
 
 class DepthCNN(nn.Module):

@@ -152,6 +152,8 @@ def pair_conditions(
       (a["robot_obstacle_contacts"] > 0, b["robot_obstacle_contacts"] > 0)
       for a, b in pairs
     ]
+    only_first, only_second = _discordant(won)
+    touched_only_first, touched_only_second = _discordant(touched)
     out.append(
       PairedCondition(
         condition=condition,
@@ -159,13 +161,18 @@ def pair_conditions(
         successes=count(lambda r: r["outcome"] == "success"),
         falls=count(lambda r: r["outcome"] == "fall"),
         contacts=count(lambda r: r["robot_obstacle_contacts"] > 0),
-        only_first=sum(a and not b for a, b in won),
-        only_second=sum(b and not a for a, b in won),
-        touched_only_first=sum(a and not b for a, b in touched),
-        touched_only_second=sum(b and not a for a, b in touched),
+        only_first=only_first,
+        only_second=only_second,
+        touched_only_first=touched_only_first,
+        touched_only_second=touched_only_second,
       )
     )
   return out
+
+
+def _discordant(flags: list[tuple[bool, bool]]) -> tuple[int, int]:
+  """How many pairs hold only for the first, and only for the second."""
+  return sum(a and not b for a, b in flags), sum(b and not a for a, b in flags)
 
 
 def _percent(count: int, total: int) -> str:

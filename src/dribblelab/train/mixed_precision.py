@@ -21,19 +21,15 @@ from contextlib import ExitStack, contextmanager
 import torch
 from torch import nn
 
-from dribblelab.policy.visual import bf16_matmul_in_hardware
+from dribblelab.policy.visual import resolve_precision
 from dribblelab.spec import UpdatePrecisionName
 
 
 def resolve_update_precision(name: UpdatePrecisionName, device: str) -> str:
-  """``fp32`` or ``bf16``: what ``name`` means on ``device`` (``auto`` is bf16 on a
-  CPU with bf16 matrix units, fp32 elsewhere; CUDA's update is not the bottleneck)."""
-  if name == "auto":
-    on_cpu = torch.device(device).type == "cpu"
-    return "bf16" if on_cpu and bf16_matmul_in_hardware() else "fp32"
-  if name in ("fp32", "bf16"):
-    return name
-  raise ValueError(f"unknown update precision '{name}': auto, fp32 or bf16.")
+  """``fp32`` or ``bf16``: what ``name`` means on ``device``, as for the CNN
+  (``auto`` is bf16 on a CPU with bf16 matrix units, fp32 elsewhere; CUDA's
+  update is not the bottleneck)."""
+  return resolve_precision(name, device, "update")
 
 
 def output_layer(model: nn.Module) -> nn.Module:

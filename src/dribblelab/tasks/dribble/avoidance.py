@@ -48,7 +48,7 @@ blocker. Each variant changes one or both of those causes:
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from mjlab.envs import ManagerBasedRlEnvCfg
 from mjlab.managers.reward_manager import RewardTermCfg
@@ -92,6 +92,14 @@ class AvoidanceVariant:
   """How far outside touching the ball's proximity cost starts."""
 
 
+_GUIDED_NEAR = AvoidanceVariant(
+  imitation_detour=True,
+  detour_clearance_m=0.9,
+  detour_near_m=0.9,
+  proximity_weight=-4.0,
+)
+_DAGGER = replace(_GUIDED_NEAR, imitation_warmup_iterations=60)
+
 AVOIDANCE_VARIANTS: dict[str, AvoidanceVariant] = {
   "paper": AvoidanceVariant(),
   "gated": AvoidanceVariant(imitation_gate_m=1.5),
@@ -104,27 +112,9 @@ AVOIDANCE_VARIANTS: dict[str, AvoidanceVariant] = {
   "guided": AvoidanceVariant(
     imitation_detour=True, detour_clearance_m=0.9, proximity_weight=-4.0
   ),
-  "guided-near": AvoidanceVariant(
-    imitation_detour=True,
-    detour_clearance_m=0.9,
-    detour_near_m=0.9,
-    proximity_weight=-4.0,
-  ),
-  "dagger": AvoidanceVariant(
-    imitation_detour=True,
-    detour_clearance_m=0.9,
-    detour_near_m=0.9,
-    proximity_weight=-4.0,
-    imitation_warmup_iterations=60,
-  ),
-  "firm": AvoidanceVariant(
-    imitation_detour=True,
-    detour_clearance_m=0.9,
-    detour_near_m=0.9,
-    proximity_weight=-12.0,
-    ball_proximity_reach_m=0.6,
-    imitation_warmup_iterations=60,
-  ),
+  "guided-near": _GUIDED_NEAR,
+  "dagger": _DAGGER,
+  "firm": replace(_DAGGER, proximity_weight=-12.0, ball_proximity_reach_m=0.6),
 }
 assert tuple(AVOIDANCE_VARIANTS) == AVOIDANCE_NAMES, "one row per name of spec"
 
