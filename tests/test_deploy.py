@@ -69,6 +69,47 @@ def test_onnx_matches_pytorch_over_a_recurrent_rollout(distilled_run, exported):
   assert [i.name for i in session.get_inputs()] == list(DEPLOYABLE_INPUTS)
 
 
+def test_encoder_latent_source_exports_the_encoder_on_the_estimate(
+  distilled_run, tmp_path
+):
+  """With latent source ``encoder`` the exported graph maps the module's estimate
+  through the phase-1 encoder, as evaluation does, and ONNX runs it alike."""
+  from conftest import build_env
+
+  from dribblelab.deploy.export import DEPLOYABLE_OUTPUTS, onnx_export
+  from dribblelab.policy.build import actor_from_checkpoint, load_visual
+  from dribblelab.policy.visual import privileged_estimate
+
+  path = distilled_run / "phase2" / "final.pt"
+  data = load_checkpoint(path)
+  env = build_env("Dribble-T1-Eval-Attacker", num_envs=1)
+  try:
+    actor = actor_from_checkpoint(data, env, path)
+  finally:
+    env.close()
+  visual = load_visual(data, path, "cpu")
+  policy = DeployablePolicy(visual, actor, "encoder")
+  generator = torch.Generator().manual_seed(1)
+  inputs = (
+    torch.randn(1, 73, generator=generator),
+    torch.rand(1, 2, generator=generator) - 0.5,
+    torch.rand(1, 1, 108, 192, generator=generator),
+    torch.zeros(1, 256),
+  )
+  with torch.no_grad():
+    got = policy(*inputs)
+    out = visual.step(inputs[2], inputs[1], inputs[3])
+    z = actor.encode(privileged_estimate(out))
+    torch.testing.assert_close(got[0], actor.mlp(actor.actor_input(inputs[0], z)))
+    assert not torch.allclose(got[0], DeployablePolicy(visual, actor)(*inputs)[0])
+  onnx_path = tmp_path / "encoder.onnx"
+  onnx_export(policy, inputs, onnx_path, DEPLOYABLE_INPUTS, DEPLOYABLE_OUTPUTS)
+  session = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
+  feed = dict(zip(DEPLOYABLE_INPUTS, (x.numpy() for x in inputs), strict=True))
+  for expected, onnx in zip(got, session.run(None, feed), strict=True):
+    np.testing.assert_allclose(onnx, expected.numpy(), atol=1e-4, rtol=0)
+
+
 def test_privileged_onnx_matches_the_actor(distilled_run, exported):
   from conftest import build_env
 

@@ -255,6 +255,71 @@ def test_oracle_gives_the_deployable_policy_the_true_terms():
     env.close()
 
 
+def test_encoder_latent_source_acts_on_the_encoder_of_the_modules_estimate():
+  """Latent source ``encoder``: the actor acts on the phase-1 encoder's latent of
+  the module's own estimate (the ``--oracle none`` control, now a policy), and under
+  the paper's protocol on that estimate with the true ball where it is out of view."""
+  from scenes import reset_with, scene
+
+  from dribblelab.eval.policies import DeployableEvalPolicy
+  from dribblelab.eval.rollout import build_eval_env
+  from dribblelab.policy.build import build_actor
+  from dribblelab.policy.visual import VisualAdaptationModule, privileged_estimate
+  from dribblelab.spec import BALL_POS
+  from dribblelab.tasks.dribble.env_cfg import HEAD_GROUP
+
+  env = build_eval_env("static", 2, "cpu", vision=True, sim="mujoco")
+  try:
+    env.reset()
+    obs = reset_with(
+      env,
+      [
+        scene(ball_xy=(0.6, 0.0), obstacle_xy=(1.5, 0.3), obstacle_mode=1),
+        scene(ball_xy=(0.8, 0.2), obstacle_xy=(2.0, -0.5), obstacle_mode=1),
+      ],
+    )
+    torch.manual_seed(0)
+    head = env.action_manager.get_term("head")
+    actor = build_actor(obs, env.action_manager.total_action_dim)
+    visual = VisualAdaptationModule()
+    # The first env's ball counts as out of view: the paper's protocol swaps in
+    # the true ball there, and only there.
+    in_view = torch.tensor([False, True])
+
+    def act(out_of_view, source, oracle=()):
+      policy = DeployableEvalPolicy(
+        visual, actor, head, out_of_view, oracle, latent_source=source
+      )
+      return policy.act(obs, in_view)
+
+    with torch.no_grad():
+      out = visual.step(obs["depth"], obs[HEAD_GROUP], visual.initial_hidden(2, "cpu"))
+      estimate = privileged_estimate(out)
+      expected = actor.action_mean(obs["actor"], actor.encode(estimate))
+      torch.testing.assert_close(act("none", "encoder"), expected)
+      torch.testing.assert_close(act("none", "encoder"), act("none", "module", ("none",)))
+      assert not torch.allclose(act("none", "encoder"), act("none", "module"))
+      estimate[0, BALL_POS] = obs["privileged"][0, BALL_POS]
+      expected = actor.action_mean(obs["actor"], actor.encode(estimate))
+      torch.testing.assert_close(act("ground-truth", "encoder"), expected)
+  finally:
+    env.close()
+
+
+def test_a_checkpoint_names_its_latent_source_or_reads_as_the_papers(tmp_path):
+  from dribblelab.errors import DribbleError
+  from dribblelab.policy.build import latent_source_of
+
+  def checkpoint(config):
+    return {"infos": {"dribblelab": {"phase": 2, "config": config}}}
+
+  path = tmp_path / "final.pt"
+  assert latent_source_of(checkpoint({"seed": 42}), path) == "module"
+  assert latent_source_of(checkpoint({"latent_source": "encoder"}), path) == "encoder"
+  with pytest.raises(DribbleError, match="latent source 'truth'"):
+    latent_source_of(checkpoint({"latent_source": "truth"}), path)
+
+
 def test_ablation_writes_table4(smoke_run, tmp_path):
   # A copy: RUN/ablation would otherwise land in the session's smoke run.
   run = tmp_path / "run"

@@ -34,6 +34,7 @@ from dribblelab.spec import (
   AvoidanceName,
   CnnPrecisionName,
   Condition,
+  LatentSource,
   ShippedName,
   UpdatePrecisionName,
 )
@@ -278,6 +279,12 @@ class DistillConfig(SimConfig):
   runs it: ground-truth (the paper's protocol) puts the true ball position in place
   of the module's estimate of it, for the latent and the head's aim; none: depth
   only. The loss covers every frame either way."""
+  latent_source: LatentSource = "module"
+  """Where the deployable policy's latent comes from, in training and in every
+  later use of the checkpoint (evaluation, export): module (the paper: the visual
+  module's projection) or encoder (the phase-1 encoder on the module's state
+  estimate, what the robust fine-tune trained the actor on). The loss is the same
+  either way."""
   resume: bool = False
   """Continue phase 2 from its last interval checkpoint."""
   overwrite: bool = False

@@ -41,6 +41,13 @@ UpdatePrecisionName = CnnPrecisionName
 output layer in fp32; ``train.mixed_precision``) or ``auto`` (bf16 on a CPU with
 bf16 matrix units)."""
 
+LatentSource = Literal["module", "encoder"]
+"""Where a deployable policy's latent comes from. ``module`` (the paper): the visual
+module's own projection f_proj. ``encoder``: the phase-1 privileged encoder on the
+module's state estimate (its auxiliary heads, presence thresholded), the kind of
+input the robust fine-tune trained the actor on (issue 25); still depth only."""
+LATENT_SOURCES: tuple[LatentSource, ...] = get_args(LatentSource)
+
 ObstacleMode = Literal["absent", "static", "attacker"]
 OBSTACLE_MODE_IDS: dict[str, int] = {"absent": 0, "static": 1, "attacker": 2}
 """Integer id of each obstacle mode, as the scene sampler stores it."""

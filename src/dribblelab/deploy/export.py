@@ -25,7 +25,7 @@ from dribblelab.configs import ExportConfig, ShipConfig
 from dribblelab.console import captured_stdout
 from dribblelab.eval.rollout import build_eval_env
 from dribblelab.files import atomic_output, atomic_write_text
-from dribblelab.policy.build import actor_from_checkpoint, load_visual
+from dribblelab.policy.build import actor_from_checkpoint, latent_source_of, load_visual
 from dribblelab.policy.deployable import DeployablePolicy
 from dribblelab.robots import t1
 from dribblelab.shipped import ShippedModel, ship
@@ -235,7 +235,9 @@ def export_checkpoint(path: Path, out: Path) -> list[Path]:
     actor = actor_from_checkpoint(data, env, path).cpu()
     proprio = torch.zeros(1, actor.proprio_dim)
     if kind == "deployable":
-      module: nn.Module = DeployablePolicy(load_visual(data, path, "cpu"), actor)
+      module: nn.Module = DeployablePolicy(
+        load_visual(data, path, "cpu"), actor, latent_source_of(data, path)
+      )
       inputs: tuple = (
         proprio,
         torch.zeros(1, 2),

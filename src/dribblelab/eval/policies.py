@@ -12,10 +12,10 @@ import torch
 from dribblelab.checkpoints import checkpoint_meta, infer_kind, load_checkpoint
 from dribblelab.configs import PolicyKind
 from dribblelab.errors import DribbleError
-from dribblelab.policy.build import actor_from_checkpoint, load_visual
+from dribblelab.policy.build import actor_from_checkpoint, latent_source_of, load_visual
 from dribblelab.policy.visual import acting_estimate, oracle_estimate
 from dribblelab.shipped import KIND_OF_NAME, SHIPPED_NAMES, shipped_checkpoint
-from dribblelab.spec import BALL_POS
+from dribblelab.spec import BALL_POS, LatentSource
 from dribblelab.tasks.dribble.env_cfg import HEAD_GROUP
 
 POLICY_KINDS: tuple[str, ...] = get_args(PolicyKind)
@@ -115,10 +115,18 @@ class DeployableEvalPolicy:
   kind = "deployable"
 
   def __init__(
-    self, visual, actor, head, out_of_view: str, oracle: tuple[str, ...] = ()
+    self,
+    visual,
+    actor,
+    head,
+    out_of_view: str,
+    oracle: tuple[str, ...] = (),
+    latent_source: LatentSource = "module",
   ) -> None:
     self.visual, self.actor, self.out_of_view = visual.eval(), actor.eval(), out_of_view
     self.head = head
+    self.latent_source = latent_source
+    """The module's own latent, or the phase-1 encoder's on its estimate."""
     self.oracle = oracle
     """Privileged terms replaced by the truth (:func:`visual.oracle_estimate`)."""
     self.hidden: torch.Tensor | None = None
@@ -142,7 +150,12 @@ class DeployableEvalPolicy:
       )
     else:
       z, ball_pos, visible = acting_estimate(
-        out, self.out_of_view, truth[:, BALL_POS], in_view, self.actor.encode
+        out,
+        self.out_of_view,
+        truth[:, BALL_POS],
+        in_view,
+        self.actor.encode,
+        self.latent_source,
       )
     self.head.set_ball_estimate(ball_pos, visible)
     self._estimates = Estimates(
@@ -168,7 +181,8 @@ def deployable_eval_policy(
     )
   actor = actor_from_checkpoint(data, env, path)
   visual = load_visual(data, path, env.device)
-  return DeployableEvalPolicy(visual, actor, head, out_of_view, oracle)
+  latent_source = latent_source_of(data, path)
+  return DeployableEvalPolicy(visual, actor, head, out_of_view, oracle, latent_source)
 
 
 def describe_policy(
@@ -204,11 +218,14 @@ def describe_policy(
       f"checkpoint '{checkpoint}' holds a {found} policy, not a {kind} one: "
       f"pass --policy {found} or another checkpoint."
     )
-  return data, {
+  description = {
     "policy": kind,
     "checkpoint": str(checkpoint),
     "checkpoint_meta": _plain(checkpoint_meta(data)),
   }
+  if kind == "deployable":
+    description["latent_source"] = latent_source_of(data, Path(checkpoint))
+  return data, description
 
 
 def load_policy(

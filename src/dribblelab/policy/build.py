@@ -8,6 +8,7 @@ from typing import Any
 
 from tensordict import TensorDict
 
+from dribblelab.checkpoints import checkpoint_meta
 from dribblelab.errors import DribbleError
 from dribblelab.policy.actor import (
   ACTOR_OBS_GROUPS,
@@ -15,6 +16,7 @@ from dribblelab.policy.actor import (
   action_distribution_cfg,
 )
 from dribblelab.policy.visual import VisualAdaptationModule
+from dribblelab.spec import LATENT_SOURCES, LatentSource
 
 
 def check_matches(
@@ -68,3 +70,17 @@ def load_visual(data: dict[str, Any], path: Path, device: str):
       "retrain phase 2 with this version."
     ) from exc
   return visual.to(device)
+
+
+def latent_source_of(data: dict[str, Any], path: Path) -> LatentSource:
+  """Where a distilled checkpoint's deployable policy takes its latent from: the
+  ``latent_source`` its phase 2 was configured with (``module`` for checkpoints
+  from before the setting existed)."""
+  config = checkpoint_meta(data).get("config") or {}
+  source = config.get("latent_source", "module")
+  if source not in LATENT_SOURCES:
+    raise DribbleError(
+      f"'{path}' names latent source '{source}', which this version does not know "
+      f"({', '.join(LATENT_SOURCES)}): use a checkpoint of this version's phase 2."
+    )
+  return source

@@ -4,6 +4,8 @@ Its forward takes proprioception, the head's joint angles, the depth frame and t
 recurrent state, and nothing else: no privileged quantity can reach it. Besides
 the action it returns the module's scene estimates, from which the robot aims its
 head (``ball_pos`` while ``ball_visible`` is above 0.5, a search sweep otherwise).
+Its latent is the module's own, or (latent source ``encoder``) the phase-1 encoder's
+on those estimates: the encoder then reads the module's outputs, never the truth.
 """
 
 from __future__ import annotations
@@ -13,7 +15,11 @@ import copy
 import torch
 import torch.nn as nn
 
-from dribblelab.policy.visual import VisualAdaptationModule
+from dribblelab.policy.visual import (
+  VisualAdaptationModule,
+  privileged_estimate,
+)
+from dribblelab.spec import LATENT_SOURCES, LatentSource
 
 
 class DeployablePolicy(nn.Module):
@@ -22,13 +28,23 @@ class DeployablePolicy(nn.Module):
   ball_vel [B, 3], obstacle_pos [B, 2], obstacle_vel [B, 2], ball_visible [B, 1],
   obstacle_present [B, 1]); the last two are probabilities."""
 
-  def __init__(self, visual: VisualAdaptationModule, actor: nn.Module) -> None:
+  def __init__(
+    self,
+    visual: VisualAdaptationModule,
+    actor: nn.Module,
+    latent_source: LatentSource = "module",
+  ) -> None:
     super().__init__()
+    if latent_source not in LATENT_SOURCES:
+      raise ValueError(f"unknown latent source '{latent_source}': module or encoder.")
     self.visual = copy.deepcopy(visual)
-    # Only what maps [proprio, z] to the action: the normaliser and the MLP. The
-    # privileged encoder is left out on purpose.
+    # Only what maps [proprio, z] to the action: the normaliser and the MLP, and
+    # the encoder where it maps the module's estimate to z. The privileged inputs
+    # themselves never reach the graph.
     self.obs_normalizer = copy.deepcopy(actor.obs_normalizer)
     self.mlp = copy.deepcopy(actor.mlp)
+    self.latent_source = latent_source
+    self.encoder = copy.deepcopy(actor.encoder) if latent_source == "encoder" else None
     self.eval()
 
   def forward(
@@ -39,7 +55,9 @@ class DeployablePolicy(nn.Module):
     hidden: torch.Tensor,
   ) -> tuple[torch.Tensor, ...]:
     out = self.visual.step(depth, head_joint_pos, hidden)
-    action = self.mlp(torch.cat([self.obs_normalizer(proprio), out.z], dim=-1))
+    # The depth-only latent of policy.visual.acting_estimate, in one graph.
+    z = out.z if self.encoder is None else self.encoder(privileged_estimate(out))
+    action = self.mlp(torch.cat([self.obs_normalizer(proprio), z], dim=-1))
     aux = out.aux
     return (
       action,

@@ -23,10 +23,12 @@ import torch.nn as nn
 from dribblelab.robots.t1 import DEPTH_HEIGHT, DEPTH_WIDTH
 from dribblelab.spec import (
   BALL_POS,
+  LATENT_SOURCES,
   OBSTACLE_PRESENT,
   ORACLE_NONE,
   PRIVILEGED_LAYOUT,
   CnnPrecisionName,
+  LatentSource,
   privileged_slice,
 )
 
@@ -271,20 +273,38 @@ def true_ball_out_of_view(
   return z, ball_pos, torch.ones_like(shown[:, 0])
 
 
+def estimate_with_ball(out: VisualOutput, ball_pos: torch.Tensor) -> torch.Tensor:
+  """The module's privileged estimate [B, 11] with ``ball_pos`` [B, 3] (the point
+  the head aims at: the module's, or the truth under the paper's protocol) as its
+  ball position."""
+  estimate = privileged_estimate(out)
+  estimate[:, BALL_POS] = ball_pos
+  return estimate
+
+
 def acting_estimate(
   out: VisualOutput,
   out_of_view: str,
   true_ball_pos: torch.Tensor,
   in_view: torch.Tensor,
   encode: Callable[[torch.Tensor], torch.Tensor],
+  latent_source: LatentSource = "module",
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
   """What a deployable policy acts on under an out-of-view mode: the latent, the
   point the head aims at and whether the head trusts it. ``none``: the module's own
-  (depth only); ``ground-truth``: :func:`true_ball_out_of_view`. Evaluation and
-  phase-2 training both act through this, so the student trains as it is judged."""
+  (depth only); ``ground-truth``: :func:`true_ball_out_of_view`. With
+  ``latent_source = encoder`` the latent is the phase-1 ``encode`` on that estimate
+  at every frame instead of the module's projection. Evaluation and phase-2
+  training both act through this, so the student trains as it is judged."""
+  if latent_source not in LATENT_SOURCES:
+    raise ValueError(f"unknown latent source '{latent_source}': module or encoder.")
   if out_of_view == "ground-truth":
-    return true_ball_out_of_view(out, true_ball_pos, in_view, encode)
-  return (out.z, *head_estimate(out))
+    z, ball_pos, visible = true_ball_out_of_view(out, true_ball_pos, in_view, encode)
+  else:
+    z, (ball_pos, visible) = out.z, head_estimate(out)
+  if latent_source == "encoder":
+    z = encode(estimate_with_ball(out, ball_pos))
+  return z, ball_pos, visible
 
 
 def oracle_estimate(
@@ -299,15 +319,14 @@ def oracle_estimate(
   with the privileged terms named in ``oracle`` replaced by ``truth`` [B, 11], and
   the phase-1 ``encode`` on it as the latent at every frame (in view too, where
   :func:`acting_estimate` takes the module's own latent); ``("none",)`` replaces no
-  term and changes the latent only. Which estimate errors
-  cost a trial is then measured by which terms, made true, rescue it. Returns what
-  :func:`acting_estimate` does."""
+  term and changes the latent only (the ``encoder`` latent source). Which estimate
+  errors cost a trial is then measured by which terms, made true, rescue it.
+  Returns what :func:`acting_estimate` does."""
   # The out-of-view mode's aim point is the estimate's ball position.
   _, ball_pos, visible = acting_estimate(
     out, out_of_view, truth[:, BALL_POS], in_view, encode
   )
-  estimate = privileged_estimate(out)
-  estimate[:, BALL_POS] = ball_pos
+  estimate = estimate_with_ball(out, ball_pos)
   for name in oracle:
     if name == ORACLE_NONE:
       continue  # the control: no term true, the encoder's latent all the same

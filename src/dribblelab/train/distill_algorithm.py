@@ -64,6 +64,7 @@ class LatentDistillation:
       obs["privileged"][:, BALL_POS],
       obs[VISIBILITY_GROUP][:, 0] > 0.5,
       self.actor.encode,
+      self.cfg.latent_source,
     )
     z_priv = self.actor.encode(obs["privileged"])
     z = torch.where(use_teacher, z_priv, z_student)
