@@ -97,6 +97,13 @@ def test_head_angles_change_the_estimate():
   assert not torch.allclose(ahead.aux["ball_pos"], turned.aux["ball_pos"])
 
 
+def test_distill_refuses_a_head_offset_that_puts_the_ball_out_of_the_image(tmp_path):
+  from dribblelab.train.distill import distill
+
+  with pytest.raises(DribbleError, match="--head-aim-offset-deg 30.0: the ball would"):
+    distill(DistillConfig(run_dir=tmp_path, head_aim_offset_deg=30.0))
+
+
 def test_cnn_docstring_states_its_measured_cost():
   flops, params = cnn_cost(DepthCNN())
   doc = DepthCNN.__doc__ or ""

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import shutil
 
 import pytest
@@ -297,13 +298,48 @@ def test_encoder_latent_source_acts_on_the_encoder_of_the_modules_estimate():
       estimate = privileged_estimate(out)
       expected = actor.action_mean(obs["actor"], actor.encode(estimate))
       torch.testing.assert_close(act("none", "encoder"), expected)
-      torch.testing.assert_close(act("none", "encoder"), act("none", "module", ("none",)))
+      torch.testing.assert_close(
+        act("none", "encoder"), act("none", "module", ("none",))
+      )
       assert not torch.allclose(act("none", "encoder"), act("none", "module"))
       estimate[0, BALL_POS] = obs["privileged"][0, BALL_POS]
       expected = actor.action_mean(obs["actor"], actor.encode(estimate))
       torch.testing.assert_close(act("ground-truth", "encoder"), expected)
   finally:
     env.close()
+
+
+def test_the_simulated_head_aims_above_the_estimate_by_the_policys_offset():
+  from dribblelab.eval.rollout import build_eval_env
+
+  env = build_eval_env("no_obstacle", 2, "cpu", vision=True, sim="mujoco")
+  try:
+    env.reset()
+    head = env.action_manager.get_term("head")
+    ball = torch.tensor([[0.5, 0.0, -0.4], [0.8, 0.3, -0.4]])
+    targets = []
+    for offset in (0.0, 0.15):
+      head.reset()
+      head.set_aim_pitch_offset(offset)
+      head.set_ball_estimate(ball, torch.ones(2, dtype=torch.bool))
+      for _ in range(60):  # past the rate limit, the sim not stepped
+        head.process_actions(torch.zeros(2, 0))
+      targets.append(head.target.clone())
+  finally:
+    env.close()
+  torch.testing.assert_close(targets[1][:, 0], targets[0][:, 0])
+  torch.testing.assert_close(targets[1][:, 1], targets[0][:, 1] - 0.15)
+
+
+def test_a_checkpoint_gives_its_head_aim_offset_in_radians():
+  from dribblelab.policy.build import head_aim_offset_of
+
+  def checkpoint(config):
+    return {"infos": {"dribblelab": {"phase": 2, "config": config}}}
+
+  assert head_aim_offset_of(checkpoint({"seed": 42})) == 0.0
+  offset = head_aim_offset_of(checkpoint({"head_aim_offset_deg": 12.0}))
+  assert offset == pytest.approx(math.radians(12.0))
 
 
 def test_a_checkpoint_names_its_latent_source_or_reads_as_the_papers(tmp_path):

@@ -137,6 +137,26 @@ def test_the_head_aims_searches_and_respects_its_rate(sidecar):
   assert seen[1] == pytest.approx(side.head.search_pitch_rad)
 
 
+def test_the_head_aims_above_the_ball_by_its_offset_and_reads_old_sidecars(
+  sidecar, tmp_path
+):
+  side = sidecar
+  low, high = side.limits[side.head_index, 0], side.limits[side.head_index, 1]
+  assert side.head.aim_pitch_offset_rad == 0.0  # a sidecar without the setting
+  ball = side.head.pivot_in_trunk_m + np.array([1.0, 0.0, -1.0])  # 45 deg down
+  offset = dataclasses.replace(side.head, aim_pitch_offset_rad=0.2)
+  plain, above = HeadLaw(side.head, low, high), HeadLaw(offset, low, high)
+  for _ in range(100):
+    aimed, raised = plain.step(ball, True, 0.02), above.step(ball, True, 0.02)
+  assert aimed == pytest.approx([0.0, math.pi / 4])
+  assert raised == pytest.approx([0.0, math.pi / 4 - 0.2])
+  data = json.loads(SIDECAR.read_text())
+  data["control"]["head_controller"]["aim_pitch_offset_rad"] = 0.2
+  written = tmp_path / "deployable.json"
+  written.write_text(json.dumps(data))
+  assert load_sidecar(written).head.aim_pitch_offset_rad == 0.2
+
+
 def test_the_command_points_from_the_estimated_ball_to_the_target():
   tracker = TargetTracker(np.array([3.0, 0.0]), speed_mps=0.6, success_radius_m=0.75)
   # The robot stands at (1, 1) of its start frame facing +y; the module sees the

@@ -279,6 +279,12 @@ class DistillConfig(SimConfig):
   runs it: ground-truth (the paper's protocol) puts the true ball position in place
   of the module's estimate of it, for the latent and the head's aim; none: depth
   only. The loss covers every frame either way."""
+  head_aim_offset_deg: float = 0.0
+  """How far above the module's ball estimate the head aims the camera (degrees),
+  in training and in every later use of the checkpoint: 0 (sessions 1-15) puts the
+  ball in the image's centre; 12 puts it about 22 rows below and the ground in view
+  to about 2.5 m instead of 1.5 m ahead, where a blocker is seen before the ball
+  reaches it (issue 25)."""
   latent_source: LatentSource = "module"
   """Where the deployable policy's latent comes from, in training and in every
   later use of the checkpoint (evaluation, export): module (the paper: the visual

@@ -25,7 +25,12 @@ from dribblelab.configs import ExportConfig, ShipConfig
 from dribblelab.console import captured_stdout
 from dribblelab.eval.rollout import build_eval_env
 from dribblelab.files import atomic_output, atomic_write_text
-from dribblelab.policy.build import actor_from_checkpoint, latent_source_of, load_visual
+from dribblelab.policy.build import (
+  actor_from_checkpoint,
+  head_aim_offset_of,
+  latent_source_of,
+  load_visual,
+)
 from dribblelab.policy.deployable import DeployablePolicy
 from dribblelab.robots import t1
 from dribblelab.shipped import ShippedModel, ship
@@ -104,8 +109,9 @@ def head_controller(env, kind: str) -> dict[str, Any]:
   return {
     "aim": (
       "while ball_visible > 0.5: yaw = atan2(y, x), pitch = atan2(-z, hypot(x, y)) "
-      "of ball_pos - pivot_in_trunk_m (trunk frame)"
+      "- aim_pitch_offset_rad, of ball_pos - pivot_in_trunk_m (trunk frame)"
     ),
+    "aim_pitch_offset_rad": head.aim_pitch_offset,
     "pivot_in_trunk_m": [round(float(v), 4) for v in pivot_b],
     "search": {
       "when": "ball_visible <= 0.5, and at the start of every episode",
@@ -235,6 +241,8 @@ def export_checkpoint(path: Path, out: Path) -> list[Path]:
     actor = actor_from_checkpoint(data, env, path).cpu()
     proprio = torch.zeros(1, actor.proprio_dim)
     if kind == "deployable":
+      # The sidecar's head law aims as this policy's own head did.
+      env.action_manager.get_term("head").set_aim_pitch_offset(head_aim_offset_of(data))
       module: nn.Module = DeployablePolicy(
         load_visual(data, path, "cpu"), actor, latent_source_of(data, path)
       )

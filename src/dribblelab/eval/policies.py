@@ -12,7 +12,12 @@ import torch
 from dribblelab.checkpoints import checkpoint_meta, infer_kind, load_checkpoint
 from dribblelab.configs import PolicyKind
 from dribblelab.errors import DribbleError
-from dribblelab.policy.build import actor_from_checkpoint, latent_source_of, load_visual
+from dribblelab.policy.build import (
+  actor_from_checkpoint,
+  head_aim_offset_of,
+  latent_source_of,
+  load_visual,
+)
 from dribblelab.policy.visual import acting_estimate, oracle_estimate
 from dribblelab.shipped import KIND_OF_NAME, SHIPPED_NAMES, shipped_checkpoint
 from dribblelab.spec import BALL_POS, LatentSource
@@ -182,6 +187,7 @@ def deployable_eval_policy(
   actor = actor_from_checkpoint(data, env, path)
   visual = load_visual(data, path, env.device)
   latent_source = latent_source_of(data, path)
+  head.set_aim_pitch_offset(head_aim_offset_of(data))
   return DeployableEvalPolicy(visual, actor, head, out_of_view, oracle, latent_source)
 
 
@@ -225,6 +231,7 @@ def describe_policy(
   }
   if kind == "deployable":
     description["latent_source"] = latent_source_of(data, Path(checkpoint))
+    description["head_aim_offset_rad"] = head_aim_offset_of(data)
   return data, description
 
 

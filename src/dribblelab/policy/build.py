@@ -3,6 +3,7 @@ visual module, checked against the task they are loaded for."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any
 
@@ -84,3 +85,11 @@ def latent_source_of(data: dict[str, Any], path: Path) -> LatentSource:
       f"({', '.join(LATENT_SOURCES)}): use a checkpoint of this version's phase 2."
     )
   return source
+
+
+def head_aim_offset_of(data: dict[str, Any]) -> float:
+  """How far above the module's ball estimate (rad) a distilled checkpoint's
+  deployable policy aims the head: its phase 2's ``head_aim_offset_deg`` (0 for
+  checkpoints from before the setting existed)."""
+  config = checkpoint_meta(data).get("config") or {}
+  return math.radians(float(config.get("head_aim_offset_deg", 0.0)))

@@ -34,7 +34,8 @@ class HeadLaw:
   def step(self, ball_pos_b: np.ndarray, visible: bool, dt: float) -> np.ndarray:
     """The head's joint targets for this control step."""
     if visible:
-      goal = self.aim(ball_pos_b)
+      # Positive pitch turns the camera down: aiming above the ball subtracts.
+      goal = self.aim(ball_pos_b) - np.array([0.0, self.params.aim_pitch_offset_rad])
     else:
       # The sweep's clock runs only while searching.
       self.search_phase += dt / self.params.search_period_s

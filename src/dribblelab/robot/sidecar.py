@@ -43,6 +43,8 @@ class HeadLawParams:
   reset_pitch_rad: float
   low: np.ndarray  # [2] yaw, pitch: the head targets' range
   high: np.ndarray  # [2]
+  aim_pitch_offset_rad: float = 0.0
+  """How far above the ball estimate the head aims (the policy's own setting)."""
 
 
 @dataclass(frozen=True)
@@ -157,6 +159,8 @@ def load_sidecar(path: Path) -> Sidecar:
       reset_pitch_rad=float(g(f"{head}.reset_pose_rad.pitch")),
       low=np.array([head_limits["yaw"][0], head_limits["pitch"][0]]),
       high=np.array([head_limits["yaw"][1], head_limits["pitch"][1]]),
+      # Sidecars exported before the setting existed aim at the ball itself.
+      aim_pitch_offset_rad=float(g(head).get("aim_pitch_offset_rad", 0.0)),
     ),
     depth=DepthParams(
       height=int(g("depth.height")),

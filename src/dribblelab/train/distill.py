@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import datetime
 import json
+import math
 import shutil
 import time
 from dataclasses import asdict, dataclass
@@ -44,6 +45,7 @@ from dribblelab.errors import require_positive
 from dribblelab.files import atomic_write_text
 from dribblelab.policy.build import actor_from_checkpoint, load_visual
 from dribblelab.policy.visual import VisualAdaptationModule, resolve_cnn_compute
+from dribblelab.robots import t1
 from dribblelab.sim import resolve_backend
 from dribblelab.sim.mujoco_c import on_all_cores
 from dribblelab.spec import (
@@ -212,6 +214,7 @@ def distill(cfg: DistillConfig) -> Path:
   if cfg.run_dir is None and cfg.checkpoint is None:
     raise DribbleError("give --run-dir RUN (phase 1's run) or --checkpoint STAGE3.pt.")
   require_out_of_view(cfg.out_of_view)
+  require_ball_in_image(cfg.head_aim_offset_deg)
   # Several processes (torchrun): each its own envs, one module, rank 0 writes.
   device = data_parallel.init(resolve_device(cfg.device))
   main = data_parallel.is_main()
@@ -480,6 +483,18 @@ class EpisodeEnds:
     return logs
 
 
+def require_ball_in_image(offset_deg: float) -> None:
+  """Refuse a head aim offset that would put the ball it aims from outside the
+  image (half the vertical field of view or more)."""
+  half_view = t1.DEPTH_FOVY_DEG / 2
+  if abs(offset_deg) >= half_view:
+    raise DribbleError(
+      f"--head-aim-offset-deg {offset_deg}: the ball would leave the image, whose "
+      f"vertical view is {t1.DEPTH_FOVY_DEG:g} deg; give less than {half_view:g} "
+      "(12 looks about 1 m further ahead)."
+    )
+
+
 class DistillTrainer:
   """One iteration: an on-policy rollout through the env, then the algorithm's
   TBPTT updates over its windows."""
@@ -507,6 +522,7 @@ class DistillTrainer:
       self.alg.update = on_all_cores(self.alg.update)
     self.env, self.steps, self.seq_len = env, steps, seq_len
     self.head = env.action_manager.get_term("head")
+    self.head.set_aim_pitch_offset(math.radians(cfg.head_aim_offset_deg))
     self.hidden = visual.initial_hidden(env.num_envs, env.device)
     self.episode_start = torch.ones(env.num_envs, dtype=torch.bool, device=env.device)
     self.use_teacher = torch.zeros(env.num_envs, 1, dtype=torch.bool, device=env.device)

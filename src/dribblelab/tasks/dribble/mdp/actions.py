@@ -44,6 +44,10 @@ class HeadController(ActionTerm):
     self._visible = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
     self._search_phase = torch.zeros(self.num_envs, device=self.device)
     self._commanded = self._fixed.repeat(self.num_envs, 1)
+    self.aim_pitch_offset = 0.0
+    """How far above the ball estimate (rad) ``estimate`` mode aims the camera: a
+    deployable policy's own setting (:meth:`set_aim_pitch_offset`); 0 puts the ball
+    in the image's centre."""
 
   @property
   def action_dim(self) -> int:
@@ -63,6 +67,11 @@ class HeadController(ActionTerm):
     trunk frame (as the privileged ``ball_pos``), trusted where ``visible`` [B]."""
     self._estimate_b = ball_pos_b.detach().to(self.device)
     self._visible = visible.to(device=self.device, dtype=torch.bool)
+
+  def set_aim_pitch_offset(self, radians: float) -> None:
+    """Aim ``estimate`` mode this far above the ball estimate from the next step on
+    (positive: the camera looks further ahead, the ball lower in the image)."""
+    self.aim_pitch_offset = float(radians)
 
   def set_commanded(self, target: torch.Tensor) -> None:
     """What ``commanded`` mode drives the head to from the next step on: (yaw,
@@ -97,7 +106,10 @@ class HeadController(ActionTerm):
   def _estimate_goal(self) -> torch.Tensor:
     """[B, 2] aim at the supplied estimate where it is trusted, else search."""
     search = self._search()
-    return torch.where(self._visible[:, None], self._aim(self._estimate_b), search)
+    aim = self._aim(self._estimate_b)
+    # Positive pitch turns the camera down, so aiming above the ball subtracts.
+    aim[:, 1] -= self.aim_pitch_offset
+    return torch.where(self._visible[:, None], aim, search)
 
   def process_actions(self, actions: torch.Tensor) -> None:
     del actions  # The head takes no policy input.
