@@ -18,8 +18,9 @@ import torch.nn as nn
 from dribblelab.policy.visual import (
   VisualAdaptationModule,
   privileged_estimate,
+  require_latent_source,
 )
-from dribblelab.spec import LATENT_SOURCES, LatentSource
+from dribblelab.spec import LatentSource
 
 
 class DeployablePolicy(nn.Module):
@@ -35,8 +36,7 @@ class DeployablePolicy(nn.Module):
     latent_source: LatentSource = "module",
   ) -> None:
     super().__init__()
-    if latent_source not in LATENT_SOURCES:
-      raise ValueError(f"unknown latent source '{latent_source}': module or encoder.")
+    require_latent_source(latent_source)
     self.visual = copy.deepcopy(visual)
     # Only what maps [proprio, z] to the action: the normaliser and the MLP, and
     # the encoder where it maps the module's estimate to z. The privileged inputs

@@ -273,6 +273,12 @@ def true_ball_out_of_view(
   return z, ball_pos, torch.ones_like(shown[:, 0])
 
 
+def require_latent_source(name: str) -> None:
+  """Refuse a latent source this version does not know."""
+  if name not in LATENT_SOURCES:
+    raise ValueError(f"unknown latent source '{name}': {' or '.join(LATENT_SOURCES)}.")
+
+
 def estimate_with_ball(out: VisualOutput, ball_pos: torch.Tensor) -> torch.Tensor:
   """The module's privileged estimate [B, 11] with ``ball_pos`` [B, 3] (the point
   the head aims at: the module's, or the truth under the paper's protocol) as its
@@ -296,8 +302,7 @@ def acting_estimate(
   ``latent_source = encoder`` the latent is the phase-1 ``encode`` on that estimate
   at every frame instead of the module's projection. Evaluation and phase-2
   training both act through this, so the student trains as it is judged."""
-  if latent_source not in LATENT_SOURCES:
-    raise ValueError(f"unknown latent source '{latent_source}': module or encoder.")
+  require_latent_source(latent_source)
   if out_of_view == "ground-truth":
     z, ball_pos, visible = true_ball_out_of_view(out, true_ball_pos, in_view, encode)
   else:
