@@ -174,9 +174,11 @@ policy, only the phase-1 encoder's latent on the module's estimate."""
 
 ShippedName = Literal["shipped-privileged", "shipped-deployable", "shipped-stage3"]
 """The policies that ship in the package (``models/manifest.json``).
-shipped-privileged: the final privileged policy (since session 13 the avoidance
-recipe's robust fine-tune, on the simulator's state); shipped-deployable: camera
-and joints only (since session 14 its actor is shipped-privileged's);
+shipped-privileged: the final privileged policy (since session 16 the avoidance
+recipe's robust fine-tune with the ``firm`` obstacle costs, on the simulator's
+state); shipped-deployable: camera and joints only (its actor is
+shipped-privileged's; since session 16 its latent is the phase-1 encoder's on the
+module's estimate);
 shipped-stage3: the curriculum's stage 3, the paper's final privileged policy,
 which phase 2 distilled."""
 SHIPPED_NAMES: tuple[ShippedName, ...] = get_args(ShippedName)
