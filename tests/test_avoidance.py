@@ -240,8 +240,8 @@ def test_the_guided_teacher_is_told_the_command_bent_around_the_blocker():
 def test_the_probe_reads_a_shipped_actor_on_a_real_rollout():
   """`dribble probe`'s measurement end to end: the shipped privileged actor drives
   static scenes on MuJoCo C; its action answers the ball more than the obstacle
-  (issue 25 measured 0.40 and 0.083 for it, 0.53 and 0.005 for the blind actor
-  shipped before), it answers the blocker moving at all, and the figures come
+  (issue 25 measured 0.41 and 0.092 for it, 0.53 and 0.005 for the blind actor
+  shipped until session 13), it answers the blocker moving at all, and the figures come
   from near-obstacle steps of the rollout."""
   from dribblelab.configs import ProbeConfig
   from dribblelab.eval.probe import probe_policy
