@@ -211,9 +211,13 @@ class FakeHead:
 
   def __init__(self):
     self.estimates = []
+    self.aim_pitch_offset = None
 
   def set_ball_estimate(self, ball_pos_b, visible):
     self.estimates.append((ball_pos_b.clone(), visible.clone()))
+
+  def set_aim_pitch_offset(self, radians):
+    self.aim_pitch_offset = radians
 
 
 class FakeActions:

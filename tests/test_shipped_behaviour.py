@@ -66,7 +66,11 @@ def test_shipped_onnx_computes_what_the_shipped_weights_do(name: str) -> None:
   import torch
 
   from dribblelab.checkpoints import load_checkpoint, verify_sha256
-  from dribblelab.policy.build import actor_from_checkpoint, load_visual
+  from dribblelab.policy.build import (
+    actor_from_checkpoint,
+    latent_source_of,
+    load_visual,
+  )
   from dribblelab.policy.deployable import DeployablePolicy
   from dribblelab.shipped import SHIPPED_DIR, shipped_checkpoint
 
@@ -90,7 +94,9 @@ def test_shipped_onnx_computes_what_the_shipped_weights_do(name: str) -> None:
   proprio = torch.randn(1, 73)
   with torch.no_grad():
     if vision:
-      policy = DeployablePolicy(load_visual(data, path, "cpu"), actor)
+      # The latent source the checkpoint names: the export holds that graph.
+      source = latent_source_of(data, path)
+      policy = DeployablePolicy(load_visual(data, path, "cpu"), actor, source)
       feed = {
         "proprio": proprio,
         "head_joint_pos": torch.zeros(1, 2),
