@@ -5,6 +5,7 @@ from __future__ import annotations
 import copy
 import inspect
 import json
+import math
 import re
 import shutil
 
@@ -277,6 +278,24 @@ def _trainer(env, actor, visual, steps=4, seq_len=2):
   optimizer = torch.optim.Adam(visual.parameters(), 1e-3)
   return DistillTrainer(
     DistillConfig(), env, actor.eval(), visual, optimizer, steps, seq_len
+  )
+
+
+def test_the_trainer_aims_the_head_by_its_configured_offset():
+  obs, actor, _ = make_models()
+  env = FakeDepthEnv(obs)
+  optimizer = torch.optim.Adam(VisualAdaptationModule().parameters(), 1e-3)
+  DistillTrainer(
+    DistillConfig(head_aim_offset_deg=12.0),
+    env,
+    actor.eval(),
+    VisualAdaptationModule(),
+    optimizer,
+    4,
+    2,
+  )
+  assert env.action_manager.get_term("head").aim_pitch_offset == pytest.approx(
+    math.radians(12.0)
   )
 
 
