@@ -28,7 +28,8 @@ def exported(distilled_run, tmp_path_factory):
   return out
 
 
-def _torch_deployable(distilled_run):
+def _distilled_parts(distilled_run):
+  """The distilled run's visual module and frozen actor, on the CPU."""
   from conftest import build_env
 
   from dribblelab.policy.build import actor_from_checkpoint, load_visual
@@ -40,7 +41,11 @@ def _torch_deployable(distilled_run):
     actor = actor_from_checkpoint(data, env, path)
   finally:
     env.close()
-  return DeployablePolicy(load_visual(data, path, "cpu"), actor)
+  return load_visual(data, path, "cpu"), actor
+
+
+def _torch_deployable(distilled_run):
+  return DeployablePolicy(*_distilled_parts(distilled_run))
 
 
 def test_onnx_matches_pytorch_over_a_recurrent_rollout(distilled_run, exported):
@@ -74,20 +79,10 @@ def test_encoder_latent_source_exports_the_encoder_on_the_estimate(
 ):
   """With latent source ``encoder`` the exported graph maps the module's estimate
   through the phase-1 encoder, as evaluation does, and ONNX runs it alike."""
-  from conftest import build_env
-
   from dribblelab.deploy.export import DEPLOYABLE_OUTPUTS, onnx_export
-  from dribblelab.policy.build import actor_from_checkpoint, load_visual
   from dribblelab.policy.visual import privileged_estimate
 
-  path = distilled_run / "phase2" / "final.pt"
-  data = load_checkpoint(path)
-  env = build_env("Dribble-T1-Eval-Attacker", num_envs=1)
-  try:
-    actor = actor_from_checkpoint(data, env, path)
-  finally:
-    env.close()
-  visual = load_visual(data, path, "cpu")
+  visual, actor = _distilled_parts(distilled_run)
   policy = DeployablePolicy(visual, actor, "encoder")
   generator = torch.Generator().manual_seed(1)
   inputs = (

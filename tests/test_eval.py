@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import shutil
+from contextlib import contextmanager
 
 import pytest
 import torch
@@ -203,18 +204,15 @@ def test_deployable_head_ignores_a_ball_it_cannot_see():
   assert (targets[-1] - targets[0]).abs().max() > 0.1  # and it does move
 
 
-def test_oracle_gives_the_deployable_policy_the_true_terms():
-  """``--oracle``: the named terms of the module's estimate are the truth, and the
-  phase-1 encoder maps the estimate to the latent; all of them true give the
-  privileged policy's action."""
+@contextmanager
+def _two_static_scenes():
+  """Two static scenes in a depth env, with a fresh actor and visual module:
+  (obs, head term, actor, visual)."""
   from scenes import reset_with, scene
 
-  from dribblelab.eval.policies import DeployableEvalPolicy
   from dribblelab.eval.rollout import build_eval_env
   from dribblelab.policy.build import build_actor
-  from dribblelab.policy.visual import VisualAdaptationModule, privileged_estimate
-  from dribblelab.spec import BALL_VEL, PRIVILEGED_LAYOUT
-  from dribblelab.tasks.dribble.env_cfg import HEAD_GROUP
+  from dribblelab.policy.visual import VisualAdaptationModule
 
   env = build_eval_env("static", 2, "cpu", vision=True, sim="mujoco")
   try:
@@ -229,7 +227,21 @@ def test_oracle_gives_the_deployable_policy_the_true_terms():
     torch.manual_seed(0)
     head = env.action_manager.get_term("head")
     actor = build_actor(obs, env.action_manager.total_action_dim)
-    visual = VisualAdaptationModule()
+    yield obs, head, actor, VisualAdaptationModule()
+  finally:
+    env.close()
+
+
+def test_oracle_gives_the_deployable_policy_the_true_terms():
+  """``--oracle``: the named terms of the module's estimate are the truth, and the
+  phase-1 encoder maps the estimate to the latent; all of them true give the
+  privileged policy's action."""
+  from dribblelab.eval.policies import DeployableEvalPolicy
+  from dribblelab.policy.visual import privileged_estimate
+  from dribblelab.spec import BALL_VEL, PRIVILEGED_LAYOUT
+  from dribblelab.tasks.dribble.env_cfg import HEAD_GROUP
+
+  with _two_static_scenes() as (obs, head, actor, visual):
     in_view = torch.ones(2, dtype=torch.bool)
 
     def act(oracle):
@@ -252,37 +264,18 @@ def test_oracle_gives_the_deployable_policy_the_true_terms():
       # The control: nothing true, the encoder's latent on the module's estimate.
       torch.testing.assert_close(act(("none",)), control)
       assert not torch.allclose(act(("none",)), act(()))
-  finally:
-    env.close()
 
 
 def test_encoder_latent_source_acts_on_the_encoder_of_the_modules_estimate():
   """Latent source ``encoder``: the actor acts on the phase-1 encoder's latent of
   the module's own estimate (the ``--oracle none`` control, now a policy), and under
   the paper's protocol on that estimate with the true ball where it is out of view."""
-  from scenes import reset_with, scene
-
   from dribblelab.eval.policies import DeployableEvalPolicy
-  from dribblelab.eval.rollout import build_eval_env
-  from dribblelab.policy.build import build_actor
-  from dribblelab.policy.visual import VisualAdaptationModule, privileged_estimate
+  from dribblelab.policy.visual import privileged_estimate
   from dribblelab.spec import BALL_POS
   from dribblelab.tasks.dribble.env_cfg import HEAD_GROUP
 
-  env = build_eval_env("static", 2, "cpu", vision=True, sim="mujoco")
-  try:
-    env.reset()
-    obs = reset_with(
-      env,
-      [
-        scene(ball_xy=(0.6, 0.0), obstacle_xy=(1.5, 0.3), obstacle_mode=1),
-        scene(ball_xy=(0.8, 0.2), obstacle_xy=(2.0, -0.5), obstacle_mode=1),
-      ],
-    )
-    torch.manual_seed(0)
-    head = env.action_manager.get_term("head")
-    actor = build_actor(obs, env.action_manager.total_action_dim)
-    visual = VisualAdaptationModule()
+  with _two_static_scenes() as (obs, head, actor, visual):
     # The first env's ball counts as out of view: the paper's protocol swaps in
     # the true ball there, and only there.
     in_view = torch.tensor([False, True])
@@ -305,8 +298,6 @@ def test_encoder_latent_source_acts_on_the_encoder_of_the_modules_estimate():
       estimate[0, BALL_POS] = obs["privileged"][0, BALL_POS]
       expected = actor.action_mean(obs["actor"], actor.encode(estimate))
       torch.testing.assert_close(act("ground-truth", "encoder"), expected)
-  finally:
-    env.close()
 
 
 def test_the_simulated_head_aims_above_the_estimate_by_the_policys_offset():

@@ -43,7 +43,6 @@ class DeployablePolicy(nn.Module):
     # themselves never reach the graph.
     self.obs_normalizer = copy.deepcopy(actor.obs_normalizer)
     self.mlp = copy.deepcopy(actor.mlp)
-    self.latent_source = latent_source
     self.encoder = copy.deepcopy(actor.encoder) if latent_source == "encoder" else None
     self.eval()
 
