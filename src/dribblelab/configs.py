@@ -142,6 +142,13 @@ class TrainConfig(SimConfig):
   """Robust stage only: share of obstacle-free episodes whose privileged inputs
   report a phantom obstacle (default 0.5, the reference fine-tune's). Fewer
   phantoms train the obstacle inputs away less."""
+  module_in_loop: Path | None = None
+  """Robust stage only: a phase-2 checkpoint whose frozen visual module estimates
+  the actor's privileged inputs from depth at every step, the head aimed from its
+  ball estimate (task Dribble-T1-Robust-Module): the actor trains on the inputs
+  the deployable policy with ``--latent-source encoder`` gives it on a robot.
+  Our addition; the module must have been trained for the --init actor's encoder.
+  Renders depth: about 2x slower per sample than the privileged fine-tune."""
   update_precision: UpdatePrecisionName = "auto"
   """How PPO's update computes its MLPs: fp32 (the path of sessions 1-14), bf16
   (CPU autocast on fp32 weights, each model's output layer kept fp32; the update

@@ -7,16 +7,20 @@ import math
 from pathlib import Path
 from typing import Any
 
+import torch
 from tensordict import TensorDict
 
 from dribblelab.checkpoints import checkpoint_meta
 from dribblelab.errors import DribbleError
+
+# The module, not its names: importing it imports mjlab, which loads the tasks,
+# whose module-in-the-loop term imports this module while visual is half-built.
+from dribblelab.policy import visual as visual_module
 from dribblelab.policy.actor import (
   ACTOR_OBS_GROUPS,
   PrivilegedEncoderModel,
   action_distribution_cfg,
 )
-from dribblelab.policy.visual import VisualAdaptationModule
 from dribblelab.spec import LATENT_SOURCES, LatentSource
 
 
@@ -61,8 +65,21 @@ def actor_from_checkpoint(data: dict[str, Any], env, path: Path):
   return actor.to(env.device).eval()
 
 
+def module_fits_encoder(
+  visual_data: dict[str, Any], actor_data: dict[str, Any]
+) -> bool:
+  """Whether the module of phase-2 checkpoint ``visual_data`` was trained to give
+  the latent of the encoder of ``actor_data``'s actor: the actor it was distilled
+  beside has that encoder, weight for weight (a fine-tune that froze it keeps it)."""
+  trained_for, now = visual_data["actor_state_dict"], actor_data["actor_state_dict"]
+  encoder = [key for key in now if key.startswith("encoder.")]
+  return bool(encoder) and all(
+    key in trained_for and torch.equal(trained_for[key], now[key]) for key in encoder
+  )
+
+
 def load_visual(data: dict[str, Any], path: Path, device: str):
-  visual = VisualAdaptationModule()
+  visual = visual_module.VisualAdaptationModule()
   try:
     visual.load_state_dict(data["visual_state_dict"])
   except (RuntimeError, KeyError) as exc:

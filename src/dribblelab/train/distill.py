@@ -43,7 +43,11 @@ from dribblelab.console import LOG_NAME, PROGRESS_EVERY, append_log, captured_st
 from dribblelab.device import resolve_device
 from dribblelab.errors import require_positive
 from dribblelab.files import atomic_write_text
-from dribblelab.policy.build import actor_from_checkpoint, load_visual
+from dribblelab.policy.build import (
+  actor_from_checkpoint,
+  load_visual,
+  module_fits_encoder,
+)
 from dribblelab.policy.visual import VisualAdaptationModule, resolve_cnn_compute
 from dribblelab.robots import t1
 from dribblelab.sim import resolve_backend
@@ -162,12 +166,7 @@ def _init_visual(
       f"--init-visual '{cfg.init_visual}' is not a phase-2 checkpoint: pass a "
       "RUN/phase2/model_<it>.pt or final.pt."
     )
-  trained_for, now = data["actor_state_dict"], teacher_data["actor_state_dict"]
-  encoder = [key for key in now if key.startswith("encoder.")]
-  if not encoder or any(
-    key not in trained_for or not torch.equal(trained_for[key], now[key])
-    for key in encoder
-  ):
+  if not module_fits_encoder(data, teacher_data):
     raise DribbleError(
       f"--init-visual '{cfg.init_visual}' was trained to produce another encoder's "
       f"latent than the actor of '{source}' reads: pair it only with a fine-tune "

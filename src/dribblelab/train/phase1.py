@@ -32,15 +32,17 @@ from dribblelab.console import LOG_NAME, append_log, captured_stdout
 from dribblelab.device import resolve_device
 from dribblelab.errors import require_positive
 from dribblelab.files import atomic_write_text
-from dribblelab.policy.build import check_matches
+from dribblelab.policy.build import check_matches, module_fits_encoder
 from dribblelab.sim import resolve_backend
 from dribblelab.sim.env import build_env, task_cfg
 from dribblelab.spec import AVOIDANCE_NAMES
 from dribblelab.tasks.dribble.avoidance import apply_avoidance, avoidance_variant
-from dribblelab.tasks.dribble.env_cfg import set_phantom_share
+from dribblelab.tasks.dribble.env_cfg import set_module_in_loop, set_phantom_share
+from dribblelab.tasks.dribble.mdp.module_estimate import read_module_checkpoint
 from dribblelab.tasks.dribble.mdp.privileged_errors import PrivilegedErrors
 from dribblelab.tasks.dribble.rl_cfg import dribble_runner_cfg
 from dribblelab.tasks.dribble.stages import (
+  ROBUST_MODULE_TASK_ID,
   ROBUST_TASK_ID,
   WALK_TASK_ID,
   stage_task_id,
@@ -75,6 +77,8 @@ class ResolvedStage:
   avoidance: str
   imitation_warmup: int | None
   phantom_share: float | None
+  module_in_loop: Path | None
+  """The phase-2 checkpoint whose module estimates the actor's privileged inputs."""
   update_precision: str
   """fp32 or bf16, resolved for the device."""
   device: str
@@ -131,6 +135,8 @@ def resolve_stage(cfg: TrainConfig) -> ResolvedStage:
       PrivilegedErrors(phantom_share=cfg.phantom_share)
     except ValueError as exc:
       raise DribbleError(f"--phantom-share: {exc}") from exc
+  if cfg.module_in_loop is not None:
+    require_module_in_loop_applies(cfg)
   run_dir = cfg.run_dir if cfg.run_dir is not None else default_run_dir()
   here = stage_dir(run_dir, cfg.stage)
   resume_from = resume_point(here, cfg.resume, cfg.overwrite, f"stage {cfg.stage}")
@@ -182,6 +188,7 @@ def resolve_stage(cfg: TrainConfig) -> ResolvedStage:
     avoidance=cfg.avoidance,
     imitation_warmup=cfg.imitation_warmup,
     phantom_share=cfg.phantom_share,
+    module_in_loop=cfg.module_in_loop,
     update_precision=resolve_update_precision(cfg.update_precision, device),
     device=device,
     seed=cfg.seed,
@@ -190,6 +197,40 @@ def resolve_stage(cfg: TrainConfig) -> ResolvedStage:
     resume_from=resume_from,
     overwrite=cfg.overwrite,
   )
+
+
+def require_module_in_loop_applies(cfg: TrainConfig) -> None:
+  """Refuse --module-in-loop where it means nothing, before anything is written."""
+  if cfg.stage != ROBUST:
+    raise DribbleError(
+      f"--module-in-loop applies to the robust fine-tune only, not to stage "
+      f"{cfg.stage}: drop it or pass --stage robust."
+    )
+  if cfg.phantom_share is not None:
+    raise DribbleError(
+      "--phantom-share sets the modelled errors of the privileged inputs, and "
+      "--module-in-loop replaces them by the module's own: pass one of them."
+    )
+  if not Path(cfg.module_in_loop).is_file():  # type: ignore[arg-type]
+    raise DribbleError(
+      f"--module-in-loop '{cfg.module_in_loop}' does not exist: pass a phase-2 "
+      "checkpoint (RUN/phase2/final.pt or a shipped deployable policy)."
+    )
+
+
+def require_module_fits(
+  module_path: Path, actor_data: dict[str, Any] | None, stage: ResolvedStage
+) -> None:
+  """Refuse a --module-in-loop checkpoint whose module was trained for another
+  encoder than the actor being fine-tuned reads (its latent would mean nothing)."""
+  module_data = read_module_checkpoint(module_path)
+  if actor_data is not None and not module_fits_encoder(module_data, actor_data):
+    actor = stage.resume_from or stage.init
+    raise DribbleError(
+      f"--module-in-loop '{module_path}' was trained for another encoder than the "
+      f"actor of '{actor}' reads: pass the module distilled for this actor's stage 3 "
+      "(or a robust fine-tune of it, whose encoder is frozen)."
+    )
 
 
 def inherited_learning_rate(init: dict[str, Any]) -> float | None:
@@ -244,14 +285,19 @@ def build_vec_env(
   sim: str = "auto",
   avoidance: str = "paper",
   phantom_share: float | None = None,
+  module_in_loop: Path | None = None,
 ):
   """An mjlab env of ``task_id`` on backend ``sim`` with the rewards of avoidance
   variant ``avoidance``, wrapped for rsl_rl; ``phantom_share`` replaces the
-  task's share of phantom obstacles in perturbed privileged inputs."""
+  task's share of phantom obstacles in perturbed privileged inputs;
+  ``module_in_loop`` is the phase-2 checkpoint whose module estimates them (task
+  Dribble-T1-Robust-Module)."""
   env_cfg = task_cfg(task_id, play=play)
   apply_avoidance(env_cfg, avoidance)
   if phantom_share is not None:
     set_phantom_share(env_cfg, phantom_share)
+  if module_in_loop is not None:
+    set_module_in_loop(env_cfg, str(module_in_loop))
   return RslRlVecEnvWrapper(build_env(env_cfg, num_envs, device, sim, seed=seed))
 
 
@@ -283,7 +329,7 @@ def widen_unseen_inputs(model: torch.nn.Module) -> int:
 def train_stage(cfg: TrainConfig) -> Path:
   """Train one stage to its budget; returns its final checkpoint."""
   stage = resolve_stage(cfg)
-  task_id = task_of(stage.stage)
+  task_id = task_of(stage.stage, stage.module_in_loop is not None)
   # Read every input checkpoint before anything is written.
   # A resumed stage continues from its own checkpoint; --init only seeds a new one.
   init_data = None
@@ -310,6 +356,18 @@ def train_stage(cfg: TrainConfig) -> Path:
         f"{stage.resume_from} was trained with --avoidance {trained_with}: resume "
         f"with --avoidance {trained_with}, or train afresh into another --run-dir."
       )
+  if resume_data is not None:
+    trained_with = (checkpoint_meta(resume_data).get("config") or {}).get(
+      "module_in_loop"
+    )
+    now = None if stage.module_in_loop is None else str(stage.module_in_loop)
+    if trained_with != now:
+      raise DribbleError(
+        f"{stage.resume_from} was trained with --module-in-loop {trained_with}: "
+        f"resume with the same, or train afresh into another --run-dir."
+      )
+  if stage.module_in_loop is not None:
+    require_module_fits(stage.module_in_loop, init_data or resume_data, stage)
   here = stage_dir(stage.run_dir, stage.stage)
   # Quiet, the env's manager tables and the runner's model printout are kept for
   # train.log, written once the stage's folder exists.
@@ -322,6 +380,7 @@ def train_stage(cfg: TrainConfig) -> Path:
       sim=stage.sim,
       avoidance=stage.avoidance,
       phantom_share=stage.phantom_share,
+      module_in_loop=stage.module_in_loop,
     )
   meta = {
     "stage": stage.stage,
@@ -394,10 +453,14 @@ def train_stage(cfg: TrainConfig) -> Path:
     env.close()
 
 
-def task_of(stage: int | str) -> str:
+def task_of(stage: int | str, module_in_loop: bool = False) -> str:
+  """The task a stage trains on (the robust fine-tune's with a module in the loop:
+  Dribble-T1-Robust-Module)."""
   if stage == WALK:
     return WALK_TASK_ID
-  return ROBUST_TASK_ID if stage == ROBUST else stage_task_id(int(stage))
+  if stage == ROBUST:
+    return ROBUST_MODULE_TASK_ID if module_in_loop else ROBUST_TASK_ID
+  return stage_task_id(int(stage))
 
 
 def is_finished(run_dir: Path, stage: int | str) -> bool:

@@ -39,6 +39,7 @@ from dribblelab.tasks.dribble.mdp import (
   rewards,
   terminations,
 )
+from dribblelab.tasks.dribble.mdp.module_estimate import module_estimate
 from dribblelab.tasks.dribble.mdp.privileged_errors import (
   PrivilegedErrors,
   perturbed_privileged,
@@ -209,6 +210,43 @@ def set_phantom_share(env_cfg: ManagerBasedRlEnvCfg, share: float) -> None:
       "visual module's errors (the robust fine-tune)."
     )
   term.params["errors"] = replace(term.params["errors"], phantom_share=share)
+
+
+def module_in_loop(cfg: ManagerBasedRlEnvCfg) -> ManagerBasedRlEnvCfg:
+  """``cfg`` (a vision task) with the actor's privileged inputs estimated from depth
+  by a frozen phase-2 module (``mdp.module_estimate``; its checkpoint is set by
+  :func:`set_module_in_loop`), the critic keeping the truth. The depth group goes:
+  the module reads the camera itself, and rsl_rl would store every frame of the
+  rollout (0.5 GB at 256 envs) for nothing."""
+  if "depth" not in cfg.observations:
+    raise DribbleError("a module in the loop needs the head camera: a vision task.")
+  del cfg.observations["depth"]
+  term = ObservationTermCfg(
+    func=module_estimate,
+    params={
+      "checkpoint": None,
+      "sensor_name": DEPTH_SENSOR,
+      "near": DEPTH_NEAR_M,
+      "far": DEPTH_FAR_M,
+      "head_joints": HEAD_JOINTS,
+    },
+  )
+  cfg.observations["privileged"] = ObservationGroupCfg(
+    terms={"module_estimate": term}, enable_corruption=False
+  )
+  return cfg
+
+
+def set_module_in_loop(env_cfg: ManagerBasedRlEnvCfg, checkpoint: str) -> None:
+  """Give ``env_cfg``'s module-estimated privileged inputs the phase-2 checkpoint
+  whose module estimates them; refused on a task whose inputs are not estimated."""
+  term = env_cfg.observations["privileged"].terms.get("module_estimate")
+  if term is None:
+    raise DribbleError(
+      "--module-in-loop applies only to the task whose privileged inputs a phase-2 "
+      "module estimates (Dribble-T1-Robust-Module, dribble train --stage robust)."
+    )
+  term.params["checkpoint"] = str(checkpoint)
 
 
 def _observations(

@@ -142,5 +142,9 @@ DEPTH_TASK_ID = "Dribble-T1-Depth"
 ROBUST_TASK_ID = "Dribble-T1-Robust"
 """Stage 3's robust fine-tune: ROBUST_SCENE, the actor's privileged inputs with
 errors of the visual module's kind (``mdp.privileged_errors``)."""
+ROBUST_MODULE_TASK_ID = "Dribble-T1-Robust-Module"
+"""The robust fine-tune with a frozen phase-2 module in the loop: ROBUST_SCENE, the
+head camera, the actor's privileged inputs as the module estimates them from depth
+(``mdp.module_estimate``) and the head aimed from its ball estimate."""
 WALK_TASK_ID = "Dribble-T1-Walk"
 """Locomotion before stage 0: velocity commands, the same actor layout, no ball."""
