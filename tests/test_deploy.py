@@ -310,8 +310,12 @@ def test_bench_runs_at_its_smallest_size(tmp_path):
       cells = _row_cells(phase2, f"| {sim} | 2 | {precision} |")
       # The cpu preset's 8 env groups, capped at the 2 envs: one step per env.
       assert cells[3] == "2"
-      assert all(float(c) > 0 for c in cells[4:7])
-      assert float(cells[7].rstrip("x")) > 0
+      samples, rollout, update, acting, rendering = map(float, cells[4:9])
+      assert samples > 0 and update > 0
+      # Acting and rendering are parts of the rollout, both measured.
+      assert 0 < acting < rollout and 0 < rendering < rollout
+      assert acting + rendering <= rollout + 0.01
+      assert float(cells[9].rstrip("x")) > 0
   first = next(line for line in phase2.splitlines() if "| 2 | fp32" in line)
   assert first.rstrip().endswith("| 1.00x |")
   for layout in (

@@ -233,6 +233,10 @@ class DistillRate:
   """Seconds per iteration in the rollout (physics, depth, the module acting)."""
   update_s: float
   """Seconds per iteration in the TBPTT update."""
+  acting_s: float
+  """Of the rollout: the module and the actor acting, seconds per iteration."""
+  render_s: float
+  """Of the rollout: rendering the depth frames, seconds per iteration."""
   optimizer_steps: int
   """Optimizer steps per iteration: one per env group of the window."""
 
@@ -278,13 +282,19 @@ def distill_rate(
       budget.num_mini_batches,
       networks_on_all_cores=sim == "mujoco",
     )
-    timings = {"rollout": 0.0, "update": 0.0}
+    timings = {"rollout": 0.0, "update": 0.0, "acting": 0.0, "render": 0.0}
     _wrap_timed(trainer, "rollout", timings, "rollout")
     _wrap_timed(trainer.alg, "update", timings, "update")
+    _wrap_timed(trainer.alg, "act", timings, "acting")
+    # MuJoCo C times its own phases; Warp renders in sense(), timed from outside.
+    render_timings = env.sim.timings if backend_of(env) == "mujoco" else timings
+    if render_timings is timings:
+      _wrap_timed(env.sim, "sense", timings, "render")
     obs, _ = env.reset()
     obs = TensorDict(obs, batch_size=[env.num_envs])
     _, obs = trainer.iteration(obs, mix=0.5)
-    timings.update(rollout=0.0, update=0.0)
+    timings.update(dict.fromkeys(timings, 0.0))
+    render_timings["render"] = 0.0
     start = time.perf_counter()
     for _ in range(iterations):
       _, obs = trainer.iteration(obs, mix=0.5)
@@ -299,6 +309,8 @@ def distill_rate(
     samples / wall,
     timings["rollout"] / iterations,
     timings["update"] / iterations,
+    timings["acting"] / iterations,
+    render_timings["render"] / iterations,
     budget.num_mini_batches,
   )
 
@@ -479,13 +491,15 @@ def render_markdown(
       "preset splits them, one optimizer step each), rollout and update together:",
       "",
       "| backend | envs | CNN | optimizer steps/it | samples/s | rollout [s/it] "
-      "| update [s/it] | samples/s against the first row |",
-      "|:--|--:|:--|--:|--:|--:|--:|--:|",
+      "| update [s/it] | of the rollout: acting [s/it] | of the rollout: rendering "
+      "[s/it] | samples/s against the first row |",
+      "|:--|--:|:--|--:|--:|--:|--:|--:|--:|--:|",
     ]
     for d in distilling:
       lines.append(
         f"| {d.sim} | {d.num_envs} | {d.precision} | {d.optimizer_steps} "
         f"| {d.samples_per_s:.0f} | {d.rollout_s:.2f} | {d.update_s:.2f} "
+        f"| {d.acting_s:.2f} | {d.render_s:.2f} "
         f"| {d.samples_per_s / distilling[0].samples_per_s:.2f}x |"
       )
   if layouts:
