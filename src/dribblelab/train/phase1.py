@@ -218,6 +218,24 @@ def require_module_in_loop_applies(cfg: TrainConfig) -> None:
     )
 
 
+def require_same_training(resume_data: dict[str, Any], stage: ResolvedStage) -> None:
+  """Refuse to resume a stage under another avoidance variant or module in the
+  loop than it was trained with: the run would mix two trainings."""
+  config = checkpoint_meta(resume_data).get("config") or {}
+  avoidance = config.get("avoidance", "paper")
+  if avoidance != stage.avoidance:
+    raise DribbleError(
+      f"{stage.resume_from} was trained with --avoidance {avoidance}: resume "
+      f"with --avoidance {avoidance}, or train afresh into another --run-dir."
+    )
+  module = config.get("module_in_loop")
+  if module != (None if stage.module_in_loop is None else str(stage.module_in_loop)):
+    raise DribbleError(
+      f"{stage.resume_from} was trained with --module-in-loop {module}: resume "
+      "with the same, or train afresh into another --run-dir."
+    )
+
+
 def require_module_fits(
   module_path: Path, actor_data: dict[str, Any] | None, stage: ResolvedStage
 ) -> None:
@@ -348,24 +366,7 @@ def train_stage(cfg: TrainConfig) -> Path:
   )
 
   if resume_data is not None:
-    trained_with = (checkpoint_meta(resume_data).get("config") or {}).get(
-      "avoidance", "paper"
-    )
-    if trained_with != stage.avoidance:
-      raise DribbleError(
-        f"{stage.resume_from} was trained with --avoidance {trained_with}: resume "
-        f"with --avoidance {trained_with}, or train afresh into another --run-dir."
-      )
-  if resume_data is not None:
-    trained_with = (checkpoint_meta(resume_data).get("config") or {}).get(
-      "module_in_loop"
-    )
-    now = None if stage.module_in_loop is None else str(stage.module_in_loop)
-    if trained_with != now:
-      raise DribbleError(
-        f"{stage.resume_from} was trained with --module-in-loop {trained_with}: "
-        f"resume with the same, or train afresh into another --run-dir."
-      )
+    require_same_training(resume_data, stage)
   if stage.module_in_loop is not None:
     require_module_fits(stage.module_in_loop, init_data or resume_data, stage)
   here = stage_dir(stage.run_dir, stage.stage)
