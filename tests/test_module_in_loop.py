@@ -118,9 +118,19 @@ def test_the_fine_tune_trains_the_actor_on_the_estimate_and_keeps_the_encoder(
   encoder = [key for key in before if key.startswith("encoder.")]
   assert encoder and all(torch.equal(before[k], after[k]) for k in encoder)
   assert not torch.equal(before["mlp.0.weight"], after["mlp.0.weight"])
-  # Resumed, it must keep its module.
+  # Resumed, it must keep its module and its avoidance variant.
   with pytest.raises(DribbleError, match="--module-in-loop"):
     train_stage(TrainConfig(**common, resume=True, iterations=4))
+  with pytest.raises(DribbleError, match="--avoidance paper"):
+    train_stage(
+      TrainConfig(
+        **common,
+        module_in_loop=module_path,
+        avoidance="firm",
+        resume=True,
+        iterations=4,
+      )
+    )
 
 
 def test_module_in_loop_is_refused_where_it_does_not_apply(
