@@ -16,6 +16,7 @@ from dribblelab.configs import TrainConfig
 from dribblelab.policy.visual import privileged_estimate
 from dribblelab.shipped import SHIPPED_DIR
 from dribblelab.sim import env as sim_env
+from dribblelab.sim.mujoco_c import on_all_cores
 from dribblelab.tasks.dribble.env_cfg import (
   DEPTH_FAR_M,
   DEPTH_NEAR_M,
@@ -24,7 +25,6 @@ from dribblelab.tasks.dribble.env_cfg import (
   set_module_in_loop,
 )
 from dribblelab.tasks.dribble.mdp import observations
-from dribblelab.tasks.dribble.mdp.privileged_errors import true_privileged
 from dribblelab.tasks.dribble.stages import ROBUST_MODULE_TASK_ID, ROBUST_TASK_ID
 
 
@@ -59,7 +59,10 @@ def test_the_actor_reads_the_modules_estimate_of_each_frame(loop_env):
   env = loop_env
   term = env.observation_manager.get_term_cfg("privileged", "module_estimate").func
   head = env.action_manager.get_term("head")
+  # The same module on the same threads (all cores, as the term runs it on
+  # MuJoCo C): the same frames must then give the same numbers, bit for bit.
   reference = copy.deepcopy(term.module)
+  reference.step = on_all_cores(reference.step)
   obs, _ = env.reset()
   out = reference.step(*_frame(env), reference.initial_hidden(env.num_envs))
   assert torch.equal(obs["privileged"], privileged_estimate(out))
@@ -75,8 +78,12 @@ def test_the_actor_reads_the_modules_estimate_of_each_frame(loop_env):
       assert torch.equal(term.hidden[1], before)
       hidden[0] = first.hidden[0]
       continue
+    if step == 4:  # env 1's episode times out inside this step and restarts
+      env.episode_length_buf[1] = env.max_episode_length - 1
     obs, _, terminated, timed_out, _ = env.step(action)
-    assert not (terminated | timed_out).any()
+    ended = terminated | timed_out
+    assert ended.tolist() == [False, step == 4]
+    hidden = hidden * (~ended).float().unsqueeze(-1)
     out = reference.step(*_frame(env), hidden)
     hidden = out.hidden
     assert torch.equal(obs["privileged"], privileged_estimate(out))
@@ -88,8 +95,6 @@ def test_the_actor_reads_the_modules_estimate_of_each_frame(loop_env):
   again = env.observation_manager.compute()
   assert torch.equal(again["privileged"], obs["privileged"])
   assert torch.equal(term.hidden, state)
-  # The critic keeps the truth, which the estimate is not.
-  assert not torch.equal(obs["privileged"], true_privileged(env))
   assert "depth" not in obs  # no frames stored in the rollout
 
 

@@ -498,8 +498,9 @@ def render_markdown(
     for d in distilling:
       lines.append(
         f"| {d.sim} | {d.num_envs} | {d.precision} | {d.optimizer_steps} "
-        f"| {d.samples_per_s:.0f} | {d.rollout_s:.2f} | {d.update_s:.2f} "
-        f"| {d.acting_s:.2f} | {d.render_s:.2f} "
+        # Three decimals: at a test's few envs the parts of the rollout take ms.
+        f"| {d.samples_per_s:.0f} | {d.rollout_s:.3f} | {d.update_s:.3f} "
+        f"| {d.acting_s:.3f} | {d.render_s:.3f} "
         f"| {d.samples_per_s / distilling[0].samples_per_s:.2f}x |"
       )
   if layouts:

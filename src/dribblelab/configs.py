@@ -148,8 +148,9 @@ class TrainConfig(SimConfig):
   ball estimate (task Dribble-T1-Robust-Module): the actor trains on the inputs
   the deployable policy with ``--latent-source encoder`` gives it on a robot.
   Our addition; the module must have been trained for the --init actor's encoder.
-  It renders depth at every step: about 1,400 samples/s at 512 envs on two cores,
-  against 4,800 at 1,024 for the privileged fine-tune (docs/training.md)."""
+  It renders depth and runs the module in fp32 at every step: about 1,200
+  samples/s at 512 envs on two cores, against 4,800 at 1,024 for the privileged
+  fine-tune (docs/training.md)."""
   update_precision: UpdatePrecisionName = "auto"
   """How PPO's update computes its MLPs: fp32 (the path of sessions 1-14), bf16
   (CPU autocast on fp32 weights, each model's output layer kept fp32; the update

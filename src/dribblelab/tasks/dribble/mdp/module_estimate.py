@@ -24,6 +24,7 @@ from dribblelab.checkpoints import DribbleError, load_checkpoint
 # Modules, not names: dribblelab.policy imports mjlab, whose import loads these
 # tasks, so either may be half-initialised here; their names are read at call time.
 from dribblelab.policy import build, visual
+from dribblelab.sim import mujoco_c
 from dribblelab.tasks.dribble.mdp import observations
 
 if TYPE_CHECKING:
@@ -39,7 +40,7 @@ HEAD_ACTION = "head"
 def read_module_checkpoint(path: Path) -> dict:
   """Phase-2 checkpoint ``path``, refused if it holds no visual module."""
   data = load_checkpoint(path, "--module-in-loop checkpoint")
-  if "visual_state_dict" not in data:
+  if "visual_state_dict" not in data or "actor_state_dict" not in data:
     raise DribbleError(
       f"--module-in-loop '{path}' is not a phase-2 checkpoint: pass a "
       "RUN/phase2/model_<it>.pt, final.pt or a shipped deployable policy."
@@ -59,10 +60,13 @@ class module_estimate:
   ``params['checkpoint']`` estimates it from depth, at the task's depth settings
   (``params``: ``sensor_name``, ``near``, ``far``, ``head_joints``).
 
-  The module's recurrent state is kept per env and zeroed when an episode resets.
-  The state advances once per env step: mjlab also computes the observations at
-  reset and when the runner asks for them, and those calls return this step's
-  estimate again, but for envs reset since, which read their first frame."""
+  The module's recurrent state is kept per env and zeroed when an episode resets,
+  and it advances once per env step. mjlab also calls the term when it builds the
+  manager, at a reset and when the runner asks for the observations: those calls
+  return this step's estimate again, except for the envs reset since it was
+  computed, which read their new episode's first frame. The checkpoint's own
+  latent source is not read: the actor's encoder maps the estimate, as latent
+  source ``encoder`` does."""
 
   def __init__(self, cfg: ObservationTermCfg, env: ManagerBasedRlEnv) -> None:
     checkpoint = cfg.params.get("checkpoint")
@@ -79,9 +83,13 @@ class module_estimate:
       )
     self.head = head
     self.module, data = load_module(Path(checkpoint), str(env.device))
-    # The module computes as phase 2 acted with it on this device (bf16 where the
-    # CPU multiplies bf16 in hardware): these frames are acting frames too.
-    self.module.cnn.set_compute(*visual.resolve_cnn_compute("auto", env.device))
+    # In fp32, as evaluation and the exported ONNX compute it: the actor trains on
+    # the estimates a robot gives it (bf16 noise can flip a thresholded presence).
+    self.module_step = self.module.step
+    if getattr(env.sim, "backend", "warp") == "mujoco":
+      # MuJoCo C keeps torch at one thread while its pool steps the physics; the
+      # module runs while the physics waits, on every core, as phase 2 acts.
+      self.module_step = mujoco_c.on_all_cores(self.module.step)
     head.set_aim_pitch_offset(build.head_aim_offset_of(data))
     n = env.num_envs
     self.hidden = self.module.initial_hidden(n, env.device)
@@ -129,7 +137,7 @@ class module_estimate:
     self, ids: torch.Tensor | slice, depth: torch.Tensor, head_angles: torch.Tensor
   ) -> None:
     """One module step of envs ``ids`` on their frames."""
-    out = self.module.step(depth, head_angles, self.hidden[ids])
+    out = self.module_step(depth, head_angles, self.hidden[ids])
     self.hidden[ids] = out.hidden.float()
     self.estimate[ids] = visual.privileged_estimate(out).float()
     ball_pos, visible = visual.head_estimate(out)
@@ -137,4 +145,5 @@ class module_estimate:
     self.visible[ids] = visible
     # As the deployable policy: the head aims at the module's ball estimate where
     # it sees the ball and searches where it does not, from the next step on.
-    self.head.set_ball_estimate(self.ball_pos, self.visible)
+    # Copies: the head keeps what it is given, and its reset writes into it.
+    self.head.set_ball_estimate(self.ball_pos.clone(), self.visible.clone())
