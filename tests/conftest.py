@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 
 import mujoco
 import numpy as np
@@ -17,6 +18,15 @@ def build_env(task_id: str, num_envs: int = 2, play: bool = True, sim: str = "wa
   env = sim_env.build_env(sim_env.task_cfg(task_id, play=play), num_envs, "cpu", sim)
   env.reset()
   return env
+
+
+def run_with_stages_0_and_3(smoke_run, run):
+  """A run directory ``run`` holding the smoke run's finished stages 0 and 3: what
+  a robust fine-tune starts from (stage 3) and imitates (stage 0)."""
+  for stage in ("stage0", "stage3"):
+    (run / stage).mkdir(parents=True)
+    shutil.copy(smoke_run / stage / "final.pt", run / stage / "final.pt")
+  return run
 
 
 def cast_every_ray(model, data, cam_id: int, rays) -> tuple[np.ndarray, np.ndarray]:

@@ -5,10 +5,10 @@ and the fine-tune keeps the encoder the module was trained for."""
 from __future__ import annotations
 
 import copy
-import shutil
 
 import pytest
 import torch
+from conftest import run_with_stages_0_and_3
 from mjlab.envs import mdp as envs_mdp
 
 from dribblelab.checkpoints import DribbleError, load_checkpoint
@@ -98,20 +98,12 @@ def test_the_actor_reads_the_modules_estimate_of_each_frame(loop_env):
   assert "depth" not in obs  # no frames stored in the rollout
 
 
-def _robust_run(smoke_run, tmp_path):
-  run = tmp_path / "run"
-  for stage in ("stage0", "stage3"):
-    (run / stage).mkdir(parents=True)
-    shutil.copy(smoke_run / stage / "final.pt", run / stage / "final.pt")
-  return run
-
-
 def test_the_fine_tune_trains_the_actor_on_the_estimate_and_keeps_the_encoder(
   smoke_run, module_path, tmp_path
 ):
   from dribblelab.train.phase1 import train_stage
 
-  run = _robust_run(smoke_run, tmp_path)
+  run = run_with_stages_0_and_3(smoke_run, tmp_path / "run")
   common = dict(stage="robust", run_dir=run, preset="smoke", device="cpu")
   final = train_stage(TrainConfig(**common, module_in_loop=module_path))
   data = load_checkpoint(final)
@@ -143,7 +135,7 @@ def test_module_in_loop_is_refused_where_it_does_not_apply(
 ):
   from dribblelab.train.phase1 import train_stage
 
-  run = _robust_run(smoke_run, tmp_path)
+  run = run_with_stages_0_and_3(smoke_run, tmp_path / "run")
   common = dict(run_dir=run, preset="smoke", device="cpu")
   with pytest.raises(DribbleError, match="robust fine-tune only"):
     train_stage(TrainConfig(stage=3, module_in_loop=module_path, **common))

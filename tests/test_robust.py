@@ -3,11 +3,11 @@ encoder, and phase 2's module paired with the fine-tuned actor."""
 
 from __future__ import annotations
 
-import shutil
 from types import SimpleNamespace
 
 import pytest
 import torch
+from conftest import run_with_stages_0_and_3
 
 from dribblelab.checkpoints import DribbleError, load_checkpoint
 from dribblelab.configs import DistillConfig, TrainConfig
@@ -128,10 +128,7 @@ def robust_run(smoke_run, tmp_path_factory):
   """The smoke run's stage 0 and 3 with a robust fine-tune (two iterations)."""
   from dribblelab.train.phase1 import train_stage
 
-  run = tmp_path_factory.mktemp("robust") / "run"
-  for stage in ("stage0", "stage3"):
-    (run / stage).mkdir(parents=True)
-    shutil.copy(smoke_run / stage / "final.pt", run / stage / "final.pt")
+  run = run_with_stages_0_and_3(smoke_run, tmp_path_factory.mktemp("robust") / "run")
   train_stage(TrainConfig(stage="robust", run_dir=run, preset="smoke", device="cpu"))
   return run
 
