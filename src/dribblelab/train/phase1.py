@@ -200,7 +200,8 @@ def resolve_stage(cfg: TrainConfig) -> ResolvedStage:
 
 
 def require_module_in_loop_applies(cfg: TrainConfig) -> None:
-  """Refuse --module-in-loop where it means nothing, before anything is written."""
+  """Refuse --module-in-loop where it means nothing, before anything is written
+  (a missing or foreign file is refused where it is read, :func:`require_module_fits`)."""
   if cfg.stage != ROBUST:
     raise DribbleError(
       f"--module-in-loop applies to the robust fine-tune only, not to stage "
@@ -210,11 +211,6 @@ def require_module_in_loop_applies(cfg: TrainConfig) -> None:
     raise DribbleError(
       "--phantom-share sets the modelled errors of the privileged inputs, and "
       "--module-in-loop replaces them by the module's own: pass one of them."
-    )
-  if not Path(cfg.module_in_loop).is_file():  # type: ignore[arg-type]
-    raise DribbleError(
-      f"--module-in-loop '{cfg.module_in_loop}' does not exist: pass a phase-2 "
-      "checkpoint (RUN/phase2/final.pt or a shipped deployable policy)."
     )
 
 
