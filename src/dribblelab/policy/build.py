@@ -10,7 +10,7 @@ from typing import Any
 import torch
 from tensordict import TensorDict
 
-from dribblelab.checkpoints import checkpoint_meta
+from dribblelab.checkpoints import checkpoint_meta, load_checkpoint
 from dribblelab.errors import DribbleError
 
 # The module, not its names: importing it imports mjlab, which loads the tasks,
@@ -63,6 +63,19 @@ def actor_from_checkpoint(data: dict[str, Any], env, path: Path):
   check_matches(data, actor, path, "checkpoint")
   actor.load_state_dict(data["actor_state_dict"])
   return actor.to(env.device).eval()
+
+
+def read_phase2_checkpoint(path: Path, option: str) -> dict[str, Any]:
+  """The phase-2 checkpoint ``path`` given to ``option`` (``--init-visual`` ...):
+  refused unless it holds a visual module and the actor it was distilled beside,
+  as every phase-2 checkpoint and shipped deployable policy does."""
+  data = load_checkpoint(path, f"{option} checkpoint")
+  if "visual_state_dict" not in data or "actor_state_dict" not in data:
+    raise DribbleError(
+      f"{option} '{path}' is not a phase-2 checkpoint: pass a "
+      "RUN/phase2/model_<it>.pt, final.pt or a shipped deployable policy."
+    )
+  return data
 
 
 def module_fits_encoder(

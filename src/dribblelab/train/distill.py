@@ -47,6 +47,7 @@ from dribblelab.policy.build import (
   actor_from_checkpoint,
   load_visual,
   module_fits_encoder,
+  read_phase2_checkpoint,
 )
 from dribblelab.policy.visual import VisualAdaptationModule, resolve_cnn_compute
 from dribblelab.robots import t1
@@ -160,12 +161,7 @@ def _init_visual(
   it will now drive."""
   if cfg.init_visual is None:
     return None
-  data = load_checkpoint(cfg.init_visual, "--init-visual checkpoint")
-  if "visual_state_dict" not in data:
-    raise DribbleError(
-      f"--init-visual '{cfg.init_visual}' is not a phase-2 checkpoint: pass a "
-      "RUN/phase2/model_<it>.pt or final.pt."
-    )
+  data = read_phase2_checkpoint(cfg.init_visual, "--init-visual")
   if not module_fits_encoder(data, teacher_data):
     raise DribbleError(
       f"--init-visual '{cfg.init_visual}' was trained to produce another encoder's "
@@ -190,13 +186,7 @@ def _warm_start(cfg: DistillConfig) -> dict[str, Any] | None:
       "--init-visual continues a module and --warm-start-visual starts a fresh one "
       "from its weights: pass one of them."
     )
-  data = load_checkpoint(cfg.warm_start_visual, "--warm-start-visual checkpoint")
-  if "visual_state_dict" not in data:
-    raise DribbleError(
-      f"--warm-start-visual '{cfg.warm_start_visual}' is not a phase-2 checkpoint: "
-      "pass a RUN/phase2/model_<it>.pt, final.pt or a shipped deployable policy."
-    )
-  return data
+  return read_phase2_checkpoint(cfg.warm_start_visual, "--warm-start-visual")
 
 
 def distill(cfg: DistillConfig) -> Path:

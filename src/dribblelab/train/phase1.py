@@ -32,13 +32,16 @@ from dribblelab.console import LOG_NAME, append_log, captured_stdout
 from dribblelab.device import resolve_device
 from dribblelab.errors import require_positive
 from dribblelab.files import atomic_write_text
-from dribblelab.policy.build import check_matches, module_fits_encoder
+from dribblelab.policy.build import (
+  check_matches,
+  module_fits_encoder,
+  read_phase2_checkpoint,
+)
 from dribblelab.sim import resolve_backend
 from dribblelab.sim.env import build_env, task_cfg
 from dribblelab.spec import AVOIDANCE_NAMES
 from dribblelab.tasks.dribble.avoidance import apply_avoidance, avoidance_variant
 from dribblelab.tasks.dribble.env_cfg import set_module_in_loop, set_phantom_share
-from dribblelab.tasks.dribble.mdp.module_estimate import read_module_checkpoint
 from dribblelab.tasks.dribble.mdp.privileged_errors import PrivilegedErrors
 from dribblelab.tasks.dribble.rl_cfg import dribble_runner_cfg
 from dribblelab.tasks.dribble.stages import (
@@ -237,7 +240,7 @@ def require_module_fits(
 ) -> None:
   """Refuse a --module-in-loop checkpoint whose module was trained for another
   encoder than the actor being fine-tuned reads (its latent would mean nothing)."""
-  module_data = read_module_checkpoint(module_path)
+  module_data = read_phase2_checkpoint(module_path, "--module-in-loop")
   if actor_data is not None and not module_fits_encoder(module_data, actor_data):
     actor = stage.resume_from or stage.init
     raise DribbleError(

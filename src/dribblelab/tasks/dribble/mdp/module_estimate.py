@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 import torch
 from mjlab.envs import mdp as envs_mdp
 
-from dribblelab.checkpoints import DribbleError, load_checkpoint
+from dribblelab.checkpoints import DribbleError
 
 # Modules, not names: dribblelab.policy imports mjlab, whose import loads these
 # tasks, so either may be half-initialised here; their names are read at call time.
@@ -37,20 +37,9 @@ HEAD_ACTION = "head"
 """The head's action term, aimed from the module's ball estimate."""
 
 
-def read_module_checkpoint(path: Path) -> dict:
-  """Phase-2 checkpoint ``path``, refused if it holds no visual module."""
-  data = load_checkpoint(path, "--module-in-loop checkpoint")
-  if "visual_state_dict" not in data or "actor_state_dict" not in data:
-    raise DribbleError(
-      f"--module-in-loop '{path}' is not a phase-2 checkpoint: pass a "
-      "RUN/phase2/model_<it>.pt, final.pt or a shipped deployable policy."
-    )
-  return data
-
-
 def load_module(path: Path, device: str) -> tuple[VisualAdaptationModule, dict]:
   """The frozen visual module of phase-2 checkpoint ``path`` and the checkpoint."""
-  data = read_module_checkpoint(path)
+  data = build.read_phase2_checkpoint(path, "--module-in-loop")
   module = build.load_visual(data, path, device).requires_grad_(False)
   return module.eval(), data
 
