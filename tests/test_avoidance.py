@@ -305,3 +305,18 @@ def test_the_dagger_warmup_regresses_on_the_teacher_then_hands_over_to_ppo():
     pytest.approx(ppo_rate * 1.5),
     pytest.approx(ppo_rate / 1.5),
   )
+
+
+def test_the_wide_variant_doubles_firms_costs_and_widens_the_robots_ramp():
+  firm = make_dribble_env_cfg(stages.STAGES[2])
+  apply_avoidance(firm, "firm")
+  wide = make_dribble_env_cfg(stages.STAGES[2])
+  apply_avoidance(wide, "wide")
+  for subject in ("robot", "ball"):
+    name = f"{subject}_obstacle_proximity"
+    assert wide.rewards[name].weight == 2 * firm.rewards[name].weight
+    assert wide.rewards[name].params["inner"] == firm.rewards[name].params["inner"]
+  robot = wide.rewards["robot_obstacle_proximity"].params
+  assert robot["outer"] - robot["inner"] == pytest.approx(0.8)
+  ball = wide.rewards["ball_obstacle_proximity"].params
+  assert ball == firm.rewards["ball_obstacle_proximity"].params

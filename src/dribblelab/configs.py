@@ -131,8 +131,9 @@ class TrainConfig(SimConfig):
   with the obstacle absent for student and teacher alike), guided (detour's
   rewards, the teacher told the command bent around the blocker), guided-near
   (the bend held beside the blocker too), dagger (guided-near, its first 60
-  iterations DAgger's supervised update alone) or firm (dagger, its obstacle
-  costs 3x and the ball's reaching 0.6 m). Only stages with obstacles (2, 3,
+  iterations DAgger's supervised update alone), firm (dagger, its obstacle
+  costs 3x and the ball's reaching 0.6 m) or wide (firm, its costs 2x again and
+  the robot's reaching 0.8 m). Only stages with obstacles (2, 3,
   robust) feel it."""
   imitation_warmup: Annotated[int | None, NON_NEGATIVE] = None
   """Iterations at the stage's start that learn by DAgger's supervised update

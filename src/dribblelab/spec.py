@@ -23,7 +23,15 @@ IDENTITY_DEFAULTS: dict[str, Any] = {"oracle": []}
 value every evaluation had before the key existed."""
 
 AvoidanceName = Literal[
-  "paper", "gated", "detour", "masked", "guided", "guided-near", "dagger", "firm"
+  "paper",
+  "gated",
+  "detour",
+  "masked",
+  "guided",
+  "guided-near",
+  "dagger",
+  "firm",
+  "wide",
 ]
 """Named obstacle-avoidance variants of stages 2-3 (``tasks.dribble.avoidance``):
 ``paper`` is the paper's 25 reward terms and our imitation term, unchanged."""

@@ -43,7 +43,12 @@ blocker. Each variant changes one or both of those causes:
   ramp reaching 0.6 m outside touching: under ``dagger``'s fine-tune the ball
   still touched the blocker in most static trials where the robot did (issue 25,
   development seeds), passing it with a median 0.35 m of clearance, so the
-  costs steer the ball wider before the robot follows it in.
+  costs steer the ball wider before the robot follows it in;
+- ``wide``: ``firm`` with the costs twice as strong again and the robot's ramp
+  reaching 0.8 m outside touching: with the module in the loop the actor reads
+  the blocker (``dribble probe`` 0.10-0.13) but still touched it in 28-29% of
+  static development trials at ``firm``'s costs (issue 25, session 17), so the
+  slope that makes passing wide pay starts earlier and is steeper.
 """
 
 from __future__ import annotations
@@ -99,6 +104,7 @@ _GUIDED_NEAR = AvoidanceVariant(
   proximity_weight=-4.0,
 )
 _DAGGER = replace(_GUIDED_NEAR, imitation_warmup_iterations=60)
+_FIRM = replace(_DAGGER, proximity_weight=-12.0, ball_proximity_reach_m=0.6)
 
 AVOIDANCE_VARIANTS: dict[str, AvoidanceVariant] = {
   "paper": AvoidanceVariant(),
@@ -114,7 +120,8 @@ AVOIDANCE_VARIANTS: dict[str, AvoidanceVariant] = {
   ),
   "guided-near": _GUIDED_NEAR,
   "dagger": _DAGGER,
-  "firm": replace(_DAGGER, proximity_weight=-12.0, ball_proximity_reach_m=0.6),
+  "firm": _FIRM,
+  "wide": replace(_FIRM, proximity_weight=-24.0, robot_proximity_reach_m=0.8),
 }
 assert tuple(AVOIDANCE_VARIANTS) == AVOIDANCE_NAMES, "one row per name of spec"
 
