@@ -12,10 +12,19 @@ import pytest
 os.environ.setdefault("MJLAB_WARP_QUIET", "1")
 
 
-def build_env(task_id: str, num_envs: int = 2, play: bool = True, sim: str = "warp"):
+def build_env(
+  task_id: str,
+  num_envs: int = 2,
+  play: bool = True,
+  sim: str = "warp",
+  depth_stride: int = 1,
+):
   from dribblelab.sim import env as sim_env
+  from dribblelab.tasks.dribble.env_cfg import set_depth_stride
 
-  env = sim_env.build_env(sim_env.task_cfg(task_id, play=play), num_envs, "cpu", sim)
+  cfg = sim_env.task_cfg(task_id, play=play)
+  set_depth_stride(cfg, depth_stride)
+  env = sim_env.build_env(cfg, num_envs, "cpu", sim)
   env.reset()
   return env
 

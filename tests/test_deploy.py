@@ -15,6 +15,7 @@ from dribblelab.checkpoints import load_checkpoint
 from dribblelab.cli import main
 from dribblelab.configs import BenchConfig, PlayConfig
 from dribblelab.deploy.export import DEPLOYABLE_INPUTS, ExportConfig, export
+from dribblelab.errors import DribbleError
 from dribblelab.policy.deployable import DeployablePolicy
 from dribblelab.robots import t1
 
@@ -307,15 +308,15 @@ def test_bench_runs_at_its_smallest_size(tmp_path):
   phase2 = text.split("Training throughput, phase 2")[1].split("visual module's CNN")[0]
   for sim in ("mujoco", "warp"):
     for precision in ("fp32, the batch in one call", "bf16, 64 frames/call"):
-      cells = _row_cells(phase2, f"| {sim} | 2 | {precision} |")
+      cells = _row_cells(phase2, f"| {sim} | 2 | {precision} | 1 |")
       # The cpu preset's 8 env groups, capped at the 2 envs: one step per env.
-      assert cells[3] == "2"
-      samples, rollout, update, acting, rendering = map(float, cells[4:9])
+      assert cells[4] == "2"
+      samples, rollout, update, acting, rendering = map(float, cells[5:10])
       assert samples > 0 and update > 0
       # Acting and rendering are parts of the rollout, both measured.
       assert 0 < acting < rollout and 0 < rendering < rollout
       assert acting + rendering <= rollout + 0.01
-      assert float(cells[9].rstrip("x")) > 0
+      assert float(cells[10].rstrip("x")) > 0
   first = next(line for line in phase2.splitlines() if "| 2 | fp32" in line)
   assert first.rstrip().endswith("| 1.00x |")
   for layout in (
@@ -326,3 +327,31 @@ def test_bench_runs_at_its_smallest_size(tmp_path):
   ):
     row = next(line for line in text.splitlines() if f"| {layout} |" in line)
     assert all(float(c) > 0 for c in row.strip("|").split("|")[1:])
+
+
+def test_bench_times_phase_2_at_each_depth_stride_on_mujoco_c(tmp_path):
+  from dribblelab.bench import bench
+
+  strided = dict(distill_envs=2, distill_iterations=1, distill_precisions=("bf16",))
+  with pytest.raises(DribbleError, match="--depth-stride 2 is MuJoCo C's"):
+    bench(
+      BenchConfig(device="cpu", sims=["warp"], distill_depth_strides=(2,), **strided)
+    )
+  text = bench(
+    BenchConfig(
+      env_counts=[2],
+      steps=1,
+      repeats=2,
+      device="cpu",
+      sims=["mujoco"],
+      tasks=["Dribble-T1-Stage0"],
+      distill_depth_strides=(1, 2),
+      **strided,
+    )
+  )
+  assert "--distill-depth-strides 1 2" in text
+  phase2 = text.split("Training throughput, phase 2")[1].split("visual module's CNN")[0]
+  for stride in (1, 2):
+    cells = _row_cells(phase2, f"| mujoco | 2 | bf16, 64 frames/call | {stride} |")
+    rollout, rendering = float(cells[6]), float(cells[9])
+    assert 0 < rendering < rollout

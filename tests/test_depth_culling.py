@@ -8,7 +8,13 @@ import numpy as np
 import pytest
 from conftest import cast_every_ray
 
-from dribblelab.sim.raycast_depth import DepthCamera, RaycastDepthRenderer, cull_shapes
+from dribblelab.sim.raycast_depth import (
+  DepthCamera,
+  RaycastDepthRenderer,
+  cone_block,
+  cull_shapes,
+  pixel_rays,
+)
 
 # A camera 1 m up looking 20 degrees down (the sky above the horizon) at: a sphere, a tilted capsule, a cylinder
 # lying across the view, a box that reaches from behind the camera to in front of
@@ -95,3 +101,38 @@ def test_the_rays_cast_stay_near_what_is_hit(scene):
   )
   assert not alone.any()
   del renderer._bounded[key]  # the fixture's renderer culls by every geom again
+
+
+def test_a_strided_camera_casts_one_ray_per_block_and_fills_the_block():
+  """At stride 2 the frame is the 54 x 96 camera's image (the same field of view),
+  each pixel repeated over its 2 x 2 block: culled as at full resolution, the cone
+  test on 2 x 2 blocks of the cast image (54 rows do not divide by 4)."""
+  model = mujoco.MjModel.from_xml_string(SCENE)
+  cam = DepthCamera(cam_id=0, height=HEIGHT, width=WIDTH, geom_groups=(0,), stride=2)
+  assert cone_block(HEIGHT // 2, WIDTH // 2) == 2
+  renderer = RaycastDepthRenderer(model, [cam], num_envs=3, threads=2)
+  try:
+    renderer.render(np.zeros((3, model.nq)), np.zeros((3, 0, 3)), np.zeros((3, 0, 4)))
+    frames = renderer.depth[0][..., 0].numpy().copy()
+  finally:
+    renderer.close()
+  assert frames.shape == (3, HEIGHT, WIDTH)
+  data = mujoco.MjData(model)
+  mujoco.mj_kinematics(model, data)
+  mujoco.mj_camlight(model, data)
+  groups = np.zeros(mujoco.mjNGROUP, dtype=np.uint8)
+  groups[0] = 1
+  unit, planar = pixel_rays(HEIGHT // 2, WIDTH // 2, float(model.cam_fovy[0]))
+  coarse, geom = cast_every_ray(model, data, 0, (unit, planar, groups))
+  names = {mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in geom}
+  assert {"ground", "ball", "post", "log", "trunk", "hand"} <= names
+  expected = coarse.reshape(HEIGHT // 2, WIDTH // 2).repeat(2, axis=0).repeat(2, axis=1)
+  for frame in frames:
+    np.testing.assert_allclose(frame, expected, atol=1e-5, rtol=0)
+
+
+def test_a_stride_that_does_not_divide_the_image_is_refused():
+  model = mujoco.MjModel.from_xml_string(SCENE)
+  cam = DepthCamera(cam_id=0, height=HEIGHT, width=WIDTH, geom_groups=(0,), stride=5)
+  with pytest.raises(ValueError, match="stride of 5 does not divide"):
+    RaycastDepthRenderer(model, [cam], num_envs=1, threads=1)

@@ -105,6 +105,16 @@ def test_distill_refuses_a_head_offset_that_puts_the_ball_out_of_the_image(tmp_p
     distill(DistillConfig(run_dir=tmp_path, head_aim_offset_deg=30.0))
 
 
+def test_distill_refuses_a_depth_stride_off_the_image_or_off_mujoco_c(tmp_path):
+  from dribblelab.train.distill import distill
+
+  with pytest.raises(DribbleError, match="--depth-stride 5: choose one of 1, 2, 3, 4"):
+    distill(DistillConfig(run_dir=tmp_path, sim="mujoco", depth_stride=5))
+  with pytest.raises(DribbleError, match="--depth-stride 2 is MuJoCo C's"):
+    distill(DistillConfig(run_dir=tmp_path, sim="warp", depth_stride=2))
+  assert not any(tmp_path.iterdir())  # nothing written
+
+
 def test_cnn_docstring_states_its_measured_cost():
   flops, params = cnn_cost(DepthCNN())
   doc = DepthCNN.__doc__ or ""

@@ -231,6 +231,39 @@ def test_raycast_depth_sees_what_warps_camera_sees():
       env.close()
 
 
+def test_the_depth_task_at_stride_2_gives_each_block_its_centre_rays_depth():
+  """``set_depth_stride(cfg, 2)``: the frames stay 108 x 192, each 2 x 2 block holds
+  one value, and it is the depth at the block's centre. On the ground, planar
+  depth's inverse is linear in the pixel's coordinates, so the centre's depth lies
+  between the four full-resolution pixels' least and greatest: checked on every
+  block whose four pixels hit something within 10% of one another."""
+  from conftest import build_env
+
+  states = [scene(ball_xy=(1.2, 0.1)), scene(robot_yaw=0.5, ball_xy=(2.0, 0.3))]
+  frames = {}
+  for stride in (1, 2):
+    env = build_env("Dribble-T1-Depth", 2, sim="mujoco", depth_stride=stride)
+    try:
+      reset_with(env, states)
+      env.sim.forward()
+      env.sim.sense()
+      assert env.sim._depth._cast[0].height == 108 // stride
+      frames[stride] = env.scene["head_depth"].data.depth[..., 0].clone()
+    finally:
+      env.close()
+  full, strided = (frames[s].reshape(2, 54, 2, 96, 2) for s in (1, 2))
+  assert frames[2].shape == (2, 108, 192)
+  assert (strided == strided[:, :, :1, :, :1]).all()
+  low, high = full.amin(dim=(2, 4)), full.amax(dim=(2, 4))
+  smooth = (low > 0) & (high - low < 0.1 * low)
+  assert smooth.float().mean() > 0.3  # the ground below the horizon
+  value = strided[:, :, 0, :, 0]
+  inside = (value >= low * (1 - 1e-5)) & (value <= high * (1 + 1e-5))
+  assert inside[smooth].float().mean() >= 0.99
+  # The sky stays sky: blocks all misses at full resolution are misses here.
+  assert (value[high == 0] == 0).all()
+
+
 @pytest.mark.slow
 def test_culled_depth_equals_full_ray_casting():
   """The culling (ground met analytically, MuJoCo's ray casting only near other

@@ -51,7 +51,11 @@ from dribblelab.spec import (
   UpdatePrecisionName,
 )
 from dribblelab.tasks.dribble.stages import DEPTH_TASK_ID
-from dribblelab.train.distill import DistillTrainer, resolve_budget
+from dribblelab.train.distill import (
+  DistillTrainer,
+  require_depth_stride,
+  resolve_budget,
+)
 from dribblelab.train.phase1 import (
   TrainConfig,
   build_vec_env,
@@ -239,6 +243,8 @@ class DistillRate:
   """Of the rollout: rendering the depth frames, seconds per iteration."""
   optimizer_steps: int
   """Optimizer steps per iteration: one per env group of the window."""
+  depth_stride: int = 1
+  """The head camera's rays, one per stride x stride block of pixels."""
 
 
 DISTILL_BENCH_STEPS = 32
@@ -253,16 +259,20 @@ def distill_rate(
   device: str,
   sim: str,
   precision: CnnPrecisionName = "fp32",
+  depth_stride: int = 1,
 ) -> DistillRate:
   """Phase 2 at ``num_envs``: rollout and update as `dribble distill` runs them
-  with the CNN at ``precision``, after one warm-up iteration, on a freshly
-  initialised actor and visual module (the rate does not depend on the weights)."""
+  with the CNN at ``precision`` and the head camera at ``depth_stride``, after one
+  warm-up iteration, on a freshly initialised actor and visual module (the rate
+  does not depend on the weights)."""
   # The env groups per window of the preset that trains on this device (cpu on a
   # CPU, paper on CUDA), as `dribble distill` splits them.
   preset = "cpu" if torch.device(device).type == "cpu" else "paper"
   budget = resolve_budget(DistillConfig(preset=preset, num_envs=num_envs), device)
   _uncap_torch_threads()
-  env = build_vec_env(DEPTH_TASK_ID, num_envs, device, 0, sim=sim).unwrapped
+  env = build_vec_env(
+    DEPTH_TASK_ID, num_envs, device, 0, sim=sim, depth_stride=depth_stride
+  ).unwrapped
   try:
     actor = build_actor(
       env.observation_manager.compute(), env.action_manager.total_action_dim
@@ -312,6 +322,7 @@ def distill_rate(
     timings["acting"] / iterations,
     render_timings["render"] / iterations,
     budget.num_mini_batches,
+    depth_stride,
   )
 
 
@@ -490,14 +501,16 @@ def render_markdown(
       f"{DISTILL_BENCH_STEPS} frames, the envs split into groups as the device's "
       "preset splits them, one optimizer step each), rollout and update together:",
       "",
-      "| backend | envs | CNN | optimizer steps/it | samples/s | rollout [s/it] "
+      "| backend | envs | CNN | depth stride | optimizer steps/it | samples/s "
+      "| rollout [s/it] "
       "| update [s/it] | of the rollout: acting [s/it] | of the rollout: rendering "
       "[s/it] | samples/s against the first row |",
-      "|:--|--:|:--|--:|--:|--:|--:|--:|--:|--:|",
+      "|:--|--:|:--|--:|--:|--:|--:|--:|--:|--:|--:|",
     ]
     for d in distilling:
       lines.append(
-        f"| {d.sim} | {d.num_envs} | {d.precision} | {d.optimizer_steps} "
+        f"| {d.sim} | {d.num_envs} | {d.precision} | {d.depth_stride} "
+        f"| {d.optimizer_steps} "
         # Three decimals: at a test's few envs the parts of the rollout take ms.
         f"| {d.samples_per_s:.0f} | {d.rollout_s:.3f} | {d.update_s:.3f} "
         f"| {d.acting_s:.3f} | {d.render_s:.3f} "
@@ -535,7 +548,7 @@ def bench(cfg: BenchConfig) -> str:
   sims, tasks = cfg.sims, cfg.tasks
   train_envs, train_iterations = cfg.train_envs, cfg.train_iterations
   distill_envs, distill_iterations = cfg.distill_envs, cfg.distill_iterations
-  precisions = cfg.distill_precisions
+  precisions, strides = cfg.distill_precisions, cfg.distill_depth_strides
   if not env_counts or min(env_counts) <= 0 or steps <= 0 or repeats <= 0:
     raise DribbleError("--env-counts, --steps and --repeats must all be positive.")
   if train_envs is not None and (train_envs <= 0 or train_iterations <= 0):
@@ -544,6 +557,10 @@ def bench(cfg: BenchConfig) -> str:
     raise DribbleError("--distill-envs and --distill-iterations must be positive.")
   device = resolve_device(cfg.device)
   sims = [resolve_backend(sim, device) for sim in sims]
+  if distill_envs is not None:
+    for sim in sims:
+      for stride in strides:
+        require_depth_stride(stride, sim)
   command = (
     f"dribble bench --env-counts {' '.join(map(str, env_counts))} --steps {steps} "
     f"--sims {' '.join(sims)} --tasks {' '.join(tasks)}"
@@ -557,6 +574,7 @@ def bench(cfg: BenchConfig) -> str:
     command += (
       f" --distill-envs {distill_envs} --distill-iterations {distill_iterations}"
       f" --distill-precisions {' '.join(precisions)}"
+      f" --distill-depth-strides {' '.join(map(str, strides))}"
     )
   results = env_throughput(env_counts, steps, device, sims, tasks)
   training = [
@@ -565,8 +583,9 @@ def bench(cfg: BenchConfig) -> str:
     for precision in cfg.train_precisions
   ]
   distilling = [
-    distill_rate(distill_envs, distill_iterations, device, sim, precision)
+    distill_rate(distill_envs, distill_iterations, device, sim, precision, stride)
     for sim in (sims if distill_envs is not None else [])
+    for stride in strides
     for precision in precisions
   ]
   layouts = cnn_layouts(CNN_BENCH_BATCH) if distill_envs is not None else None

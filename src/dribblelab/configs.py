@@ -279,6 +279,12 @@ class DistillConfig(SimConfig):
   teacher_mix_iterations: Annotated[int | None, NON_NEGATIVE] = None
   """Iterations after the hold over which that probability falls linearly to 0
   (default: the preset's; 100 on cpu, 200 at paper scale)."""
+  depth_stride: int = 1
+  """MuJoCo C renders the head camera with one ray through the centre of each
+  stride x stride block of pixels, its depth given to the whole block: the CNN
+  still reads 108 x 192 frames, from 1 / stride^2 of the rays (1, 2, 3 or 4;
+  docs/benchmarks.md, issue 28). Evaluation and the robot's camera give full
+  frames whatever a module was trained on."""
   cnn_precision: CnnPrecisionName = "auto"
   """How the CNN computes: fp32, bf16 (CPU autocast on fp32 weights, about 2x
   faster forward and backward on this project's CPU, docs/benchmarks.md) or auto
@@ -569,6 +575,9 @@ class BenchConfig:
   distill_precisions: tuple[CnnPrecisionName, ...] = ("fp32", "bf16")
   """CNN precisions to time phase 2 at, side by side in the same run (fp32 is the
   path of sessions 1-11)."""
+  distill_depth_strides: tuple[int, ...] = (1,)
+  """Head-camera strides to time phase 2 at (``dribble distill --depth-stride``;
+  1 is the path of sessions 1-17), MuJoCo C only."""
   repeats: Annotated[int, COUNT] = 200
   """Timed policy calls for the latency percentiles."""
   device: str = "auto"

@@ -216,6 +216,8 @@ class MujocoCSimulation(Simulation):
           height=s.cfg.height,
           width=s.cfg.width,
           geom_groups=tuple(s.cfg.enabled_geom_groups),
+          # The head camera's config carries it (tasks.dribble.env_cfg).
+          stride=getattr(s.cfg, "render_stride", 1),
         )
         for s in depth_sensors
       ]

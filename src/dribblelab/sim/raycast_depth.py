@@ -12,14 +12,16 @@ from __future__ import annotations
 
 import math
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import mujoco
 import numpy as np
 import torch
 
 BLOCK = 4
-"""Pixel blocks of this side share one culling test (the image sides divide by it)."""
+"""Pixel blocks of this side share one culling test, on images whose sides divide
+by it; others (a camera rendered at half resolution, 54 x 96) use the largest side
+that divides both (``cone_block``)."""
 ENVS_PER_PASS = 16
 """Envs whose frames one vectorised pass computes: few enough that their float64
 images (166 kB each) stay in the cache between numpy's passes over them."""
@@ -36,11 +38,37 @@ class DepthCamera:
   height: int
   width: int
   geom_groups: tuple[int, ...]
+  stride: int = 1
+  """> 1: one ray through the centre of each ``stride`` x ``stride`` block of
+  pixels, its depth given to the whole block (the image of a camera with the same
+  field of view and 1 / ``stride`` the resolution, upsampled to nearest): a
+  ``stride``-squared share of the rays, in frames of the same size."""
+
+  def cast(self) -> DepthCamera:
+    """The camera whose pixels the rays go through: this one at 1 / ``stride``
+    of its resolution."""
+    if self.height % self.stride or self.width % self.stride:
+      raise ValueError(
+        f"a depth stride of {self.stride} does not divide the camera's "
+        f"{self.height} x {self.width} pixels."
+      )
+    return replace(
+      self, height=self.height // self.stride, width=self.width // self.stride, stride=1
+    )
 
 
 def focal_px(height: int, fovy_deg: float) -> float:
   """Focal length in pixels of an image ``height`` pixels tall under ``fovy_deg``."""
   return 0.5 * height / math.tan(math.radians(fovy_deg) / 2.0)
+
+
+def cone_block(height: int, width: int) -> int:
+  """Side of the pixel blocks that share one cone test on a ``height`` x ``width``
+  image: ``BLOCK``, or the largest smaller power of two dividing both sides."""
+  block = BLOCK
+  while height % block or width % block:
+    block //= 2
+  return block
 
 
 def pixel_rays(
@@ -152,12 +180,13 @@ class RaycastDepthRenderer:
   ) -> None:
     self._model = model
     self._cameras = cameras
+    self._cast = [cam.cast() for cam in cameras]
     self.num_envs = num_envs
     self._threads = max(1, min(threads, num_envs))
     self._pool = ThreadPoolExecutor(self._threads, thread_name_prefix="depth")
     self._datas = [mujoco.MjData(model) for _ in range(self._threads)]
     self._rays = []
-    for cam in cameras:
+    for cam in self._cast:
       unit, planar = pixel_rays(
         cam.height, cam.width, float(model.cam_fovy[cam.cam_id])
       )
@@ -220,7 +249,9 @@ class RaycastDepthRenderer:
     lo, hi = int(env_ids[0]), int(env_ids[-1]) + 1
     assert hi - lo == env_ids.size, "envs are rendered in consecutive chunks"
     poses = [self._posed(data, env, qpos, mocap_pos, mocap_quat) for env in env_ids]
-    for cam, (unit, planar, groups) in zip(self._cameras, self._rays, strict=True):
+    for full, cam, (unit, planar, groups) in zip(
+      self._cameras, self._cast, self._rays, strict=True
+    ):
       origins = np.stack([self._camera_pose(d, cam)[0] for d in poses])  # [N, 3]
       rotations = np.stack([self._camera_pose(d, cam)[1] for d in poses])  # [N, 3, 3]
       depth = self._plane_depth(cam, poses, origins, rotations)  # [N, H*W]
@@ -234,8 +265,17 @@ class RaycastDepthRenderer:
           data, origins[row], rotations[row], unit[rays], groups
         )
         depth[row, rays] = np.where(geom >= 0, hit * planar[rays], 0.0)
-      frames = self.depth[cam.cam_id][lo:hi, :, :, 0].numpy()
-      np.copyto(frames, depth.reshape(frames.shape), casting="same_kind")
+      # Each cast pixel fills its stride x stride block of the frame (a view, so
+      # the write lands in the frames mjlab reads).
+      stride = full.stride
+      frames = self.depth[full.cam_id][lo:hi].view(
+        hi - lo, cam.height, stride, cam.width, stride
+      )
+      np.copyto(
+        frames.numpy(),
+        depth.reshape(hi - lo, cam.height, 1, cam.width, 1),
+        casting="same_kind",
+      )
 
   def _set_state(
     self,
@@ -496,10 +536,11 @@ class RaycastDepthRenderer:
     """Set ``mask`` [N, H, W] True where a ray may hit one of the spheres (sphere i:
     ``centre[i]`` in the camera frame, ``radius[i]``, in ``frame[i]``) across the
     camera's plane: outside a sphere, a ray can hit it only within the angle
-    asin(r / |c|) of c. Tested on one ray per ``BLOCK`` x ``BLOCK`` block of
+    asin(r / |c|) of c. Tested on one ray per block of ``cone_block`` pixels a side of
     pixels, with the angle widened by the most a pixel's ray in the block can
     deviate from the block's; all True in a frame whose camera is inside one."""
     coarse, widen = self._coarse_rays(cam)
+    block = cone_block(cam.height, cam.width)
     distance = np.linalg.norm(centre, axis=-1)
     with np.errstate(invalid="ignore", divide="ignore"):
       reach = np.arcsin(np.minimum(radius / distance, 1.0)) + widen
@@ -512,11 +553,11 @@ class RaycastDepthRenderer:
     hits = np.einsum("bk,gk->gb", coarse, unit) >= np.cos(reach[cone])[:, None]
     blocks = np.zeros((mask.shape[0], coarse.shape[0]), dtype=bool)
     np.logical_or.at(blocks, frame[cone], hits)
-    # Each block's test holds for its BLOCK x BLOCK pixels.
+    # Each block's test holds for its block x block pixels.
     pixels = mask.reshape(
-      mask.shape[0], cam.height // BLOCK, BLOCK, cam.width // BLOCK, BLOCK
+      mask.shape[0], cam.height // block, block, cam.width // block, block
     )
-    pixels |= blocks.reshape(mask.shape[0], cam.height // BLOCK, 1, -1, 1)
+    pixels |= blocks.reshape(mask.shape[0], cam.height // block, 1, -1, 1)
 
   def _bounded_geoms(self, groups: np.ndarray) -> np.ndarray | None:
     """Ids of the rendered geoms other than infinite planes; None if one of them
@@ -539,12 +580,13 @@ class RaycastDepthRenderer:
     key = (cam.height, cam.width, cam.cam_id)
     if key not in self._coarse:
       fovy = float(self._model.cam_fovy[cam.cam_id])
-      # The pixel centres of an image BLOCK times coarser are the block centres.
-      rays, _ = pixel_rays(cam.height // BLOCK, cam.width // BLOCK, fovy)
-      # A pixel centre lies at most (BLOCK - 1) / 2 pixels from the block's centre
+      block = cone_block(cam.height, cam.width)
+      # The pixel centres of an image ``block`` times coarser are the block centres.
+      rays, _ = pixel_rays(cam.height // block, cam.width // block, fovy)
+      # A pixel centre lies at most (block - 1) / 2 pixels from the block's centre
       # along each axis, and one pixel subtends at most 1 / focal radians.
       focal = focal_px(cam.height, fovy)
-      widen = math.sqrt(2.0) * 0.5 * (BLOCK - 1) / focal * 1.01
+      widen = math.sqrt(2.0) * 0.5 * (block - 1) / focal * 1.01
       self._coarse[key] = (rays, widen)
     return self._coarse[key]
 

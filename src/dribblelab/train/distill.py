@@ -59,7 +59,11 @@ from dribblelab.spec import (
   STUDENT_ENDS_PREFIX,
   TERMINATIONS,
 )
-from dribblelab.tasks.dribble.env_cfg import HEAD_GROUP, VISIBILITY_GROUP
+from dribblelab.tasks.dribble.env_cfg import (
+  DEPTH_STRIDES,
+  HEAD_GROUP,
+  VISIBILITY_GROUP,
+)
 from dribblelab.tasks.dribble.stages import DEPTH_TASK_ID
 from dribblelab.train import data_parallel
 from dribblelab.train.distill_algorithm import Frames, LatentDistillation
@@ -208,6 +212,7 @@ def distill(cfg: DistillConfig) -> Path:
   device = data_parallel.init(resolve_device(cfg.device))
   main = data_parallel.is_main()
   sim = resolve_backend(cfg.sim, device)
+  require_depth_stride(cfg.depth_stride, sim)
   budget = resolve_budget(cfg, device)
   source, teacher_data = _teacher(cfg)
   out_dir = cfg.out_dir or (cfg.run_dir or source.parent.parent) / PHASE2_DIR
@@ -220,7 +225,14 @@ def distill(cfg: DistillConfig) -> Path:
   seed = cfg.seed + data_parallel.rank()  # each process its own scenes
   torch.manual_seed(seed)
   with captured_stdout(cfg.verbose) as tables:
-    vec = build_vec_env(DEPTH_TASK_ID, budget.num_envs, device, seed, sim=sim)
+    vec = build_vec_env(
+      DEPTH_TASK_ID,
+      budget.num_envs,
+      device,
+      seed,
+      sim=sim,
+      depth_stride=cfg.depth_stride,
+    )
   env = vec.unwrapped
   try:
     actor = actor_from_checkpoint(teacher_data, env, source)
@@ -470,6 +482,20 @@ class EpisodeEnds:
       logs["student_episode_length_s"] = self.student_steps / episodes * CONTROL_DT_S
     self.counts, self.student_steps = {}, 0.0
     return logs
+
+
+def require_depth_stride(stride: int, sim: str) -> None:
+  """A stride the head camera's pixels divide by, on the renderer that casts it."""
+  if stride not in DEPTH_STRIDES:
+    raise DribbleError(
+      f"--depth-stride {stride}: choose one of {', '.join(map(str, DEPTH_STRIDES))} "
+      "(each divides the camera's 108 x 192 pixels)."
+    )
+  if stride != 1 and sim != "mujoco":
+    raise DribbleError(
+      f"--depth-stride {stride} is MuJoCo C's depth renderer's: use --sim mujoco, "
+      "or --depth-stride 1 on MuJoCo Warp."
+    )
 
 
 def require_ball_in_image(offset_deg: float) -> None:

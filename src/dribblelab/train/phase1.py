@@ -41,7 +41,11 @@ from dribblelab.sim import resolve_backend
 from dribblelab.sim.env import build_env, task_cfg
 from dribblelab.spec import AVOIDANCE_NAMES
 from dribblelab.tasks.dribble.avoidance import apply_avoidance, avoidance_variant
-from dribblelab.tasks.dribble.env_cfg import set_module_in_loop, set_phantom_share
+from dribblelab.tasks.dribble.env_cfg import (
+  set_depth_stride,
+  set_module_in_loop,
+  set_phantom_share,
+)
 from dribblelab.tasks.dribble.mdp.privileged_errors import PrivilegedErrors
 from dribblelab.tasks.dribble.rl_cfg import dribble_runner_cfg
 from dribblelab.tasks.dribble.stages import (
@@ -303,13 +307,16 @@ def build_vec_env(
   avoidance: str = "paper",
   phantom_share: float | None = None,
   module_in_loop: Path | None = None,
+  depth_stride: int = 1,
 ):
   """An mjlab env of ``task_id`` on backend ``sim`` with the rewards of avoidance
   variant ``avoidance``, wrapped for rsl_rl; ``phantom_share`` replaces the
   task's share of phantom obstacles in perturbed privileged inputs;
   ``module_in_loop`` is the phase-2 checkpoint whose module estimates them (task
-  Dribble-T1-Robust-Module)."""
+  Dribble-T1-Robust-Module); ``depth_stride`` the head camera's
+  (``env_cfg.set_depth_stride``)."""
   env_cfg = task_cfg(task_id, play=play)
+  set_depth_stride(env_cfg, depth_stride)
   apply_avoidance(env_cfg, avoidance)
   if phantom_share is not None:
     set_phantom_share(env_cfg, phantom_share)

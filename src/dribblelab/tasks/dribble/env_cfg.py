@@ -4,7 +4,7 @@ evaluation conditions. Rewards, with the paper's weights, are in one table here.
 from __future__ import annotations
 
 import math
-from dataclasses import replace
+from dataclasses import dataclass, replace
 
 from mjlab.envs import ManagerBasedRlEnvCfg
 from mjlab.envs import mdp as envs_mdp
@@ -59,6 +59,38 @@ DEPTH_NEAR_M = 0.1
 DEPTH_FAR_M = 6.0
 """Depth is clipped to [0.1, 6] m and divided by 6: beyond 6 m a D455-class
 camera's depth error grows past the size of the ball."""
+DEPTH_STRIDES = (1, 2, 3, 4)
+"""Depth strides a training or evaluation may render the head camera at: each
+divides its 108 x 192 pixels, and at 4 (27 x 48 rays) the ball 3 m ahead spans
+about 2 rays."""
+
+
+@dataclass
+class HeadDepthCameraCfg(CameraSensorCfg):
+  """mjlab's camera config for the head depth camera, with the stride MuJoCo C's
+  renderer casts its rays at (``sim.raycast_depth.DepthCamera.stride``): the frames
+  stay 108 x 192, MuJoCo Warp's camera ignores it (and the commands refuse it)."""
+
+  render_stride: int = 1
+
+
+def set_depth_stride(cfg: ManagerBasedRlEnvCfg, stride: int) -> None:
+  """Render ``cfg``'s head depth camera with one ray per ``stride`` x ``stride``
+  block of pixels (issue 28: fewer rays, the CNN's input the same size)."""
+  if stride not in DEPTH_STRIDES:
+    raise DribbleError(
+      f"--depth-stride {stride}: choose one of {', '.join(map(str, DEPTH_STRIDES))}."
+    )
+  if not any(isinstance(s, HeadDepthCameraCfg) for s in cfg.scene.sensors):
+    if stride == 1:
+      return
+    raise DribbleError("--depth-stride applies only to a task with the head camera.")
+  cfg.scene.sensors = tuple(
+    replace(s, render_stride=stride) if isinstance(s, HeadDepthCameraCfg) else s
+    for s in cfg.scene.sensors
+  )
+
+
 GRASS_CHECKER = TextureCfg(
   name="grass",
   type="2d",
@@ -507,7 +539,7 @@ def make_dribble_env_cfg(
   sensors: tuple = _contact_sensors()
   if vision or video:
     sensors += (
-      CameraSensorCfg(
+      HeadDepthCameraCfg(
         name=DEPTH_SENSOR,
         camera_name=geometry.CAMERA_MODEL_NAME,
         width=t1.DEPTH_WIDTH,
