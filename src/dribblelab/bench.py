@@ -53,7 +53,7 @@ from dribblelab.spec import (
 from dribblelab.tasks.dribble.stages import DEPTH_TASK_ID
 from dribblelab.train.distill import (
   DistillTrainer,
-  require_depth_stride,
+  require_depth_stride_on,
   resolve_budget,
 )
 from dribblelab.train.phase1 import (
@@ -560,7 +560,7 @@ def bench(cfg: BenchConfig) -> str:
   if distill_envs is not None:
     for sim in sims:
       for stride in strides:
-        require_depth_stride(stride, sim)
+        require_depth_stride_on(stride, sim)
   command = (
     f"dribble bench --env-counts {' '.join(map(str, env_counts))} --steps {steps} "
     f"--sims {' '.join(sims)} --tasks {' '.join(tasks)}"

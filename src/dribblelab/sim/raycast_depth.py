@@ -536,8 +536,8 @@ class RaycastDepthRenderer:
     """Set ``mask`` [N, H, W] True where a ray may hit one of the spheres (sphere i:
     ``centre[i]`` in the camera frame, ``radius[i]``, in ``frame[i]``) across the
     camera's plane: outside a sphere, a ray can hit it only within the angle
-    asin(r / |c|) of c. Tested on one ray per block of ``cone_block`` pixels a side of
-    pixels, with the angle widened by the most a pixel's ray in the block can
+    asin(r / |c|) of c. Tested on one ray per block of pixels (``cone_block`` a
+    side), with the angle widened by the most a pixel's ray in the block can
     deviate from the block's; all True in a frame whose camera is inside one."""
     coarse, widen = self._coarse_rays(cam)
     block = cone_block(cam.height, cam.width)

@@ -60,9 +60,9 @@ from dribblelab.spec import (
   TERMINATIONS,
 )
 from dribblelab.tasks.dribble.env_cfg import (
-  DEPTH_STRIDES,
   HEAD_GROUP,
   VISIBILITY_GROUP,
+  require_depth_stride,
 )
 from dribblelab.tasks.dribble.stages import DEPTH_TASK_ID
 from dribblelab.train import data_parallel
@@ -212,7 +212,7 @@ def distill(cfg: DistillConfig) -> Path:
   device = data_parallel.init(resolve_device(cfg.device))
   main = data_parallel.is_main()
   sim = resolve_backend(cfg.sim, device)
-  require_depth_stride(cfg.depth_stride, sim)
+  require_depth_stride_on(cfg.depth_stride, sim)
   budget = resolve_budget(cfg, device)
   source, teacher_data = _teacher(cfg)
   out_dir = cfg.out_dir or (cfg.run_dir or source.parent.parent) / PHASE2_DIR
@@ -484,13 +484,9 @@ class EpisodeEnds:
     return logs
 
 
-def require_depth_stride(stride: int, sim: str) -> None:
+def require_depth_stride_on(stride: int, sim: str) -> None:
   """A stride the head camera's pixels divide by, on the renderer that casts it."""
-  if stride not in DEPTH_STRIDES:
-    raise DribbleError(
-      f"--depth-stride {stride}: choose one of {', '.join(map(str, DEPTH_STRIDES))} "
-      "(each divides the camera's 108 x 192 pixels)."
-    )
+  require_depth_stride(stride)
   if stride != 1 and sim != "mujoco":
     raise DribbleError(
       f"--depth-stride {stride} is MuJoCo C's depth renderer's: use --sim mujoco, "

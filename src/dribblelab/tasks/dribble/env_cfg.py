@@ -60,9 +60,9 @@ DEPTH_FAR_M = 6.0
 """Depth is clipped to [0.1, 6] m and divided by 6: beyond 6 m a D455-class
 camera's depth error grows past the size of the ball."""
 DEPTH_STRIDES = (1, 2, 3, 4)
-"""Depth strides a training or evaluation may render the head camera at: each
-divides its 108 x 192 pixels, and at 4 (27 x 48 rays) the ball 3 m ahead spans
-about 2 rays."""
+"""Strides phase 2's training (and `dribble bench`) may render the head camera at:
+each divides its 108 x 192 pixels, and at 4 (27 x 48 rays) the ball 3 m ahead
+spans about 2 rays."""
 
 
 @dataclass
@@ -74,13 +74,18 @@ class HeadDepthCameraCfg(CameraSensorCfg):
   render_stride: int = 1
 
 
+def require_depth_stride(stride: int) -> None:
+  if stride not in DEPTH_STRIDES:
+    raise DribbleError(
+      f"--depth-stride {stride}: choose one of {', '.join(map(str, DEPTH_STRIDES))} "
+      "(each divides the camera's 108 x 192 pixels)."
+    )
+
+
 def set_depth_stride(cfg: ManagerBasedRlEnvCfg, stride: int) -> None:
   """Render ``cfg``'s head depth camera with one ray per ``stride`` x ``stride``
   block of pixels (issue 28: fewer rays, the CNN's input the same size)."""
-  if stride not in DEPTH_STRIDES:
-    raise DribbleError(
-      f"--depth-stride {stride}: choose one of {', '.join(map(str, DEPTH_STRIDES))}."
-    )
+  require_depth_stride(stride)
   if not any(isinstance(s, HeadDepthCameraCfg) for s in cfg.scene.sensors):
     if stride == 1:
       return
