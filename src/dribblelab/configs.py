@@ -282,9 +282,10 @@ class DistillConfig(SimConfig):
   depth_stride: int = 1
   """MuJoCo C renders the head camera with one ray through the centre of each
   stride x stride block of pixels, its depth given to the whole block: the CNN
-  still reads 108 x 192 frames, from 1 / stride^2 of the rays (1, 2, 3 or 4;
-  docs/benchmarks.md, issue 28). Evaluation and the robot's camera give full
-  frames whatever a module was trained on."""
+  still reads 108 x 192 frames, from 1 / stride^2 of the rays (1, 2, 3 or 4).
+  At 2 phase 2 runs 10-15% faster here, but the module's ball-velocity error
+  grew 16-21% (docs/benchmarks.md, issue 28). Evaluation and the robot's camera
+  give full frames whatever a module was trained on."""
   cnn_precision: CnnPrecisionName = "auto"
   """How the CNN computes: fp32, bf16 (CPU autocast on fp32 weights, about 2x
   faster forward and backward on this project's CPU, docs/benchmarks.md) or auto
