@@ -103,15 +103,24 @@ def test_the_paper_variant_leaves_the_rewards_as_they_are_and_detour_adds_its_te
     apply_avoidance(detour, "around")
 
 
-def test_the_firm_variant_triples_the_costs_and_widens_the_balls_ramp():
-  dagger = make_dribble_env_cfg(stages.STAGES[2])
-  apply_avoidance(dagger, "dagger")
-  firm = make_dribble_env_cfg(stages.STAGES[2])
-  apply_avoidance(firm, "firm")
+def _stage2_under(variant: str):
+  cfg = make_dribble_env_cfg(stages.STAGES[2])
+  apply_avoidance(cfg, variant)
+  return cfg
+
+
+def _assert_costs_scaled(base, scaled, factor: float) -> None:
+  """Both proximity costs of ``scaled`` weigh ``factor`` times ``base``'s and
+  reach their full value at the same (touching) distance."""
   for subject in ("robot", "ball"):
     name = f"{subject}_obstacle_proximity"
-    assert firm.rewards[name].weight == 3 * dagger.rewards[name].weight
-    assert firm.rewards[name].params["inner"] == dagger.rewards[name].params["inner"]
+    assert scaled.rewards[name].weight == factor * base.rewards[name].weight
+    assert scaled.rewards[name].params["inner"] == base.rewards[name].params["inner"]
+
+
+def test_the_firm_variant_triples_the_costs_and_widens_the_balls_ramp():
+  dagger, firm = _stage2_under("dagger"), _stage2_under("firm")
+  _assert_costs_scaled(dagger, firm, 3)
   ball_dagger = dagger.rewards["ball_obstacle_proximity"].params
   ball_firm = firm.rewards["ball_obstacle_proximity"].params
   assert ball_firm["outer"] - ball_firm["inner"] == pytest.approx(0.6)
@@ -308,14 +317,8 @@ def test_the_dagger_warmup_regresses_on_the_teacher_then_hands_over_to_ppo():
 
 
 def test_the_wide_variant_doubles_firms_costs_and_widens_the_robots_ramp():
-  firm = make_dribble_env_cfg(stages.STAGES[2])
-  apply_avoidance(firm, "firm")
-  wide = make_dribble_env_cfg(stages.STAGES[2])
-  apply_avoidance(wide, "wide")
-  for subject in ("robot", "ball"):
-    name = f"{subject}_obstacle_proximity"
-    assert wide.rewards[name].weight == 2 * firm.rewards[name].weight
-    assert wide.rewards[name].params["inner"] == firm.rewards[name].params["inner"]
+  firm, wide = _stage2_under("firm"), _stage2_under("wide")
+  _assert_costs_scaled(firm, wide, 2)
   robot = wide.rewards["robot_obstacle_proximity"].params
   assert robot["outer"] - robot["inner"] == pytest.approx(0.8)
   ball = wide.rewards["ball_obstacle_proximity"].params
