@@ -327,9 +327,10 @@ class RaycastDepthRenderer:
   ) -> tuple[np.ndarray, np.ndarray]:
     """MuJoCo's ray casting of the camera-frame rays ``unit`` [R, 3]: distance
     along each ray and the geom hit (-1: none)."""
-    # einsum, not @: OpenBLAS would spread this small product over threads of its
-    # own, which compete with the renderer's threads for the same two cores.
-    directions = np.einsum("rk,jk->rj", unit, rotation).reshape(-1)
+    # @, not einsum: a product this small (at most 20,736 x 3 x 3) stays under
+    # OpenBLAS's threading threshold, so it runs on the calling thread, and about 5x
+    # faster than einsum's loop (session 19, docs/benchmarks.md).
+    directions = (unit @ rotation.T).reshape(-1)
     hit = np.empty(unit.shape[0])
     geom = np.empty(unit.shape[0], dtype=np.int32)
     mujoco.mj_multiRay(
