@@ -32,6 +32,7 @@ AvoidanceName = Literal[
   "dagger",
   "firm",
   "wide",
+  "steer",
 ]
 """Named obstacle-avoidance variants of stages 2-3 (``tasks.dribble.avoidance``):
 ``paper`` is the paper's 25 reward terms and our imitation term, unchanged."""

@@ -48,7 +48,12 @@ blocker. Each variant changes one or both of those causes:
   reaching 0.8 m outside touching: with the module in the loop the actor reads
   the blocker (``dribble probe`` 0.10-0.13) but still touched it in 28-29% of
   static development trials at ``firm``'s costs (issue 25, session 17), so the
-  slope that makes passing wide pay starts earlier and is steeper.
+  slope that makes passing wide pay starts earlier and is steeper;
+- ``steer``: ``firm`` and a cost on the ball rolling at a blocking obstacle
+  (``rewards.ball_toward_obstacle``): ``wide``'s steeper costs on where robot and
+  ball are took the actor's response to the blocker back down and touched it as
+  often (session 18), so this pays for where the ball is going instead, from
+  2 m out, where a small turn still takes it clear.
 """
 
 from __future__ import annotations
@@ -95,6 +100,9 @@ class AvoidanceVariant:
   """How far outside touching the robot's proximity cost starts."""
   ball_proximity_reach_m: float = 0.4
   """How far outside touching the ball's proximity cost starts."""
+  heading_weight: float = 0.0
+  """Weight (< 0) of the cost on the ball rolling at a blocking obstacle
+  (``rewards.ball_toward_obstacle``, in [0, 1]); 0: none."""
 
 
 _GUIDED_NEAR = AvoidanceVariant(
@@ -122,6 +130,7 @@ AVOIDANCE_VARIANTS: dict[str, AvoidanceVariant] = {
   "dagger": _DAGGER,
   "firm": _FIRM,
   "wide": replace(_FIRM, proximity_weight=-24.0, robot_proximity_reach_m=0.8),
+  "steer": replace(_FIRM, heading_weight=-6.0),
 }
 assert tuple(AVOIDANCE_VARIANTS) == AVOIDANCE_NAMES, "one row per name of spec"
 
@@ -161,4 +170,8 @@ def apply_avoidance(cfg: ManagerBasedRlEnvCfg, name: AvoidanceName | str) -> Non
         "inner": ball_touch,
         "outer": ball_touch + variant.ball_proximity_reach_m,
       },
+    )
+  if variant.heading_weight != 0.0:
+    cfg.rewards["ball_toward_obstacle"] = RewardTermCfg(
+      func=rewards.ball_toward_obstacle, weight=variant.heading_weight
     )

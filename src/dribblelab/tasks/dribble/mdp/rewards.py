@@ -14,6 +14,7 @@ from mjlab.managers.scene_entity_config import SceneEntityCfg
 from mjlab.sensor import ContactSensor
 from mjlab.utils.lab_api.math import wrap_to_pi
 
+from dribblelab.spec import is_blocked
 from dribblelab.tasks.dribble.mdp import geometry
 from dribblelab.tasks.dribble.stages import SUCCESS_RADIUS
 
@@ -273,3 +274,30 @@ def obstacle_proximity(
   distance = torch.norm(entity.data.root_link_pos_w[:, :2] - term.obstacle_xy_w, dim=-1)
   ramp = ((outer - distance) / (outer - inner)).clamp(min=0.0, max=1.0)
   return ramp * term.obstacle_present.float()
+
+
+def ball_toward_obstacle(env: ManagerBasedRlEnv) -> torch.Tensor:
+  """A cost in [0, 1] for the ball rolling at an obstacle that blocks its way: the
+  squared cosine of the angle between the ball's planar velocity and the direction
+  from the ball to the obstacle where that cosine is positive; 0 while the obstacle
+  does not block (:func:`dribblelab.spec.is_blocked`: ahead on the way to the
+  target, within 2 m and 0.75 m of the line) or the ball is slower than
+  ``MOVING_BALL_SPEED``.
+
+  An avoidance variant, not the paper's. The proximity costs pay for where the
+  ball is; this pays for where it is going, from 2 m out, while turning it aside
+  still costs little."""
+  term = geometry.target_term(env)
+  ball_xy = geometry.ball(env).data.root_link_pos_w[:, :2]
+  velocity = _ball_vel_xy(env)
+  to_obstacle = term.obstacle_xy_w - ball_xy
+  speed = torch.norm(velocity, dim=-1)
+  cosine = torch.sum(velocity * to_obstacle, dim=-1) / (
+    speed * torch.norm(to_obstacle, dim=-1)
+  ).clamp(min=1e-6)
+  blocked = is_blocked(
+    ball_xy, term.target_w, term.obstacle_xy_w, term.obstacle_present
+  )
+  return (
+    cosine.clamp(min=0.0).square() * (blocked & (speed > MOVING_BALL_SPEED)).float()
+  )
