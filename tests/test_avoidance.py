@@ -328,33 +328,6 @@ def test_the_wide_variant_doubles_firms_costs_and_widens_the_robots_ramp():
   assert ball == firm.rewards["ball_obstacle_proximity"].params
 
 
-def test_the_heading_cost_pays_for_a_ball_rolling_at_a_blocking_obstacle():
-  # The ball at the origin, the target 4 m ahead; the obstacle 1.5 m ahead and
-  # 0.2 m to the left (blocking) except in the last row (2 m to the side).
-  velocity = [(0.6, 0.0), (0.0, 0.6), (-0.6, 0.0), (0.05, 0.0), (0.6, 0.0), (0.6, 0.8)]
-  obstacle = [(1.5, 0.2)] * 5 + [(1.5, 2.0)]
-  ball = SimpleNamespace(
-    data=SimpleNamespace(
-      root_link_pos_w=torch.zeros(6, 3),
-      root_link_lin_vel_w=torch.cat([_rows(*velocity), torch.zeros(6, 1)], dim=-1),
-    )
-  )
-  target = SimpleNamespace(
-    target_w=_rows(*[(4.0, 0.0)] * 6),
-    obstacle_xy_w=_rows(*obstacle),
-    obstacle_present=torch.tensor([True, True, True, True, False, True]),
-  )
-  env = SimpleNamespace(
-    command_manager=SimpleNamespace(get_term=lambda name: target), scene={"ball": ball}
-  )
-  cost = ball_toward_obstacle(env)
-  at_obstacle = math.hypot(1.5, 0.2)
-  # Rolling at the target, almost at the obstacle: cos = 1.5 / 1.513; sideways:
-  # cos = 0.2 / 1.513; away, too slow (0.05 m/s), absent, not blocking: nothing.
-  expected = [(1.5 / at_obstacle) ** 2, (0.2 / at_obstacle) ** 2, 0.0, 0.0, 0.0, 0.0]
-  assert torch.allclose(cost, torch.tensor(expected), atol=1e-6)
-
-
 def test_the_steer_variant_is_firm_with_the_heading_cost():
   firm, steer = _stage2_under("firm"), _stage2_under("steer")
   assert "ball_toward_obstacle" not in firm.rewards

@@ -490,6 +490,26 @@ def test_face_command_direction_for_moving_and_standing_commands():
   _close(rewards.face_command_direction(env, command_name="walk", std=0.6), expected)
 
 
+def test_ball_toward_obstacle_pays_for_a_ball_rolling_at_a_blocking_obstacle():
+  env = _MockEnv(6)
+  # The ball at the origin, the target 4 m ahead; the obstacle 1.5 m ahead and
+  # 0.2 m to the left (blocking), except in the last row (2 m to the side).
+  env.target.target_w = torch.tensor([[4.0, 0.0]] * 6)
+  env.target.obstacle_xy_w = torch.tensor([[1.5, 0.2]] * 5 + [[1.5, 2.0]])
+  env.target.obstacle_present = torch.tensor([True, True, True, True, False, True])
+  env.ball.data.root_link_lin_vel_w = _xyz(
+    [(0.6, 0.0), (0.0, 0.6), (-0.6, 0.0), (0.05, 0.0), (0.6, 0.0), (0.6, 0.8)]
+  )
+  # Rolling at the target, nearly at the obstacle: cos = 1.5 / |(1.5, 0.2)|;
+  # sideways: cos = 0.2 / |(1.5, 0.2)|; away (cos < 0), too slow (0.05 m/s),
+  # obstacle absent, not blocking (though rolled straight at): nothing.
+  at = math.hypot(1.5, 0.2)
+  _close(
+    rewards.ball_toward_obstacle(env),
+    [(1.5 / at) ** 2, (0.2 / at) ** 2, 0.0, 0.0, 0.0, 0.0],
+  )
+
+
 TESTED = {
   "ball_velocity_tracking",
   "ball_speed_tracking",
@@ -506,6 +526,7 @@ TESTED = {
   "foot_swing_height",
   "face_command_direction",
   "obstacle_proximity",
+  "ball_toward_obstacle",
 }
 
 
