@@ -186,8 +186,9 @@ ShippedName = Literal["shipped-privileged", "shipped-deployable", "shipped-stage
 shipped-privileged: the final privileged policy (since session 16 the avoidance
 recipe's robust fine-tune with the ``firm`` obstacle costs, on the simulator's
 state); shipped-deployable: camera and joints only (its actor is
-shipped-privileged's; since session 16 its latent is the phase-1 encoder's on the
-module's estimate);
+shipped-privileged's fine-tuned further with a weaker imitation term, since
+session 19; since session 16 its latent is the phase-1 encoder's on the module's
+estimate);
 shipped-stage3: the curriculum's stage 3, the paper's final privileged policy,
 which phase 2 distilled."""
 SHIPPED_NAMES: tuple[ShippedName, ...] = get_args(ShippedName)
