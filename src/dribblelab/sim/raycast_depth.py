@@ -328,8 +328,8 @@ class RaycastDepthRenderer:
     """MuJoCo's ray casting of the camera-frame rays ``unit`` [R, 3]: distance
     along each ray and the geom hit (-1: none)."""
     # @, not einsum: a product this small (at most 20,736 x 3 x 3) stays under
-    # OpenBLAS's threading threshold, so it runs on the calling thread, and about 5x
-    # faster than einsum's loop (session 19, docs/benchmarks.md).
+    # OpenBLAS's threading threshold, so it runs on the calling thread, and the
+    # renderer is 2-4% faster for it (session 19, docs/benchmarks.md).
     directions = (unit @ rotation.T).reshape(-1)
     hit = np.empty(unit.shape[0])
     geom = np.empty(unit.shape[0], dtype=np.int32)
