@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import socket
 
 import imageio.v2 as imageio
@@ -17,6 +18,7 @@ from dribblelab.configs import BenchConfig, PlayConfig
 from dribblelab.deploy.export import DEPLOYABLE_INPUTS, ExportConfig, export
 from dribblelab.errors import DribbleError
 from dribblelab.policy.deployable import DeployablePolicy
+from dribblelab.policy.visual import bf16_matmul_in_hardware
 from dribblelab.robots import t1
 
 pytestmark = pytest.mark.slow
@@ -284,6 +286,14 @@ def test_bench_runs_at_its_smallest_size(tmp_path):
     )
   )
   assert out.read_text().strip() == text.strip()
+  # The machine's speed, measured at the start and the end, bf16 only where the
+  # CPU multiplies it in hardware.
+  speeds = re.findall(r"(start|end): fp32 (\d+)(, bf16 (\d+))? GFLOP/s", text)
+  assert [s[0] for s in speeds] == ["start", "end"]
+  for _, fp32, with_bf16, bf16 in speeds:
+    assert int(fp32) > 0
+    assert bool(with_bf16) == bf16_matmul_in_hardware()
+    assert not with_bf16 or int(bf16) > 0
   row = next(line for line in text.splitlines() if "| Dribble-T1-Stage0 | 2 |" in line)
   cells = [c.strip() for c in row.strip("|").split("|")]
   warp, c = float(cells[2]), float(cells[3])

@@ -38,6 +38,7 @@ from dribblelab.policy.visual import (
   HIDDEN_DIM,
   DepthCNN,
   VisualAdaptationModule,
+  bf16_matmul_in_hardware,
   resolve_cnn_compute,
 )
 from dribblelab.robots.t1 import BODY_JOINTS, DEPTH_HEIGHT, DEPTH_WIDTH
@@ -432,6 +433,52 @@ def policy_latency(repeats: int) -> dict[str, tuple[float, float]]:
   return {"pytorch": torch_ms, "onnxruntime": ort_ms}
 
 
+SPEED_MATRIX_SIZE = 1024
+"""Side of the square matrices whose product gauges the machine's speed."""
+
+
+@dataclass(frozen=True)
+class MachineSpeed:
+  """GFLOP/s of a matrix product on every core, fp32 and bf16 (None where the CPU
+  does not multiply bf16 in hardware or the device is a GPU)."""
+
+  fp32: float
+  bf16: float | None
+
+
+def machine_speed(device: str, repeats: int = 5) -> MachineSpeed:
+  """The machine's speed now, measured the same way at the start and the end of
+  a benchmark: shared machines change speed by 2x within minutes (session 19,
+  docs/benchmarks.md), and a ratio between two runs holds only where both ran at
+  one speed. Best of ``repeats`` products, after a warm-up."""
+  on_cpu = torch.device(device).type == "cpu"
+  dtypes = [torch.float32] + (
+    [torch.bfloat16] if on_cpu and bf16_matmul_in_hardware() else []
+  )
+  threads = torch.get_num_threads()
+  torch.set_num_threads(physics_threads())
+  try:
+    rates = {}
+    for dtype in dtypes:
+      a = torch.randn(SPEED_MATRIX_SIZE, SPEED_MATRIX_SIZE, dtype=dtype, device=device)
+
+      def product(a: torch.Tensor = a) -> None:
+        a @ a
+        if not on_cpu:
+          torch.cuda.synchronize(a.device)
+
+      best_ms = min(_ms_per_call(product, 1) for _ in range(repeats))
+      rates[dtype] = 2 * SPEED_MATRIX_SIZE**3 / (best_ms / 1e3) / 1e9
+  finally:
+    torch.set_num_threads(threads)
+  return MachineSpeed(rates[torch.float32], rates.get(torch.bfloat16))
+
+
+def _speed_text(speed: MachineSpeed) -> str:
+  bf16 = f", bf16 {speed.bf16:.0f}" if speed.bf16 is not None else ""
+  return f"fp32 {speed.fp32:.0f}{bf16} GFLOP/s"
+
+
 def machine() -> str:
   cpu = platform.processor() or platform.machine()
   gpu = torch.cuda.get_device_name(0) if torch.cuda.is_available() else "no GPU"
@@ -452,6 +499,7 @@ def render_markdown(
   device: str,
   distilling: list[DistillRate] | None = None,
   layouts: dict[str, tuple[float, float]] | None = None,
+  speeds: tuple[MachineSpeed, MachineSpeed] | None = None,
 ) -> str:
   by = {(r.task, r.num_envs, r.sim): r for r in results}
   rows = sorted({(r.task, r.num_envs) for r in results}, key=lambda k: (k[1], k[0]))
@@ -460,6 +508,15 @@ def render_markdown(
     "",
     f"Machine: {machine()}; env device: {device}. Measured {time.strftime('%Y-%m-%d')}.",
     "",
+  ]
+  if speeds is not None:
+    lines += [
+      f"Machine speed ({SPEED_MATRIX_SIZE}-cube matrix product on every core), "
+      f"at the start: {_speed_text(speeds[0])}; at the end: "
+      f"{_speed_text(speeds[1])}. Compare rates between runs only where these agree.",
+      "",
+    ]
+  lines += [
     "| task | envs | Warp [env-steps/s] | MuJoCo C [env-steps/s] | C / Warp "
     "| where the C step's time goes | where the Warp step's time goes |",
     "|:--|--:|--:|--:|--:|:--|:--|",
@@ -576,6 +633,7 @@ def bench(cfg: BenchConfig) -> str:
       f" --distill-precisions {' '.join(precisions)}"
       f" --distill-depth-strides {' '.join(map(str, strides))}"
     )
+  speed_at_start = machine_speed(device)
   results = env_throughput(env_counts, steps, device, sims, tasks)
   training = [
     training_rate(train_envs, train_iterations, device, sim, precision)
@@ -590,8 +648,9 @@ def bench(cfg: BenchConfig) -> str:
   ]
   layouts = cnn_layouts(CNN_BENCH_BATCH) if distill_envs is not None else None
   latency = policy_latency(repeats)
+  speeds = (speed_at_start, machine_speed(device))
   text = render_markdown(
-    results, training, latency, command, device, distilling, layouts
+    results, training, latency, command, device, distilling, layouts, speeds
   )
   print(text)
   if out is not None:
