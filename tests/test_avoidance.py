@@ -31,6 +31,7 @@ from dribblelab.tasks.dribble.mdp.rewards import (
   ball_toward_obstacle,
   obstacle_proximity,
 )
+from dribblelab.tasks.dribble.mdp.terminations import robot_touched_blocker
 from dribblelab.train.dagger import (
   ImitationTerm,
   with_detour_command,
@@ -337,3 +338,17 @@ def test_the_steer_variant_is_firm_with_the_heading_cost():
   for name, term in firm.rewards.items():
     assert steer.rewards[name].weight == term.weight
     assert steer.rewards[name].params == term.params
+
+
+def test_the_halt_variant_is_firm_with_an_end_on_touching_a_static_blocker():
+  firm, halt = _stage2_under("firm"), _stage2_under("halt")
+  assert "blocker_contact" not in firm.terminations
+  end = halt.terminations.pop("blocker_contact")
+  assert end.func is robot_touched_blocker and not end.time_out
+  assert end.params == {"sensor_name": "robot_obstacle_contact"}
+  # Nothing else differs: the same reward table and the same other ends.
+  assert halt.terminations.keys() == firm.terminations.keys()
+  assert halt.rewards.keys() == firm.rewards.keys()
+  for name, term in firm.rewards.items():
+    assert halt.rewards[name].weight == term.weight
+    assert halt.rewards[name].params == term.params

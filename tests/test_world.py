@@ -442,3 +442,32 @@ def test_depth_image_maps_misses_to_far_and_clips_to_near_far():
   reference = torch.where(permuted <= 0.0, torch.full_like(permuted, 10.0), permuted)
   assert torch.equal(image, reference.clamp(min=0.1, max=10.0) / 10.0)
   assert torch.equal(sensor.data.depth, raw)  # the sensor's frame is untouched
+
+
+@pytest.mark.slow
+def test_touching_a_static_blocker_ends_a_halt_episode_and_an_attacker_does_not(
+  depth_env,
+):
+  from dribblelab.tasks.dribble.mdp.rewards import contact_indicator
+  from dribblelab.tasks.dribble.mdp.terminations import robot_touched_blocker
+
+  # Both obstacles stand 0.3 m ahead of the robot's centre: their 0.22 m radius
+  # reaches into its trunk. Env 0's is a static blocker, env 1's an attacker.
+  against = dict(ball_xy=(0.8, 0.0), obstacle_xy=(0.3, 0.0))
+  reset_with(
+    depth_env,
+    [
+      scene(**against, obstacle_mode=1),
+      scene(**against, obstacle_mode=2, attacker_speed=0.1),
+    ],
+  )
+  zero_step(depth_env)
+  sensor = "robot_obstacle_contact"
+  assert contact_indicator(depth_env, sensor).tolist() == [1.0, 1.0]
+  assert robot_touched_blocker(depth_env, sensor).tolist() == [True, False]
+  # A static blocker 2 m ahead touches nothing and ends nothing.
+  reset_with(
+    depth_env, [scene(ball_xy=(0.5, 0.0), obstacle_xy=(2.0, 0.0), obstacle_mode=1)] * 2
+  )
+  zero_step(depth_env)
+  assert robot_touched_blocker(depth_env, sensor).tolist() == [False, False]

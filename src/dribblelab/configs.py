@@ -133,8 +133,9 @@ class TrainConfig(SimConfig):
   (the bend held beside the blocker too), dagger (guided-near, its first 60
   iterations DAgger's supervised update alone), firm (dagger, its obstacle
   costs 3x and the ball's reaching 0.6 m), wide (firm, its costs 2x again and
-  the robot's reaching 0.8 m) or steer (firm, and a cost on the ball rolling at
-  a blocking obstacle). Only stages with obstacles (2, 3, robust) feel it."""
+  the robot's reaching 0.8 m), steer (firm, and a cost on the ball rolling at
+  a blocking obstacle) or halt (firm, and an episode ends when the robot touches
+  a static blocker). Only stages with obstacles (2, 3, robust) feel it."""
   imitation_warmup: Annotated[int | None, NON_NEGATIVE] = None
   """Iterations at the stage's start that learn by DAgger's supervised update
   alone (the imitation term toward the teacher, no PPO surrogate); default: the

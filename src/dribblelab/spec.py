@@ -33,6 +33,7 @@ AvoidanceName = Literal[
   "firm",
   "wide",
   "steer",
+  "halt",
 ]
 """Named obstacle-avoidance variants of stages 2-3 (``tasks.dribble.avoidance``):
 ``paper`` is the paper's 25 reward terms and our imitation term, unchanged."""
@@ -61,6 +62,7 @@ ObstacleMode = Literal["absent", "static", "attacker"]
 OBSTACLE_MODE_IDS: dict[str, int] = {"absent": 0, "static": 1, "attacker": 2}
 """Integer id of each obstacle mode, as the scene sampler stores it."""
 ATTACKER_MODE = OBSTACLE_MODE_IDS["attacker"]
+STATIC_MODE = OBSTACLE_MODE_IDS["static"]
 
 PRIVILEGED_LAYOUT: dict[str, int] = {
   "ball_pos": 3,
@@ -150,6 +152,9 @@ CONTROL_DT_S = 0.02
 env config builds its decimation from this; a test holds the two together)."""
 
 TERMINATIONS = ("success", "fall", "ball_lost", "time_out")
+VARIANT_TERMINATIONS = ("blocker_contact",)
+"""Episode ends that only an avoidance variant adds (``halt``); phase 1's curves
+count them beside the paper's."""
 TERMINATION_PREFIX = "Episode_Termination/"
 """rsl_rl's tag of each termination: per iteration, a mean over the steps where
 some episode ended, not a count."""

@@ -27,7 +27,11 @@ from dribblelab.spec import (
   STUDENT_ENDS_PREFIX,
   TERMINATION_PREFIX,
   TERMINATIONS,
+  VARIANT_TERMINATIONS,
 )
+
+PHASE1_ENDS = TERMINATIONS + VARIANT_TERMINATIONS
+"""The ends a phase-1 stage may log: the paper's, and an avoidance variant's."""
 
 PHASE2_FOLDERS = ("phase2", "phase2_robust")
 """Phase 2 and its module continued under the robust fine-tune's actor."""
@@ -172,8 +176,16 @@ def stage_curve(folder: Path) -> Curve:
   if phase2:
     names += [f"student_{t}_share" for t in TERMINATIONS]
   else:
-    names += ["episode_length_s", *(f"{t}_share" for t in TERMINATIONS)]
+    names += ["episode_length_s", *(f"{t}_share" for t in PHASE1_ENDS)]
   return Curve(folder.name, names, rows)
+
+
+def _logged_ends(curve: Curve) -> tuple[str, ...]:
+  """The paper's ends, and a variant's where this stage's episodes ended by it."""
+  extra = tuple(
+    t for t in VARIANT_TERMINATIONS if any(r.get(f"{t}_share") for r in curve.rows)
+  )
+  return TERMINATIONS + extra
 
 
 def _add_shares(
@@ -211,11 +223,11 @@ def _episode_ends(
   count divided by the number of its steps where some episode ended: right for
   the shares within one iteration, but a block pooled from them weighs each
   iteration by that unlogged number, so its shares are approximate."""
-  counted = any(it in scalars.get(ENDS_PREFIX + name, {}) for name in TERMINATIONS)
+  counted = any(it in scalars.get(ENDS_PREFIX + name, {}) for name in PHASE1_ENDS)
   # A term missing from a counted iteration ended none of its episodes.
   prefix, unlogged = (ENDS_PREFIX, 0.0) if counted else (TERMINATION_PREFIX, None)
   ends = {
-    name: scalars.get(prefix + name, {}).get(it, unlogged) for name in TERMINATIONS
+    name: scalars.get(prefix + name, {}).get(it, unlogged) for name in PHASE1_ENDS
   }
   return ends, counted
 
@@ -276,7 +288,7 @@ def plot(curve: Curve, path: Path) -> None:
     panels = [
       ("mean episode return", ["return"]),
       ("episode length [s]", ["episode_length_s"]),
-      ("share of episode ends", [f"{t}_share" for t in TERMINATIONS]),
+      ("share of episode ends", [f"{t}_share" for t in _logged_ends(curve)]),
       task,
     ]
   rows = len(panels) // 2

@@ -53,7 +53,12 @@ blocker. Each variant changes one or both of those causes:
   (``rewards.ball_toward_obstacle``): ``wide``'s steeper costs on where robot and
   ball are took the actor's response to the blocker back down and touched it as
   often (session 18), so this pays for where the ball is going instead, from
-  2 m out, where a small turn still takes it clear.
+  2 m out, where a small turn still takes it clear;
+- ``halt``: ``firm``, and an episode ends when the robot touches a static blocker
+  (``terminations.robot_touched_blocker``): of the static development trials the
+  adopted policy fell in, two thirds had touched the blocker (issue 25, session
+  20), and ``firm``'s dense costs (about -0.4 per episode) are small against an
+  episode's return of about 100; an end makes a touch cost the whole rest of it.
 """
 
 from __future__ import annotations
@@ -62,10 +67,11 @@ from dataclasses import dataclass, replace
 
 from mjlab.envs import ManagerBasedRlEnvCfg
 from mjlab.managers.reward_manager import RewardTermCfg
+from mjlab.managers.termination_manager import TerminationTermCfg
 
 from dribblelab.scene import BALL_RADIUS, OBSTACLE_RADIUS
 from dribblelab.spec import AVOIDANCE_NAMES, AvoidanceName
-from dribblelab.tasks.dribble.mdp import rewards
+from dribblelab.tasks.dribble.mdp import rewards, terminations
 
 ROBOT_HALF_WIDTH_M = 0.25
 """About the T1's trunk-and-arms half width: a robot centre this far outside the
@@ -103,6 +109,9 @@ class AvoidanceVariant:
   heading_weight: float = 0.0
   """Weight (< 0) of the cost on the ball rolling at a blocking obstacle
   (``rewards.ball_toward_obstacle``, in [0, 1]); 0: none."""
+  blocker_contact_ends: bool = False
+  """An episode ends (a termination, not a time-out: nothing is bootstrapped
+  past it) when the robot touches a static blocker."""
 
 
 _GUIDED_NEAR = AvoidanceVariant(
@@ -131,6 +140,7 @@ AVOIDANCE_VARIANTS: dict[str, AvoidanceVariant] = {
   "firm": _FIRM,
   "wide": replace(_FIRM, proximity_weight=-24.0, robot_proximity_reach_m=0.8),
   "steer": replace(_FIRM, heading_weight=-6.0),
+  "halt": replace(_FIRM, blocker_contact_ends=True),
 }
 assert tuple(AVOIDANCE_VARIANTS) == AVOIDANCE_NAMES, "one row per name of spec"
 
@@ -174,4 +184,9 @@ def apply_avoidance(cfg: ManagerBasedRlEnvCfg, name: AvoidanceName | str) -> Non
   if variant.heading_weight != 0.0:
     cfg.rewards["ball_toward_obstacle"] = RewardTermCfg(
       func=rewards.ball_toward_obstacle, weight=variant.heading_weight
+    )
+  if variant.blocker_contact_ends:
+    cfg.terminations["blocker_contact"] = TerminationTermCfg(
+      func=terminations.robot_touched_blocker,
+      params={"sensor_name": "robot_obstacle_contact"},
     )

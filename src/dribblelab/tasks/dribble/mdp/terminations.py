@@ -1,4 +1,5 @@
-"""Episode ends of the paper: success, fall and ball lost (timeout is mjlab's)."""
+"""Episode ends of the paper: success, fall and ball lost (timeout is mjlab's); and
+an avoidance variant's: touching a static blocker (``halt``)."""
 
 from __future__ import annotations
 
@@ -6,7 +7,8 @@ from typing import TYPE_CHECKING
 
 import torch
 
-from dribblelab.tasks.dribble.mdp import geometry
+from dribblelab.spec import STATIC_MODE
+from dribblelab.tasks.dribble.mdp import geometry, rewards
 from dribblelab.tasks.dribble.stages import SUCCESS_RADIUS
 
 if TYPE_CHECKING:
@@ -32,3 +34,12 @@ def robot_fell(
 def ball_lost(env: ManagerBasedRlEnv, max_distance: float) -> torch.Tensor:
   """Ball lost: the planar robot-ball distance exceeds ``max_distance``."""
   return geometry.robot_ball_distance_xy(env) > max_distance
+
+
+def robot_touched_blocker(env: ManagerBasedRlEnv, sensor_name: str) -> torch.Tensor:
+  """The robot touches a static blocker (contact sensor ``sensor_name``, robot
+  against obstacle). Not the paper's: the ``halt`` variant's, which makes a touch
+  cost the rest of the episode's return. An attacker that runs into the robot ends
+  nothing: the robot cannot always keep clear of it."""
+  touching = rewards.contact_indicator(env, sensor_name) > 0
+  return touching & (geometry.target_term(env).obstacle_mode == STATIC_MODE)
