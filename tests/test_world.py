@@ -16,7 +16,7 @@ from dribblelab.scene import BALL_RADIUS, OBSTACLE_PARK_XY
 from dribblelab.scene.ball import build_ball_spec
 from dribblelab.spec import BALL_COMMAND, CONTROL_DT_S, PRIVILEGED_DIM, PROPRIO_DIM
 from dribblelab.tasks.dribble import stages
-from dribblelab.tasks.dribble.mdp import geometry, metrics
+from dribblelab.tasks.dribble.mdp import geometry, metrics, rewards, terminations
 from dribblelab.tasks.dribble.mdp.scene_sampler import sample_scenes, trial_scene
 
 TASK_IDS = [stages.stage_task_id(s) for s in stages.STAGES] + [
@@ -448,9 +448,6 @@ def test_depth_image_maps_misses_to_far_and_clips_to_near_far():
 def test_touching_a_static_blocker_ends_a_halt_episode_and_an_attacker_does_not(
   depth_env,
 ):
-  from dribblelab.tasks.dribble.mdp.rewards import contact_indicator
-  from dribblelab.tasks.dribble.mdp.terminations import robot_touched_blocker
-
   # Both obstacles stand 0.3 m ahead of the robot's centre: their 0.22 m radius
   # reaches into its trunk. Env 0's is a static blocker, env 1's an attacker.
   against = dict(ball_xy=(0.8, 0.0), obstacle_xy=(0.3, 0.0))
@@ -463,11 +460,14 @@ def test_touching_a_static_blocker_ends_a_halt_episode_and_an_attacker_does_not(
   )
   zero_step(depth_env)
   sensor = "robot_obstacle_contact"
-  assert contact_indicator(depth_env, sensor).tolist() == [1.0, 1.0]
-  assert robot_touched_blocker(depth_env, sensor).tolist() == [True, False]
+  assert rewards.contact_indicator(depth_env, sensor).tolist() == [1.0, 1.0]
+  assert terminations.robot_touched_blocker(depth_env, sensor).tolist() == [True, False]
   # A static blocker 2 m ahead touches nothing and ends nothing.
   reset_with(
     depth_env, [scene(ball_xy=(0.5, 0.0), obstacle_xy=(2.0, 0.0), obstacle_mode=1)] * 2
   )
   zero_step(depth_env)
-  assert robot_touched_blocker(depth_env, sensor).tolist() == [False, False]
+  assert terminations.robot_touched_blocker(depth_env, sensor).tolist() == [
+    False,
+    False,
+  ]

@@ -57,8 +57,8 @@ blocker. Each variant changes one or both of those causes:
 - ``halt``: ``firm``, and an episode ends when the robot touches a static blocker
   (``terminations.robot_touched_blocker``): of the static development trials the
   adopted policy fell in, two thirds had touched the blocker (issue 25, session
-  20), and ``firm``'s dense costs (about -0.4 per episode) are small against an
-  episode's return of about 100; an end makes a touch cost the whole rest of it.
+  20), and ``firm``'s two dense costs (about -0.4 to -0.5 each per episode) are
+  small against an episode's return of about 100; an end makes a touch cost the whole rest of it.
 """
 
 from __future__ import annotations
