@@ -7,12 +7,14 @@ with like; machines here are shared and noisy, so read ratios, not absolutes.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import os
 import platform
 import statistics
 import tempfile
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -334,14 +336,24 @@ def _compute_text(precision: str, frames_per_call: int | None) -> str:
   return f"{precision}, {frames_per_call} frames/call"
 
 
+@contextlib.contextmanager
+def _torch_on_every_core() -> Iterator[None]:
+  """Torch on every core inside, then back to the threads it had (a MuJoCo C env
+  built earlier leaves it at one)."""
+  threads = torch.get_num_threads()
+  torch.set_num_threads(physics_threads())
+  try:
+    yield
+  finally:
+    torch.set_num_threads(threads)
+
+
 def cnn_layouts(batch: int, repeats: int = 3) -> dict[str, tuple[float, float]]:
   """Milliseconds per frame of the visual module's CNN, forward and forward plus
   backward, on a batch of depth frames: in torch's default (contiguous) layout
   and in channels-last (the layout the module runs in) at fp32, and channels-last
   at bf16 as phase 2's fast path runs it, on every core."""
-  threads = torch.get_num_threads()
-  torch.set_num_threads(physics_threads())
-  try:
+  with _torch_on_every_core():
     frames = torch.rand(batch, 1, DEPTH_HEIGHT, DEPTH_WIDTH)
     results = {}
     variants = (
@@ -373,8 +385,6 @@ def cnn_layouts(batch: int, repeats: int = 3) -> dict[str, tuple[float, float]]:
         fwd = _ms_per_call(forward, repeats) / batch
       both = _ms_per_call(forward_backward, repeats) / batch
       results[name] = (fwd, both)
-  finally:
-    torch.set_num_threads(threads)
   return results
 
 
@@ -455,9 +465,7 @@ def machine_speed(device: str, repeats: int = 5) -> MachineSpeed:
   dtypes = [torch.float32] + (
     [torch.bfloat16] if on_cpu and bf16_matmul_in_hardware() else []
   )
-  threads = torch.get_num_threads()
-  torch.set_num_threads(physics_threads())
-  try:
+  with _torch_on_every_core():
     rates = {}
     for dtype in dtypes:
       a = torch.randn(SPEED_MATRIX_SIZE, SPEED_MATRIX_SIZE, dtype=dtype, device=device)
@@ -469,8 +477,6 @@ def machine_speed(device: str, repeats: int = 5) -> MachineSpeed:
 
       best_ms = min(_ms_per_call(product, 1) for _ in range(repeats))
       rates[dtype] = 2 * SPEED_MATRIX_SIZE**3 / (best_ms / 1e3) / 1e9
-  finally:
-    torch.set_num_threads(threads)
   return MachineSpeed(rates[torch.float32], rates.get(torch.bfloat16))
 
 

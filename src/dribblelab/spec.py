@@ -152,9 +152,11 @@ CONTROL_DT_S = 0.02
 env config builds its decimation from this; a test holds the two together)."""
 
 TERMINATIONS = ("success", "fall", "ball_lost", "time_out")
-VARIANT_TERMINATIONS = ("blocker_contact",)
-"""Episode ends that only an avoidance variant adds (``halt``); phase 1's curves
-count them beside the paper's."""
+BLOCKER_CONTACT_END = "blocker_contact"
+"""The ``halt`` variant's termination: the robot touched a static blocker."""
+VARIANT_TERMINATIONS = (BLOCKER_CONTACT_END,)
+"""Episode ends that only an avoidance variant adds; phase 1's curves count them
+beside the paper's."""
 TERMINATION_PREFIX = "Episode_Termination/"
 """rsl_rl's tag of each termination: per iteration, a mean over the steps where
 some episode ended, not a count."""

@@ -70,7 +70,7 @@ from mjlab.managers.reward_manager import RewardTermCfg
 from mjlab.managers.termination_manager import TerminationTermCfg
 
 from dribblelab.scene import BALL_RADIUS, OBSTACLE_RADIUS
-from dribblelab.spec import AVOIDANCE_NAMES, AvoidanceName
+from dribblelab.spec import AVOIDANCE_NAMES, BLOCKER_CONTACT_END, AvoidanceName
 from dribblelab.tasks.dribble.mdp import rewards, terminations
 
 ROBOT_HALF_WIDTH_M = 0.25
@@ -186,7 +186,7 @@ def apply_avoidance(cfg: ManagerBasedRlEnvCfg, name: AvoidanceName | str) -> Non
       func=rewards.ball_toward_obstacle, weight=variant.heading_weight
     )
   if variant.blocker_contact_ends:
-    cfg.terminations["blocker_contact"] = TerminationTermCfg(
+    cfg.terminations[BLOCKER_CONTACT_END] = TerminationTermCfg(
       func=terminations.robot_touched_blocker,
       params={"sensor_name": "robot_obstacle_contact"},
     )
