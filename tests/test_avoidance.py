@@ -4,6 +4,8 @@ imitation term and the obstacle-sensitivity probe, on states built by hand."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
+from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
@@ -11,6 +13,9 @@ import torch
 from tensordict import TensorDict
 from test_phase1 import NUM_ENVS, make_models
 
+from dribblelab.policy.actor import PrivilegedEncoderModel
+from dribblelab.policy.build import check_matches
+from dribblelab.policy.command_bend import detour_velocity
 from dribblelab.policy.probe import (
   action_response,
   move_ball,
@@ -26,17 +31,18 @@ from dribblelab.tasks.dribble.avoidance import (
   apply_avoidance,
 )
 from dribblelab.tasks.dribble.env_cfg import make_dribble_env_cfg
-from dribblelab.tasks.dribble.mdp.geometry import detour_velocity
 from dribblelab.tasks.dribble.mdp.rewards import (
   ball_toward_obstacle,
   obstacle_proximity,
 )
 from dribblelab.tasks.dribble.mdp.terminations import robot_touched_blocker
 from dribblelab.train.dagger import (
+  DaggerPPO,
   ImitationTerm,
   with_detour_command,
   without_obstacle,
 )
+from dribblelab.train.phase1 import TrainConfig, resolve_stage, runner_cfg_dict
 
 
 def _rows(*values: tuple[float, float]) -> torch.Tensor:
@@ -352,3 +358,100 @@ def test_the_halt_variant_is_firm_with_an_end_on_touching_a_static_blocker():
   for name, term in firm.rewards.items():
     assert halt.rewards[name].weight == term.weight
     assert halt.rewards[name].params == term.params
+
+
+def _bending_actor(obs: TensorDict, bend: tuple[float, float] = (0.0, 0.0)):
+  torch.manual_seed(0)
+  groups = {"actor": ["actor", "privileged"], "critic": ["critic"]}
+  return PrivilegedEncoderModel(
+    obs,
+    groups,
+    "actor",
+    4,
+    hidden_dims=(32,),
+    command_bend_m=bend[0],
+    command_bend_near_m=bend[1],
+  )
+
+
+def test_a_bending_actor_reads_the_command_bent_and_its_checkpoint_carries_it():
+  """The ``bent`` variant's actor: its MLP reads the command bent around the
+  obstacle it is given (a blocked row bends, the others do not), its checkpoint
+  carries the bend to a loader that builds the paper's actor, and a checkpoint
+  from before the bend loads and passes the loaders' size check."""
+  obs = _observations_73(
+    [
+      {"command": (0.6, 0.0), "ball": (0.4, 0.0), "obstacle": (1.9, 0.2)},
+      {"command": (0.6, 0.0), "ball": (0.4, 0.0), "obstacle": None},
+    ]
+  )
+  obs["critic"] = torch.zeros(2, 5)
+  plain, bending = _bending_actor(obs), _bending_actor(obs, (0.9, 0.9))
+  # A checkpoint from before the bend: the weights, and no bend key. Strict loading
+  # takes it, and the actor keeps the bend it was built with.
+  old = {k: v for k, v in plain.state_dict().items() if "command_bend" not in k}
+  assert len(old) == len(plain.state_dict()) - 1
+  bending.load_state_dict(old)
+  assert bending.command_bend == (0.9, 0.9) and plain.command_bend == (0.0, 0.0)
+  told = with_detour_command(obs, 0.9, 0.9)
+  with torch.no_grad():
+    torch.testing.assert_close(bending(obs), plain(told))
+    assert not torch.allclose(bending(obs)[0], plain(obs)[0])
+    torch.testing.assert_close(bending(obs)[1], plain(obs)[1])
+  # A loader builds the paper's actor and gets the bend from the checkpoint.
+  loaded = _bending_actor(obs)
+  loaded.load_state_dict(bending.state_dict())
+  assert loaded.command_bend == (0.9, 0.9)
+  check_matches({"actor_state_dict": old}, loaded, Path("old.pt"), "checkpoint")
+
+
+def test_a_stage_keeps_its_own_bend_and_its_teacher_never_bends(tmp_path):
+  """`start_from` a checkpoint of another bend keeps the stage's (its variant's);
+  the teacher reads the command it is told, so it is built without a bend."""
+  from test_phase1 import fake_obs, make_alg
+
+  obs = fake_obs(torch.Generator().manual_seed(0))
+  obs["actor"] = _observations_73([{"command": (0.6, 0.0), "ball": (0.4, 0.0)}] * 8)[
+    "actor"
+  ]
+  student, other = _bending_actor(obs, (0.9, 0.9)), _bending_actor(obs, (0.5, 0.2))
+  _, _, critic = make_models()
+  critic = type(critic)(obs, {"critic": ["critic"]}, "critic", 1, hidden_dims=(32,))
+  alg = make_alg(DaggerPPO, student, critic, obs, imitation_coef=0.3)
+  data = {
+    "actor_state_dict": other.state_dict(),
+    "critic_state_dict": critic.state_dict(),
+  }
+  alg.start_from(data, tmp_path / "init.pt", "--init checkpoint")
+  assert alg.get_policy().command_bend == (0.9, 0.9)
+  for key, value in other.state_dict().items():
+    if "command_bend" not in key:
+      assert torch.equal(alg.get_policy().state_dict()[key], value)
+  alg.teacher_from(data, tmp_path / "teacher.pt", "--teacher checkpoint")
+  assert alg.teacher.command_bend == (0.0, 0.0)
+
+
+def test_the_bent_variant_is_firm_with_the_actor_bending_as_the_teacher_is_told(
+  tmp_path,
+):
+  firm, bent = AVOIDANCE_VARIANTS["firm"], AVOIDANCE_VARIANTS["bent"]
+  assert bent == replace(firm, actor_bends_command=True)
+  init, teacher = tmp_path / "stage1.pt", tmp_path / "stage0.pt"
+  init.touch(), teacher.touch()  # resolving a stage only checks they exist
+  for name, want in (("firm", (0.0, 0.0)), ("bent", (0.9, 0.9))):
+    stage = resolve_stage(
+      TrainConfig(
+        run_dir=tmp_path / "run",
+        device="cpu",
+        stage=2,
+        avoidance=name,
+        init=init,
+        teacher=teacher,
+      )
+    )
+    cfg = runner_cfg_dict(stage)
+    actor = (cfg["actor"]["command_bend_m"], cfg["actor"]["command_bend_near_m"])
+    assert actor == want
+    # The teacher is told the same bend the student reads.
+    assert cfg["algorithm"]["imitation_detour_m"] == firm.detour_clearance_m == 0.9
+    assert cfg["algorithm"]["imitation_detour_near_m"] == firm.detour_near_m

@@ -108,6 +108,53 @@ def test_encoder_latent_source_exports_the_encoder_on_the_estimate(
     np.testing.assert_allclose(onnx, expected.numpy(), atol=1e-4, rtol=0)
 
 
+def test_a_bending_actor_bends_around_the_modules_estimate_in_the_exported_graph(
+  distilled_run, tmp_path
+):
+  """The ``bent`` variant deployed: the graph bends the command around the
+  obstacle of the module's own estimate (never a true one: it has none), as
+  evaluation does, and ONNX runs it alike."""
+  from dribblelab.deploy.export import DEPLOYABLE_OUTPUTS, onnx_export
+  from dribblelab.policy.command_bend import bent_proprio
+  from dribblelab.policy.visual import privileged_estimate
+  from dribblelab.spec import BALL_COMMAND
+
+  visual, actor = _distilled_parts(distilled_run)
+  with torch.no_grad():  # a module that sees the ball ahead and a blocker beyond it
+    visual.presence_head.weight.zero_()
+    visual.presence_head.bias.fill_(10.0)
+    for name, value in (("ball_pos", (0.4, 0.0, 0.1)), ("obstacle_pos", (1.2, 0.1))):
+      visual.aux_heads[name].weight.zero_()
+      visual.aux_heads[name].bias.copy_(torch.tensor(value))
+  actor.set_command_bend(0.9, 0.9)
+  policy = DeployablePolicy(visual, actor, "encoder")
+  generator = torch.Generator().manual_seed(2)
+  inputs = (
+    torch.randn(1, 73, generator=generator),
+    torch.rand(1, 2, generator=generator) - 0.5,
+    torch.rand(1, 1, 108, 192, generator=generator),
+    torch.zeros(1, 256),
+  )
+  inputs[0][:, BALL_COMMAND] = torch.tensor([0.6, 0.0])
+  with torch.no_grad():
+    got = policy(*inputs)
+    estimate = privileged_estimate(visual.step(inputs[2], inputs[1], inputs[3]))
+    told = bent_proprio(inputs[0], estimate, 0.9, 0.9)
+    assert not torch.allclose(told[:, BALL_COMMAND], inputs[0][:, BALL_COMMAND])
+    z = actor.encode(estimate)
+    torch.testing.assert_close(got[0], actor.mlp(actor.actor_input(told, z)))
+    actor.set_command_bend(0.0, 0.0)
+    assert not torch.allclose(
+      got[0], DeployablePolicy(visual, actor, "encoder")(*inputs)[0]
+    )
+  onnx_path = tmp_path / "bending.onnx"
+  onnx_export(policy, inputs, onnx_path, DEPLOYABLE_INPUTS, DEPLOYABLE_OUTPUTS)
+  session = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
+  feed = dict(zip(DEPLOYABLE_INPUTS, (x.numpy() for x in inputs), strict=True))
+  for expected, onnx in zip(got, session.run(None, feed), strict=True):
+    np.testing.assert_allclose(onnx, expected.numpy(), atol=1e-4, rtol=0)
+
+
 def test_privileged_onnx_matches_the_actor(distilled_run, exported):
   from conftest import build_env
 

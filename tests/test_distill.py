@@ -538,6 +538,55 @@ def test_the_student_acts_on_the_true_ball_out_of_view_in_ground_truth_mode():
   torch.testing.assert_close(act("none", moved)[0], act("none", privileged)[0])
 
 
+def test_a_bending_actor_bends_around_the_truth_when_the_teacher_drives_only():
+  """Phase 2 beside a ``bent`` actor: rows the teacher's latent drives bend the
+  command around the true blocker; the student's rows bend around the student's
+  own estimate, which here holds no obstacle, so they do not."""
+  from tensordict import TensorDict
+
+  from dribblelab.policy.actor import PrivilegedEncoderModel
+  from dribblelab.spec import BALL_COMMAND
+  from dribblelab.train.dagger import with_detour_command
+
+  g = torch.Generator().manual_seed(4)
+  privileged = torch.zeros(2, 11)
+  privileged[:, 0:3] = torch.tensor([0.4, 0.0, 0.1])  # the ball ahead
+  privileged[:, 6:8] = torch.tensor([1.2, 0.1])  # and a blocker beyond it
+  privileged[:, 10] = 1.0
+  proprio = torch.randn(2, 73, generator=g)
+  proprio[:, BALL_COMMAND] = torch.tensor([0.6, 0.0])
+  obs = TensorDict({"actor": proprio, "privileged": privileged}, batch_size=[2])
+  groups = {"actor": ["actor", "privileged"]}
+  torch.manual_seed(0)
+  plain = PrivilegedEncoderModel(obs, groups, "actor", 4, hidden_dims=(32,)).eval()
+  bending = copy.deepcopy(plain)
+  bending.set_command_bend(0.9, 0.9)
+  visual = VisualAdaptationModule().eval()
+  with torch.no_grad():  # a module that sees no obstacle
+    visual.presence_head.bias.fill_(-10.0)
+  frame = {
+    "actor": proprio,
+    "privileged": privileged,
+    "depth": torch.rand(2, 1, H, W, generator=g),
+    "head": torch.zeros(2, 2),
+    "ball_visible": torch.ones(2, 1),
+  }
+
+  def act(actor, frame, teacher: bool):
+    alg = LatentDistillation(DistillConfig(out_of_view="none"), actor, visual, None, 2)
+    use = torch.full((2, 1), teacher)
+    action, out, _ = alg.act(frame, visual.initial_hidden(2), use)
+    return action, out
+
+  told = {**frame, "actor": with_detour_command(obs, 0.9, 0.9)["actor"]}
+  assert not torch.equal(told["actor"], proprio)  # the truth bends the command
+  torch.testing.assert_close(act(bending, frame, True)[0], act(plain, told, True)[0])
+  student, out = act(bending, frame, False)
+  assert (out.obstacle_present <= 0).all()  # the student's estimate: no obstacle
+  torch.testing.assert_close(student, act(plain, frame, False)[0])
+  assert not torch.allclose(student, act(plain, told, False)[0])
+
+
 def test_ground_truth_mode_substitutes_the_ball_position_only():
   from dribblelab.eval.policies import DeployableEvalPolicy
   from dribblelab.policy.visual import privileged_estimate

@@ -300,6 +300,47 @@ def test_encoder_latent_source_acts_on_the_encoder_of_the_modules_estimate():
       torch.testing.assert_close(act("ground-truth", "encoder"), expected)
 
 
+def test_the_command_bend_tells_the_actor_the_command_bent_around_its_belief():
+  """A bending actor (the ``bent`` variant, ``--command-bend``): a privileged
+  policy's is told the command bent around the true blocker; a deployable one's
+  around the obstacle of the estimate it acts on, so a blocker its module does not
+  see bends nothing, and one made true by ``--oracle`` bends as the truth does."""
+  from dribblelab.eval.policies import DeployableEvalPolicy, PrivilegedPolicy
+  from dribblelab.policy.command_bend import bent_proprio
+  from dribblelab.policy.visual import privileged_estimate
+  from dribblelab.spec import BALL_COMMAND, PRIVILEGED_LAYOUT
+  from dribblelab.tasks.dribble.env_cfg import HEAD_GROUP
+
+  with _two_static_scenes() as (obs, head, actor, visual):
+    in_view = torch.ones(2, dtype=torch.bool)
+    truth = obs["privileged"]
+    proprio = obs["actor"].clone()
+    told = bent_proprio(proprio, truth, 0.9, 0.9)
+    # The first scene's blocker stands 0.9 m ahead of its ball, on the way.
+    assert not torch.allclose(told[0, BALL_COMMAND], proprio[0, BALL_COMMAND])
+
+    def deployable(oracle):
+      policy = DeployableEvalPolicy(visual, actor, head, "none", oracle, "encoder")
+      return policy.act(obs, in_view)
+
+    with torch.no_grad():
+      straight = actor(obs)
+      assert actor.command_bend == (0.0, 0.0)  # as built: the paper's command
+      actor.set_command_bend(0.9, 0.9)
+      bent = PrivilegedPolicy(actor).act(obs, in_view)
+      torch.testing.assert_close(bent, actor.action_mean(told, actor.encode(truth)))
+      assert not torch.allclose(bent[0], straight[0])
+      assert torch.equal(obs["actor"], proprio)  # the caller's observation is kept
+      torch.testing.assert_close(
+        deployable(tuple(PRIVILEGED_LAYOUT)), bent, atol=1e-5, rtol=0
+      )
+      out = visual.step(obs["depth"], obs[HEAD_GROUP], visual.initial_hidden(2, "cpu"))
+      estimate = privileged_estimate(out)
+      assert (estimate[:, -1] == 0).all()  # this untrained module sees no obstacle
+      unbent = actor.action_mean(proprio, actor.encode(estimate))
+      torch.testing.assert_close(deployable(("none",)), unbent)
+
+
 def test_the_simulated_head_aims_above_the_estimate_by_the_policys_offset():
   from dribblelab.eval.rollout import build_eval_env
 

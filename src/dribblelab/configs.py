@@ -134,8 +134,10 @@ class TrainConfig(SimConfig):
   iterations DAgger's supervised update alone), firm (dagger, its obstacle
   costs 3x and the ball's reaching 0.6 m), wide (firm, its costs 2x again and
   the robot's reaching 0.8 m), steer (firm, and a cost on the ball rolling at
-  a blocking obstacle) or halt (firm, and an episode ends when the robot touches
-  a static blocker). Only stages with obstacles (2, 3, robust) feel it."""
+  a blocking obstacle), halt (firm, and an episode ends when the robot touches
+  a static blocker) or bent (firm, and the actor itself reads the command bent
+  around the obstacle it is given). Only stages with obstacles (2, 3, robust) feel
+  it."""
   imitation_warmup: Annotated[int | None, NON_NEGATIVE] = None
   """Iterations at the stage's start that learn by DAgger's supervised update
   alone (the imitation term toward the teacher, no PPO surrogate); default: the
@@ -357,6 +359,12 @@ class EvalConfig(SimConfig):
   phase-1 encoder maps the estimate to the latent (e.g. --oracle ball_pos ball_vel).
   --oracle none replaces no term: the latent alone comes from the encoder on the
   module's estimate instead of the module, the control for the other runs."""
+  command_bend: Annotated[float, NON_NEGATIVE] = 0.0
+  """> 0, a planning layer, not the paper: the actor is told the ball-velocity
+  command bent to pass this many metres beside the obstacle it believes in while
+  that obstacle blocks the ball's way or the ball is this near it (a privileged
+  policy: the true obstacle; a deployable one: its module's estimate). 0: the
+  paper's straight command."""
   num_envs: Annotated[int, COUNT] = 50
   """Most trials run in parallel (one env per trial)."""
   trajectories: Annotated[int, NON_NEGATIVE] = 3

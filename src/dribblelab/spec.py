@@ -18,7 +18,7 @@ HORIZON_S = 30.0
 """Trial timeout; failed trials count at this time in T2T-C (the paper)."""
 SUCCESS_RADIUS_M = 0.75
 """Ball-target distance that counts as reaching the target (the paper)."""
-IDENTITY_DEFAULTS: dict[str, Any] = {"oracle": []}
+IDENTITY_DEFAULTS: dict[str, Any] = {"oracle": [], "command_bend_m": 0.0}
 """Keys of an evaluation's ``protocol.json`` newer than some folders', with the
 value every evaluation had before the key existed."""
 
@@ -34,6 +34,7 @@ AvoidanceName = Literal[
   "wide",
   "steer",
   "halt",
+  "bent",
 ]
 """Named obstacle-avoidance variants of stages 2-3 (``tasks.dribble.avoidance``):
 ``paper`` is the paper's 25 reward terms and our imitation term, unchanged."""

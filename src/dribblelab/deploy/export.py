@@ -60,7 +60,8 @@ class _PrivilegedExport(nn.Module):
     self.actor = actor
 
   def forward(self, proprio: torch.Tensor, privileged: torch.Tensor) -> torch.Tensor:
-    return self.actor.action_mean(proprio, self.actor.encode(privileged))
+    told = self.actor.told_proprio(proprio, privileged)
+    return self.actor.action_mean(told, self.actor.encode(privileged))
 
 
 def onnx_export(

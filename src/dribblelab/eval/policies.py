@@ -18,7 +18,11 @@ from dribblelab.policy.build import (
   latent_source_of,
   load_visual,
 )
-from dribblelab.policy.visual import acting_estimate, oracle_estimate
+from dribblelab.policy.visual import (
+  acting_estimate,
+  estimate_with_ball,
+  oracle_estimate,
+)
 from dribblelab.shipped import KIND_OF_NAME, SHIPPED_NAMES, shipped_checkpoint
 from dribblelab.spec import BALL_POS, LatentSource
 from dribblelab.tasks.dribble.env_cfg import HEAD_GROUP
@@ -99,7 +103,7 @@ class PrivilegedPolicy:
   @torch.no_grad()
   def act(self, obs: dict[str, torch.Tensor], in_view: torch.Tensor) -> torch.Tensor:
     del in_view
-    return self.actor(obs)
+    return self.actor(obs)  # a bending actor bends around the true obstacle
 
   def estimates(self) -> Estimates | None:
     return None
@@ -150,7 +154,7 @@ class DeployableEvalPolicy:
     self.hidden = out.hidden
     truth = obs["privileged"]
     if self.oracle:
-      z, ball_pos, visible = oracle_estimate(
+      z, ball_pos, visible, belief = oracle_estimate(
         out, self.out_of_view, truth, in_view, self.actor.encode, self.oracle
       )
     else:
@@ -162,6 +166,7 @@ class DeployableEvalPolicy:
         self.actor.encode,
         self.latent_source,
       )
+      belief = estimate_with_ball(out, ball_pos)
     self.head.set_ball_estimate(ball_pos, visible)
     self._estimates = Estimates(
       out.aux["ball_pos"],
@@ -169,14 +174,29 @@ class DeployableEvalPolicy:
       out.aux["obstacle_pos"],
       out.aux["obstacle_vel"],
     )
-    return self.actor.action_mean(obs["actor"], z)
+    # A bending actor bends around the obstacle of the estimate it acts on: the
+    # module's, on depth only (:mod:`policy.command_bend`).
+    return self.actor.action_mean(self.actor.told_proprio(obs["actor"], belief), z)
 
   def estimates(self):
     return self._estimates
 
 
+def with_command_bend(actor, command_bend_m: float):
+  """``actor``, told to bend its command ``command_bend_m`` around the obstacle it
+  reads where that is > 0 (``dribble eval --command-bend``); else as trained."""
+  if command_bend_m > 0.0:
+    actor.set_command_bend(command_bend_m, command_bend_m)
+  return actor
+
+
 def deployable_eval_policy(
-  data: dict[str, Any], env, path: Path, out_of_view: str, oracle: tuple[str, ...] = ()
+  data: dict[str, Any],
+  env,
+  path: Path,
+  out_of_view: str,
+  oracle: tuple[str, ...] = (),
+  command_bend_m: float = 0.0,
 ):
   head = env.action_manager.get_term("head")
   if head.cfg.mode != "estimate":
@@ -184,7 +204,7 @@ def deployable_eval_policy(
       f"the deployable policy aims the head itself, but this env's head is in "
       f"'{head.cfg.mode}' mode: build the env with vision=True."
     )
-  actor = actor_from_checkpoint(data, env, path)
+  actor = with_command_bend(actor_from_checkpoint(data, env, path), command_bend_m)
   visual = load_visual(data, path, env.device)
   latent_source = latent_source_of(data, path)
   head.set_aim_pitch_offset(head_aim_offset_of(data))
@@ -241,8 +261,12 @@ def load_policy(
   env,
   out_of_view: str,
   oracle: tuple[str, ...] = (),
+  command_bend_m: float = 0.0,
 ) -> EvalPolicy:
-  """Build the policy that :func:`describe_policy` settled on, for this env."""
+  """Build the policy that :func:`describe_policy` settled on, for this env;
+  ``command_bend_m`` > 0 gives its actor the planning layer of
+  :mod:`policy.command_bend` (clearance and near distance both that), in place of
+  the one it was trained with, if any."""
   kind = description["policy"]
   num_actions = env.action_manager.total_action_dim
   if kind in ("random", "zero"):
@@ -250,8 +274,9 @@ def load_policy(
   assert data is not None
   path = Path(description["checkpoint"])
   if kind == "privileged":
-    return PrivilegedPolicy(actor_from_checkpoint(data, env, path))
-  return deployable_eval_policy(data, env, path, out_of_view, oracle)
+    actor = actor_from_checkpoint(data, env, path)
+    return PrivilegedPolicy(with_command_bend(actor, command_bend_m))
+  return deployable_eval_policy(data, env, path, out_of_view, oracle, command_bend_m)
 
 
 def _plain(meta: dict[str, Any]) -> dict[str, Any]:

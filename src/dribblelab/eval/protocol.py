@@ -85,6 +85,7 @@ def protocol_identity(
     "checkpoint_sha256": file_sha256(Path(checkpoint)) if checkpoint else None,
     "out_of_view": cfg.out_of_view,
     "oracle": sorted(cfg.oracle),
+    "command_bend_m": cfg.command_bend,
     "horizon_s": EPISODE_LENGTH_S,
   }
 
@@ -146,6 +147,12 @@ def evaluate(cfg: EvalConfig) -> Path:
       f"--oracle gives a deployable policy part of the truth, but this policy is "
       f"{description['policy']}: drop --oracle or evaluate a distilled checkpoint."
     )
+  if cfg.command_bend > 0.0 and description["policy"] in ("random", "zero"):
+    raise DribbleError(
+      f"--command-bend bends the command an actor is told, but --policy "
+      f"{description['policy']} has no actor: drop --command-bend or evaluate a "
+      "checkpoint."
+    )
   identity = protocol_identity(cfg, description, sim)
   check_protocol(out, identity)  # before anything is written
   # One evaluation per folder: a second one started into it refuses here, and the
@@ -200,7 +207,9 @@ def _run_batch(
       sim=run.sim,
     )
   try:
-    policy = load_policy(run.data, run.description, env, cfg.out_of_view, cfg.oracle)
+    policy = load_policy(
+      run.data, run.description, env, cfg.out_of_view, cfg.oracle, cfg.command_bend
+    )
     run.out.mkdir(parents=True, exist_ok=True)
     append_log(run.out / EVAL_LOG_NAME, tables.getvalue())
     write_protocol(run.out, cfg, run.identity, run.description)

@@ -14,6 +14,7 @@ from rsl_rl.models import MLPModel
 from rsl_rl.modules import MLP, EmpiricalNormalization, HiddenState
 from tensordict import TensorDict
 
+from dribblelab.policy.command_bend import bent_proprio
 from dribblelab.spec import (
   ACTION_INIT_STD,
   OBSTACLE_TERMS,
@@ -34,6 +35,8 @@ __all__ = [
 PROPRIO_GROUP = "actor"
 PRIVILEGED_GROUP = "privileged"
 LATENT_DIM = 64
+COMMAND_BEND_KEY = "command_bend_buffer"
+"""The actor's buffer [2]: the clearance and near distance (m) of its command bend."""
 HIDDEN_DIMS = (512, 256, 128)
 """Hidden layers of the actor MLP (and of the critic, which rl_cfg builds alike)."""
 ACTIVATION = "elu"
@@ -73,6 +76,8 @@ class PrivilegedEncoderModel(MLPModel):
     distribution_cfg: dict | None = None,
     latent_dim: int = LATENT_DIM,
     encoder_hidden_dims: tuple[int, ...] | list[int] = ENCODER_HIDDEN_DIMS,
+    command_bend_m: float = 0.0,
+    command_bend_near_m: float = 0.0,
   ) -> None:
     groups = list(obs_groups[obs_set])
     if groups != [PROPRIO_GROUP, PRIVILEGED_GROUP]:
@@ -96,6 +101,37 @@ class PrivilegedEncoderModel(MLPModel):
     if obs_normalization:
       self.obs_normalizer = EmpiricalNormalization(self.proprio_dim)
     self.encoder = MLP(self.privileged_dim, latent_dim, encoder_hidden_dims, activation)
+    # A buffer, so a checkpoint carries it and every loader (evaluation, phase 2,
+    # the export) rebuilds the actor that was trained; checkpoints from before it
+    # existed load with the value the model was built with (no bend).
+    self.register_buffer(
+      COMMAND_BEND_KEY,
+      torch.tensor([command_bend_m, command_bend_near_m], dtype=torch.float64),
+    )
+
+  def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs) -> None:
+    state_dict.setdefault(prefix + COMMAND_BEND_KEY, getattr(self, COMMAND_BEND_KEY))
+    super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
+  @property
+  def command_bend(self) -> tuple[float, float]:
+    """(clearance, near) in metres of the planning layer in front of the MLP
+    (:mod:`policy.command_bend`); (0, 0): none, the paper's straight command."""
+    clearance, near = getattr(self, COMMAND_BEND_KEY).tolist()
+    return clearance, near
+
+  def set_command_bend(self, clearance_m: float, near_m: float) -> None:
+    buffer = getattr(self, COMMAND_BEND_KEY)
+    buffer.copy_(torch.tensor([clearance_m, near_m], dtype=buffer.dtype))
+
+  def told_proprio(self, proprio: torch.Tensor, belief: torch.Tensor) -> torch.Tensor:
+    """The proprioception the MLP reads: ``proprio`` with its command bent around
+    the obstacle of ``belief`` [B, 11] (the truth, or the visual module's estimate,
+    in the privileged layout) where this actor bends it; else ``proprio``."""
+    clearance, near = self.command_bend
+    if clearance <= 0.0:
+      return proprio
+    return bent_proprio(proprio, belief, clearance, near)
 
   def _get_latent_dim(self) -> int:
     return self.proprio_dim + self.latent_dim
@@ -120,11 +156,14 @@ class PrivilegedEncoderModel(MLPModel):
     hidden_state: HiddenState = None,
   ) -> torch.Tensor:
     del masks, hidden_state
-    return self.actor_input(obs[PROPRIO_GROUP], self.encode(obs[PRIVILEGED_GROUP]))
+    privileged = obs[PRIVILEGED_GROUP]
+    proprio = self.told_proprio(obs[PROPRIO_GROUP], privileged)
+    return self.actor_input(proprio, self.encode(privileged))
 
   def update_normalization(self, obs: TensorDict) -> None:
     if self.obs_normalization:
-      self.obs_normalizer.update(obs[PROPRIO_GROUP])  # type: ignore[operator]
+      told = self.told_proprio(obs[PROPRIO_GROUP], obs[PRIVILEGED_GROUP])
+      self.obs_normalizer.update(told)  # type: ignore[operator]
 
   def as_jit(self) -> nn.Module:
     raise NotImplementedError("Use `dribble export` for this model.")

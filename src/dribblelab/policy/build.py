@@ -18,6 +18,7 @@ from dribblelab.errors import DribbleError
 from dribblelab.policy import visual as visual_module
 from dribblelab.policy.actor import (
   ACTOR_OBS_GROUPS,
+  COMMAND_BEND_KEY,
   PrivilegedEncoderModel,
   action_distribution_cfg,
 )
@@ -33,6 +34,8 @@ def check_matches(
       f"{what} '{path}' has no '{key_name}': it is not a phase-1 stage checkpoint."
     )
   for key, tensor in model.state_dict().items():
+    if key.endswith(COMMAND_BEND_KEY):
+      continue  # older checkpoints lack it and load without a bend
     got = data[key_name].get(key)
     if got is None or tuple(got.shape) != tuple(tensor.shape):
       found = "missing" if got is None else tuple(got.shape)

@@ -15,6 +15,7 @@ import copy
 import torch
 import torch.nn as nn
 
+from dribblelab.policy.command_bend import bent_proprio
 from dribblelab.policy.visual import (
   VisualAdaptationModule,
   privileged_estimate,
@@ -44,6 +45,8 @@ class DeployablePolicy(nn.Module):
     self.obs_normalizer = copy.deepcopy(actor.obs_normalizer)
     self.mlp = copy.deepcopy(actor.mlp)
     self.encoder = copy.deepcopy(actor.encoder) if latent_source == "encoder" else None
+    # Plain floats: the bend, if the actor has one, is fixed in the exported graph.
+    self.command_bend = actor.command_bend
     self.eval()
 
   def forward(
@@ -54,8 +57,12 @@ class DeployablePolicy(nn.Module):
     hidden: torch.Tensor,
   ) -> tuple[torch.Tensor, ...]:
     out = self.visual.step(depth, head_joint_pos, hidden)
+    estimate = privileged_estimate(out)
     # The depth-only latent of policy.visual.acting_estimate, in one graph.
-    z = out.z if self.encoder is None else self.encoder(privileged_estimate(out))
+    z = out.z if self.encoder is None else self.encoder(estimate)
+    clearance, near = self.command_bend
+    if clearance > 0.0:
+      proprio = bent_proprio(proprio, estimate, clearance, near)
     action = self.mlp(torch.cat([self.obs_normalizer(proprio), z], dim=-1))
     aux = out.aux
     return (

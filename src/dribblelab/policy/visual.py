@@ -319,14 +319,14 @@ def oracle_estimate(
   in_view: torch.Tensor,
   encode: Callable[[torch.Tensor], torch.Tensor],
   oracle: tuple[str, ...],
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
   """A perception ablation: the module's estimate, the out-of-view mode applied,
   with the privileged terms named in ``oracle`` replaced by ``truth`` [B, 11], and
   the phase-1 ``encode`` on it as the latent at every frame (in view too, where
   :func:`acting_estimate` takes the module's own latent); ``("none",)`` replaces no
   term and changes the latent only (the ``encoder`` latent source). Which estimate
   errors cost a trial is then measured by which terms, made true, rescue it.
-  Returns what :func:`acting_estimate` does."""
+  Returns what :func:`acting_estimate` does, and the estimate itself [B, 11]."""
   # The out-of-view mode's aim point is the estimate's ball position.
   _, ball_pos, visible = acting_estimate(
     out, out_of_view, truth[:, BALL_POS], in_view, encode
@@ -339,7 +339,7 @@ def oracle_estimate(
     estimate[:, where] = truth[:, where]
   if "ball_pos" in oracle:
     visible = torch.ones_like(visible)
-  return encode(estimate), estimate[:, BALL_POS], visible
+  return encode(estimate), estimate[:, BALL_POS], visible, estimate
 
 
 def split_privileged(privileged: torch.Tensor) -> dict[str, torch.Tensor]:

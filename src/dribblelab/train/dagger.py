@@ -31,15 +31,9 @@ from dribblelab.policy.actor import (
   privileged_slice,
 )
 from dribblelab.policy.build import check_matches
+from dribblelab.policy.command_bend import bent_proprio
 from dribblelab.policy.probe import obstacle_near, obstacle_sensitivity
-from dribblelab.spec import (
-  BALL_COMMAND,
-  BALL_POS,
-  IMITATION_COEF_DEFAULT,
-  OBSTACLE_POS,
-  OBSTACLE_PRESENT,
-)
-from dribblelab.tasks.dribble.mdp.geometry import detour_velocity
+from dribblelab.spec import IMITATION_COEF_DEFAULT
 from dribblelab.train.mixed_precision import bf16_except_outputs
 from dribblelab.train.phase1 import widen_unseen_inputs
 
@@ -57,37 +51,20 @@ def imitation_loss(
   return torch.sum(error * weight) / weight.sum().clamp(min=1.0)
 
 
-DETOUR_TARGET_M = 10.0
-"""The target's distance assumed when bending the command from observations alone
-(they give its direction, not its distance): beyond any blocker that counts."""
-
-
 def with_detour_command(
   observations: TensorDict, clearance_m: float, near_m: float = 0.0
 ) -> TensorDict:
   """``observations`` with the commanded ball velocity bent around a blocking
-  obstacle (:func:`geometry.detour_velocity`), computed from the observations
-  alone: the ball and obstacle in the robot frame, the command's direction as the
-  target's. What a stage-0 teacher would be told to do to go around."""
-  proprio = observations[PROPRIO_GROUP]
-  privileged = observations[PRIVILEGED_GROUP]
-  command = proprio[..., BALL_COMMAND]
-  ball = privileged[..., BALL_POS][..., :2]
-  speed = torch.norm(command, dim=-1, keepdim=True)
-  target = ball + command / speed.clamp(min=1e-6) * DETOUR_TARGET_M * (speed > 0)
-  bent = detour_velocity(
-    command,
-    ball,
-    target,
-    privileged[..., OBSTACLE_POS],
-    privileged[..., OBSTACLE_PRESENT].squeeze(-1) > 0.5,
+  obstacle (:func:`policy.command_bend.bent_proprio`), computed from the
+  observations alone: the ball and obstacle in the robot frame, the command's
+  direction as the target's. What a stage-0 teacher would be told to do to go
+  around."""
+  guided = observations.clone(recurse=False)
+  guided[PROPRIO_GROUP] = bent_proprio(
+    observations[PROPRIO_GROUP],
+    observations[PRIVILEGED_GROUP],
     clearance_m,
     near_m,
-  )
-  guided = observations.clone(recurse=False)
-  guided[PROPRIO_GROUP] = torch.cat(
-    [proprio[..., : BALL_COMMAND.start], bent, proprio[..., BALL_COMMAND.stop :]],
-    dim=-1,
   )
   return guided
 
@@ -220,6 +197,8 @@ class DaggerPPO(PPO):
     `dribble train` calls it with the checkpoint it read up front, mjlab's own
     ``train`` through the agent config's ``init_checkpoint``."""
     widened = {}
+    # The stage's own command bend (its variant's) wins over the one it starts from.
+    bend = self.get_policy().command_bend
     for name, model, key in (
       ("actor", self.get_policy(), "actor_state_dict"),
       ("critic", self.critic, "critic_state_dict"),
@@ -227,6 +206,7 @@ class DaggerPPO(PPO):
       check_matches(data, model, path, what, key)
       model.load_state_dict(data[key])
       widened[name] = widen_unseen_inputs(model)
+    self.get_policy().set_command_bend(*bend)
     return widened
 
   def teacher_from(self, data: dict, path: Path, what: str) -> None:
@@ -238,6 +218,9 @@ class DaggerPPO(PPO):
     check_matches(data, self.get_policy(), path, what)
     teacher = copy.deepcopy(self.get_policy())
     teacher.load_state_dict(data["actor_state_dict"])
+    # The teacher reads the command it is given: the imitation term tells it the
+    # bend where the variant asks (``imitation_detour_m``), it never bends twice.
+    teacher.set_command_bend(0.0, 0.0)
     self.set_teacher(teacher)
 
   def set_teacher(self, teacher: MLPModel) -> None:

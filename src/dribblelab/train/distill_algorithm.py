@@ -17,7 +17,12 @@ import torch
 from torch.nn.functional import binary_cross_entropy_with_logits as bce
 
 from dribblelab.configs import DistillConfig
-from dribblelab.policy.visual import VisualOutput, acting_estimate, split_privileged
+from dribblelab.policy.visual import (
+  VisualOutput,
+  acting_estimate,
+  estimate_with_ball,
+  split_privileged,
+)
 from dribblelab.spec import BALL_POS, BALL_VEL
 from dribblelab.tasks.dribble.env_cfg import HEAD_GROUP, VISIBILITY_GROUP
 from dribblelab.train import data_parallel
@@ -66,9 +71,13 @@ class LatentDistillation:
       self.actor.encode,
       self.cfg.latent_source,
     )
-    z_priv = self.actor.encode(obs["privileged"])
-    z = torch.where(use_teacher, z_priv, z_student)
-    return self.actor.action_mean(obs["actor"], z), out, tuple(aim)
+    truth = obs["privileged"]
+    z = torch.where(use_teacher, self.actor.encode(truth), z_student)
+    # A bending actor bends around what drives it: the truth for the teacher's
+    # rows, the student's estimate (as evaluation gives it) for the others.
+    belief = torch.where(use_teacher, truth, estimate_with_ball(out, aim[0]))
+    told = self.actor.told_proprio(obs["actor"], belief)
+    return self.actor.action_mean(told, z), out, tuple(aim)
 
   def losses(
     self, out: VisualOutput, privileged: torch.Tensor, visible: torch.Tensor

@@ -286,6 +286,9 @@ def runner_cfg_dict(stage: ResolvedStage) -> dict[str, Any]:
     variant.detour_clearance_m if variant.imitation_detour else None
   )
   cfg.algorithm.imitation_detour_near_m = variant.detour_near_m
+  if variant.actor_bends_command:
+    cfg.actor.command_bend_m = variant.detour_clearance_m
+    cfg.actor.command_bend_near_m = variant.detour_near_m
   cfg.algorithm.imitation_warmup_iterations = (
     variant.imitation_warmup_iterations
     if stage.imitation_warmup is None

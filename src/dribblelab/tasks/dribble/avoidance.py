@@ -58,7 +58,13 @@ blocker. Each variant changes one or both of those causes:
   (``terminations.robot_touched_blocker``): of the static development trials the
   adopted policy fell in, two thirds had touched the blocker (issue 25, session
   20), and ``firm``'s two dense costs (about -0.4 to -0.5 each per episode) are
-  small against an episode's return of about 100; an end makes a touch cost the whole rest of it.
+  small against an episode's return of about 100; an end makes a touch cost the whole rest of it;
+- ``bent``: ``firm``, and the actor itself reads the command bent around the
+  obstacle it is given, as the rewards and the teacher bend it: 150-iteration
+  fine-tunes did not find the way round by themselves (session 20), so the way
+  round is in the input and the actor has only to follow it; the imitation term
+  then compares student and teacher on one and the same command. Deployed, the
+  bend is taken around the visual module's obstacle estimate.
 """
 
 from __future__ import annotations
@@ -94,7 +100,7 @@ class AvoidanceVariant:
   pass this far beside a blocking obstacle's centre."""
   detour_near_m: float = 0.0
   """> 0: the bend also holds while the ball is this near the obstacle and not past
-  it (:func:`geometry.detour_velocity`'s ``near_m``)."""
+  it (:func:`policy.command_bend.detour_velocity`'s ``near_m``)."""
   imitation_warmup_iterations: int = 0
   """The stage's first iterations learn by the imitation term alone (DAgger's
   supervised update, ``train.dagger.DaggerPPO``); PPO after them."""
@@ -112,6 +118,11 @@ class AvoidanceVariant:
   blocker_contact_ends: bool = False
   """An episode ends (a termination, not a time-out: nothing is bootstrapped
   past it) when the robot touches a static blocker."""
+  actor_bends_command: bool = False
+  """The actor itself reads the command bent as the rewards and the teacher bend it
+  (``detour_clearance_m``, ``detour_near_m``), around the obstacle it is given: the
+  truth in phase 1, the visual module's estimate once deployed
+  (:mod:`policy.command_bend`)."""
 
 
 _GUIDED_NEAR = AvoidanceVariant(
@@ -141,6 +152,7 @@ AVOIDANCE_VARIANTS: dict[str, AvoidanceVariant] = {
   "wide": replace(_FIRM, proximity_weight=-24.0, robot_proximity_reach_m=0.8),
   "steer": replace(_FIRM, heading_weight=-6.0),
   "halt": replace(_FIRM, blocker_contact_ends=True),
+  "bent": replace(_FIRM, actor_bends_command=True),
 }
 assert tuple(AVOIDANCE_VARIANTS) == AVOIDANCE_NAMES, "one row per name of spec"
 

@@ -24,6 +24,11 @@ class PrivilegedActorCfg(RslRlModelCfg):
   """Size of the privileged latent z (the paper: 64)."""
   encoder_hidden_dims: tuple[int, ...] = ENCODER_HIDDEN_DIMS
   """Hidden layers of the privileged encoder MLP."""
+  command_bend_m: float = 0.0
+  """> 0: the actor reads the command bent this far around the obstacle it is given
+  (the ``bent`` avoidance variant, :mod:`policy.command_bend`); 0: the paper's."""
+  command_bend_near_m: float = 0.0
+  """The bend also holds while the ball is this near the obstacle."""
   class_name: str = "dribblelab.policy.actor:PrivilegedEncoderModel"
 
 

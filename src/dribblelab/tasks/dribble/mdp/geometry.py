@@ -12,8 +12,8 @@ import torch
 from mjlab.entity import Entity
 from mjlab.utils.lab_api.math import quat_apply_inverse, yaw_quat
 
+from dribblelab.policy.command_bend import detour_velocity
 from dribblelab.robots import t1
-from dribblelab.spec import is_blocked
 
 if TYPE_CHECKING:
   from mjlab.envs.manager_based_rl_env import ManagerBasedRlEnv
@@ -114,48 +114,6 @@ def ball_in_view(env: ManagerBasedRlEnv, max_depth: float) -> torch.Tensor:
     & (row >= 0)
     & (row < t1.DEPTH_HEIGHT)
   )
-
-
-def detour_velocity(
-  cmd_w: torch.Tensor,
-  ball_xy: torch.Tensor,
-  target_xy: torch.Tensor,
-  obstacle_xy: torch.Tensor,
-  present: torch.Tensor,
-  clearance: float,
-  near_m: float = 0.0,
-) -> torch.Tensor:
-  """The commanded ball velocity [B, 2] bent around a blocking obstacle.
-
-  While the obstacle blocks the ball's way (:func:`dribblelab.spec.is_blocked`), the
-  velocity keeps its speed but points at a waypoint ``clearance`` metres beside the
-  obstacle, across the ball-to-target line, on the side away from the obstacle's own
-  offset (the shorter way round). Once the ball is that far to the side the obstacle
-  no longer blocks and the velocity points at the target again. With ``near_m`` > 0
-  the bend also holds while the ball is within ``near_m`` of the obstacle's centre
-  and not yet past it (beside it, or pressed against it: states where the blocked
-  predicate already reads false but the way on still runs into the obstacle).
-  Other rows are returned unchanged.
-  """
-  to_target = target_xy - ball_xy
-  along = to_target / torch.norm(to_target, dim=-1, keepdim=True).clamp(min=1e-6)
-  across = torch.stack([-along[:, 1], along[:, 0]], dim=-1)
-  offset = torch.sum((obstacle_xy - ball_xy) * across, dim=-1, keepdim=True)
-  # An obstacle dead on the line is passed on the left (+across).
-  side = torch.where(offset > 0, -1.0, 1.0)
-  waypoint = obstacle_xy + side * clearance * across
-  to_waypoint = waypoint - ball_xy
-  direction = to_waypoint / torch.norm(to_waypoint, dim=-1, keepdim=True).clamp(
-    min=1e-6
-  )
-  bent = direction * torch.norm(cmd_w, dim=-1, keepdim=True)
-  blocked = is_blocked(ball_xy, target_xy, obstacle_xy, present)
-  if near_m > 0.0:
-    to_obstacle = obstacle_xy - ball_xy
-    not_past = torch.sum(to_obstacle * along, dim=-1) > -0.25 * near_m
-    near = torch.norm(to_obstacle, dim=-1) < near_m
-    blocked = blocked | (near & not_past & present)
-  return torch.where(blocked[:, None], bent, cmd_w)
 
 
 def reward_ball_cmd_w(
