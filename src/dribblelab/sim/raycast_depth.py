@@ -18,6 +18,8 @@ import mujoco
 import numpy as np
 import torch
 
+from dribblelab.sim.raycast_kernels import near_mask, plane_depth
+
 BLOCK = 4
 """Pixel blocks of this side share one culling test, on images whose sides divide
 by it; others (a camera rendered at half resolution, 54 x 96) use the largest side
@@ -105,8 +107,6 @@ BOX_EDGES = np.array(
   [(a, b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1]
 )
 """The 12 edges of a box whose corner c has signs (bit 2, bit 1, bit 0) of c."""
-NEAR_M = 1e-9
-"""Boxes are cut at this distance ahead of the camera before they are projected."""
 
 
 def cull_shapes(model: mujoco.MjModel, geom_ids: list[int]) -> CullShapes:
@@ -145,31 +145,6 @@ def cull_shapes(model: mujoco.MjModel, geom_ids: list[int]) -> CullShapes:
     box_owner=np.array(box_owner, dtype=np.int64),
     box_corners=np.array(corners, dtype=np.float64).reshape(-1, 8, 3),
   )
-
-
-def _pixel_span(
-  low: np.ndarray, high: np.ndarray, size: int
-) -> tuple[np.ndarray, np.ndarray]:
-  """First and one-past-last pixel index along an image axis of ``size`` pixels
-  whose centres lie between ``low`` and ``high`` (pixel coordinates), with a pixel
-  of margin on each side for rounding; empty where nothing of it is inside."""
-  first = np.clip(np.nan_to_num(np.ceil(low) - 1.0), 0, size).astype(np.int64)
-  last = np.clip(np.nan_to_num(np.floor(high) + 2.0), 0, size).astype(np.int64)
-  return first, last
-
-
-def _fill_rectangles(
-  mask: np.ndarray,
-  which: np.ndarray,
-  rows: tuple[np.ndarray, np.ndarray],
-  cols: tuple[np.ndarray, np.ndarray],
-) -> None:
-  """Set ``mask`` [N, H, W] True inside the pixel rectangle (row and column
-  spans, each [N, K]) of every shape ``which`` [N, K] marks."""
-  (row0, row1), (col0, col1) = rows, cols
-  which = which & (row0 < row1) & (col0 < col1)  # some of it inside the image
-  for n, k in zip(*np.nonzero(which), strict=True):
-    mask[n, row0[n, k] : row1[n, k], col0[n, k] : col1[n, k]] = True
 
 
 class RaycastDepthRenderer:
@@ -242,10 +217,10 @@ class RaycastDepthRenderer:
     analytically; MuJoCo's ray casting then runs only on the rays that pass near
     some other geom (``_near_geoms``), where it could hit anything else. Most of a
     frame is ground or sky, and ``mj_multiRay`` tests every ray against every
-    geom, so this gives the same image several times faster. numpy's work runs
-    once over the pass's frames (arrays of a few thousand values cost more per
-    call than in arithmetic, and hold the GIL); only the ray casting, which needs
-    each env's kinematics in ``data``, runs env by env."""
+    geom, so this gives the same image several times faster. The planes' depth
+    and the mask are compiled (``raycast_kernels``) and run over the pass's frames
+    without the GIL; only the ray casting, which needs each env's kinematics in
+    ``data``, runs env by env."""
     lo, hi = int(env_ids[0]), int(env_ids[-1]) + 1
     assert hi - lo == env_ids.size, "envs are rendered in consecutive chunks"
     poses = [self._posed(data, env, qpos, mocap_pos, mocap_quat) for env in env_ids]
@@ -362,36 +337,17 @@ class RaycastDepthRenderer:
     The ray through pixel (u, v) runs along R (u, v, -1) in the world, so it meets
     the plane n . x = n . p at planar depth -h / (a u + b v - c), with h the
     camera's height above the plane and (a, b, c) = R^T n: a denominator that is a
-    column term plus a row term, computed in float64 on the [N, H, W] grid."""
+    column term plus a row term, computed in float64 on the [N, H, W] grid
+    (compiled: ``raycast_kernels.plane_depth``)."""
     focal = focal_px(cam.height, float(self._model.cam_fovy[cam.cam_id]))
     u = (np.arange(cam.width) + 0.5 - 0.5 * cam.width) / focal  # [W]
     v = -(np.arange(cam.height) + 0.5 - 0.5 * cam.height) / focal  # [H]
-    count = origins.shape[0]
-    depth: np.ndarray | None = None
+    depth = np.zeros((origins.shape[0], cam.height, cam.width))
     for g in self._planes_ids:
       normals = np.stack([pose["geom_xmat"][g].reshape(3, 3)[:, 2] for pose in poses])
       centres = np.stack([pose["geom_xpos"][g] for pose in poses])
-      height = np.einsum("nk,nk->n", normals, origins - centres)  # [N]
-      local = np.einsum("nkj,nk->nj", rotations, normals)  # [N, 3]: R^T n
-      facing = (
-        local[:, None, None, 0] * u[None, None, :]
-        + (local[:, 1, None] * v[None, :] - local[:, 2, None])[:, :, None]
-      )  # [N, H, W] < 0: the ray meets the front side
-      with np.errstate(divide="ignore", invalid="ignore"):
-        t = np.divide(-height[:, None, None], facing)
-      # Above the plane (height > 0) the depth is positive exactly where the ray
-      # meets its front side; elsewhere it is negative, -inf or NaN: the sky.
-      np.maximum(t, 0.0, out=t)
-      # A camera behind the plane (height <= 0) sees none of it.
-      t[height <= 0.0] = 0.0
-      if depth is None:
-        depth = t
-      else:  # the nearer of two planes where both are met
-        nearer = (t > 0.0) & ((depth == 0.0) | (t < depth))
-        depth = np.where(nearer, t, depth)
-    if depth is None:
-      return np.zeros((count, cam.height * cam.width))
-    return depth.reshape(count, -1)
+      plane_depth(depth, normals, centres, origins, rotations, u, v)
+    return depth.reshape(origins.shape[0], -1)
 
   def _plane_geoms(self, groups: np.ndarray) -> list[int]:
     model = self._model
@@ -428,137 +384,26 @@ class RaycastDepthRenderer:
       count, -1, 3, 3
     )
     focal = focal_px(cam.height, float(self._model.cam_fovy[cam.cam_id]))
-    mask = np.zeros((count, cam.height, cam.width), dtype=bool)
-    self._mask_spheres(cam, focal, shapes, xpos, xmat, origins, rotations, mask)
-    self._mask_boxes(cam, focal, shapes, xpos, xmat, origins, rotations, mask)
-    return mask.reshape(count, -1)
-
-  def _mask_spheres(
-    self,
-    cam: DepthCamera,
-    focal: float,
-    shapes: CullShapes,
-    xpos: np.ndarray,
-    xmat: np.ndarray,
-    origins: np.ndarray,
-    rotations: np.ndarray,
-    mask: np.ndarray,
-  ) -> None:
-    """A sphere wholly in front of the camera is seen only within the pixel
-    rectangle between the planes through the camera tangent to it along each
-    image axis; one wholly behind is not seen; one across the camera's plane is
-    tested as a cone (``_cone_blocks``)."""
-    owner, radius = shapes.sphere_owner, shapes.sphere_radius
-    if owner.size == 0:
-      return
-    world = xpos[:, owner] + np.einsum(
-      "nsij,sj->nsi", xmat[:, owner], shapes.sphere_offset
-    )
-    # Camera frame, R^T (x - origin) row by row; the camera looks along -z.
-    local = np.einsum("nsk,nkj->nsj", world - origins[:, None, :], rotations)
-    ahead = -local[..., 2]  # [N, S]
-    front = ahead > radius * (1.0 + 1e-9) + 1e-9
-    across = ~front & (ahead >= -radius)
-    cols = self._tangent_span(local[..., 0], ahead, radius, focal, cam.width)
-    # Image rows run down while the camera's y runs up.
-    rows = self._tangent_span(-local[..., 1], ahead, radius, focal, cam.height)
-    _fill_rectangles(mask, front, rows, cols)
-    if across.any():
-      frame, sphere = np.nonzero(across)
-      self._mask_cones(cam, frame, local[frame, sphere], radius[sphere], mask)
-
-  def _mask_boxes(
-    self,
-    cam: DepthCamera,
-    focal: float,
-    shapes: CullShapes,
-    xpos: np.ndarray,
-    xmat: np.ndarray,
-    origins: np.ndarray,
-    rotations: np.ndarray,
-    mask: np.ndarray,
-  ) -> None:
-    """A box cut at ``NEAR_M`` ahead of the camera is a convex polytope whose
-    vertices are its corners ahead of the cut and its edges' crossings of it; its
-    image lies within the pixel rectangle of those vertices' images."""
-    owner = shapes.box_owner
-    if owner.size == 0:
-      return
-    world = xpos[:, owner, None] + np.einsum(
-      "nbij,bcj->nbci", xmat[:, owner], shapes.box_corners
-    )
-    local = np.einsum("nbck,nkj->nbcj", world - origins[:, None, None, :], rotations)
-    ahead = -local[..., 2]  # [N, B, 8]
-    first, second = BOX_EDGES[:, 0], BOX_EDGES[:, 1]
-    za, zb = ahead[..., first], ahead[..., second]  # [N, B, 12]
-    crosses = (za > NEAR_M) != (zb > NEAR_M)
-    with np.errstate(divide="ignore", invalid="ignore"):
-      share = np.where(crosses, (NEAR_M - za) / (zb - za), 0.0)[..., None]
-    cut = local[..., first, :2] + share * (
-      local[..., second, :2] - local[..., first, :2]
-    )
-    lateral = np.concatenate([local[..., :2], cut], axis=-2)  # [N, B, 20, 2]
-    depth = np.concatenate([ahead, np.full(crosses.shape, NEAR_M)], axis=-1)
-    vertex = np.concatenate([ahead > NEAR_M, crosses], axis=-1)  # [N, B, 20]
-    with np.errstate(divide="ignore", invalid="ignore"):
-      col = lateral[..., 0] / depth * focal + 0.5 * cam.width - 0.5
-      row = -lateral[..., 1] / depth * focal + 0.5 * cam.height - 0.5
-    spans = []
-    for coord, size in ((row, cam.height), (col, cam.width)):
-      low = np.where(vertex, coord, np.inf).min(axis=-1)
-      high = np.where(vertex, coord, -np.inf).max(axis=-1)
-      spans.append(_pixel_span(low, high, size))
-    # Boxes with some of them ahead of the cut.
-    _fill_rectangles(mask, vertex.any(axis=-1), *spans)
-
-  @staticmethod
-  def _tangent_span(
-    lateral: np.ndarray, ahead: np.ndarray, radius: np.ndarray, focal: float, size: int
-  ) -> tuple[np.ndarray, np.ndarray]:
-    """First and one-past-last pixel index, along one image axis, between the two
-    planes through the camera tangent to spheres (``lateral`` and ``ahead``: the
-    centre's coordinates along that axis and along the view) wholly in front."""
-    with np.errstate(invalid="ignore", divide="ignore"):
-      bearing = np.arctan2(lateral, ahead)
-      half = np.arcsin(np.minimum(radius / np.hypot(lateral, ahead), 1.0))
-      low = np.tan(bearing - half) * focal + 0.5 * size - 0.5
-      high = np.tan(bearing + half) * focal + 0.5 * size - 0.5
-    # Spheres not in front give NaN here and are not read.
-    return _pixel_span(low, high, size)
-
-  def _mask_cones(
-    self,
-    cam: DepthCamera,
-    frame: np.ndarray,
-    centre: np.ndarray,
-    radius: np.ndarray,
-    mask: np.ndarray,
-  ) -> None:
-    """Set ``mask`` [N, H, W] True where a ray may hit one of the spheres (sphere i:
-    ``centre[i]`` in the camera frame, ``radius[i]``, in ``frame[i]``) across the
-    camera's plane: outside a sphere, a ray can hit it only within the angle
-    asin(r / |c|) of c. Tested on one ray per block of pixels (``cone_block`` a
-    side), with the angle widened by the most a pixel's ray in the block can
-    deviate from the block's; all True in a frame whose camera is inside one."""
     coarse, widen = self._coarse_rays(cam)
-    block = cone_block(cam.height, cam.width)
-    distance = np.linalg.norm(centre, axis=-1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-      reach = np.arcsin(np.minimum(radius / distance, 1.0)) + widen
-    whole = (distance <= radius) | (reach >= math.pi)
-    mask[frame[whole]] = True
-    cone = ~whole
-    if not cone.any():
-      return
-    unit = centre[cone] / distance[cone, None]
-    hits = np.einsum("bk,gk->gb", coarse, unit) >= np.cos(reach[cone])[:, None]
-    blocks = np.zeros((mask.shape[0], coarse.shape[0]), dtype=bool)
-    np.logical_or.at(blocks, frame[cone], hits)
-    # Each block's test holds for its block x block pixels.
-    pixels = mask.reshape(
-      mask.shape[0], cam.height // block, block, cam.width // block, block
+    mask = np.zeros((count, cam.height, cam.width), dtype=bool)
+    near_mask(
+      mask,
+      xpos,
+      xmat,
+      origins,
+      rotations,
+      shapes.sphere_owner,
+      shapes.sphere_offset,
+      shapes.sphere_radius,
+      shapes.box_owner,
+      shapes.box_corners,
+      BOX_EDGES,
+      focal,
+      coarse,
+      widen,
+      cone_block(cam.height, cam.width),
     )
-    pixels |= blocks.reshape(mask.shape[0], cam.height // block, 1, -1, 1)
+    return mask.reshape(count, -1)
 
   def _bounded_geoms(self, groups: np.ndarray) -> np.ndarray | None:
     """Ids of the rendered geoms other than infinite planes; None if one of them
