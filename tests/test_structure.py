@@ -228,3 +228,24 @@ def test_the_deferred_import_check_sees_one(tmp_path: Path) -> None:
   sample = tmp_path / "sample.py"
   sample.write_text("import os\n\ndef f():\n  from json import dumps\n  return dumps\n")
   assert _deferred_imports(sample) == [(4, "json")]
+
+
+def test_importing_the_scene_first_still_registers_the_tasks() -> None:
+  """Importing mjlab loads this package's tasks (its ``mjlab.tasks`` entry point),
+  and they read the scene's names: a script whose first import is
+  ``dribblelab.scene`` must not find that package half-built, which mjlab would
+  only warn about, leaving no dribbling task registered."""
+  import subprocess
+  import sys
+
+  probe = (
+    "import dribblelab.scene\n"
+    "from mjlab.tasks.registry import list_tasks\n"
+    "print(sum(t.startswith('Dribble-T1-') for t in list_tasks()))\n"
+  )
+  done = subprocess.run(
+    [sys.executable, "-c", probe], capture_output=True, text=True, timeout=300
+  )
+  assert done.returncode == 0, done.stderr[-2000:]
+  assert "Failed to load task package" not in done.stderr, done.stderr[-2000:]
+  assert int(done.stdout.strip().splitlines()[-1]) > 0

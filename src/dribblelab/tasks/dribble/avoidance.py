@@ -75,7 +75,8 @@ from mjlab.envs import ManagerBasedRlEnvCfg
 from mjlab.managers.reward_manager import RewardTermCfg
 from mjlab.managers.termination_manager import TerminationTermCfg
 
-from dribblelab.scene import BALL_RADIUS, OBSTACLE_RADIUS
+from dribblelab.scene.ball import BALL_RADIUS
+from dribblelab.scene.obstacle import OBSTACLE_RADIUS
 from dribblelab.spec import AVOIDANCE_NAMES, BLOCKER_CONTACT_END, AvoidanceName
 from dribblelab.tasks.dribble.mdp import rewards, terminations
 

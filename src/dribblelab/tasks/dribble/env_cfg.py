@@ -26,7 +26,8 @@ from mjlab.viewer import ViewerConfig
 
 from dribblelab.errors import DribbleError
 from dribblelab.robots import t1
-from dribblelab.scene import get_ball_cfg, get_obstacle_cfg
+from dribblelab.scene.ball import get_ball_cfg
+from dribblelab.scene.obstacle import get_obstacle_cfg
 from dribblelab.spec import CONTROL_DT_S
 from dribblelab.tasks.dribble import stages
 from dribblelab.tasks.dribble.mdp import (

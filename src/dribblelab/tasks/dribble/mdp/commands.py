@@ -13,7 +13,7 @@ from mjlab.managers.command_manager import CommandTerm, CommandTermCfg
 from mjlab.utils.lab_api.math import quat_apply_inverse, quat_from_euler_xyz, yaw_quat
 
 from dribblelab.robots.t1 import HOME_KEYFRAME
-from dribblelab.scene import BALL_RADIUS
+from dribblelab.scene.ball import BALL_RADIUS
 from dribblelab.tasks.dribble.mdp.scene_sampler import SceneBatch, sample_scenes
 from dribblelab.tasks.dribble.stages import SUCCESS_RADIUS, SceneParams
 

@@ -10,7 +10,8 @@ from typing import TYPE_CHECKING
 
 import torch
 
-from dribblelab.scene import BALL_RADIUS, OBSTACLE_RADIUS
+from dribblelab.scene.ball import BALL_RADIUS
+from dribblelab.scene.obstacle import OBSTACLE_RADIUS
 from dribblelab.spec import is_blocked
 from dribblelab.tasks.dribble.mdp import geometry
 from dribblelab.tasks.dribble.mdp.rewards import contact_indicator

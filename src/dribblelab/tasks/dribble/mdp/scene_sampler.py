@@ -13,7 +13,7 @@ from dataclasses import dataclass, fields
 
 import torch
 
-from dribblelab.scene import OBSTACLE_PARK_XY
+from dribblelab.scene.obstacle import OBSTACLE_PARK_XY
 from dribblelab.tasks.dribble.stages import OBSTACLE_MODE_IDS, SceneParams
 
 
