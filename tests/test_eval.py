@@ -142,8 +142,13 @@ def test_bad_input_fails_clearly_and_keeps_records(tmp_path):
     run_eval(out, policy="zero", oracle=("ball_vel",))
   with pytest.raises(DribbleError, match="'none' means no true term"):
     run_eval(out, policy="zero", oracle=("none", "ball_vel"))
+  with pytest.raises(DribbleError, match="has no actor: drop --command-bend"):
+    run_eval(out, policy="zero", command_bend=0.9)
   assert (out / "trials.jsonl").read_bytes() == before
   assert main(["eval", "--policy", "zero", "--seeds", "0", "--out", str(out)]) == 2
+  bend = ["eval", "--policy", "zero", "--command-bend", "-1", "--out", str(out)]
+  assert main(bend) == 2
+  assert (out / "trials.jsonl").read_bytes() == before
 
 
 def test_privileged_and_deployable_checkpoints_evaluate(distilled_run, tmp_path):
