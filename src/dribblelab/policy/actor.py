@@ -110,6 +110,7 @@ class PrivilegedEncoderModel(MLPModel):
     )
 
   def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs) -> None:
+    # ``state_dict`` is load_state_dict's own copy: the caller's stays as it was.
     state_dict.setdefault(prefix + COMMAND_BEND_KEY, getattr(self, COMMAND_BEND_KEY))
     super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 

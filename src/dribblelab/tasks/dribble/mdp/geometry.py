@@ -121,7 +121,8 @@ def reward_ball_cmd_w(
 ) -> torch.Tensor:
   """The ball velocity [B, 2] the tracking rewards pay for: the command itself, or,
   with ``detour_clearance`` > 0, the command bent around a blocking obstacle
-  (:func:`detour_velocity`). The actor still observes the straight command."""
+  (:func:`detour_velocity`). The actor observes the straight command, unless it
+  bends it itself (the ``bent`` variant, :mod:`policy.command_bend`)."""
   term = target_term(env)
   if detour_clearance <= 0.0:
     return term.ball_cmd_w
