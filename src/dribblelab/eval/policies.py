@@ -166,7 +166,7 @@ class DeployableEvalPolicy:
         self.actor.encode,
         self.latent_source,
       )
-      belief = estimate_with_ball(out, ball_pos)
+      belief = None
     self.head.set_ball_estimate(ball_pos, visible)
     self._estimates = Estimates(
       out.aux["ball_pos"],
@@ -174,9 +174,14 @@ class DeployableEvalPolicy:
       out.aux["obstacle_pos"],
       out.aux["obstacle_vel"],
     )
-    # A bending actor bends around the obstacle of the estimate it acts on: the
-    # module's, on depth only (:mod:`policy.command_bend`).
-    return self.actor.action_mean(self.actor.told_proprio(obs["actor"], belief), z)
+    proprio = obs["actor"]
+    if self.actor.bends:
+      # Around the obstacle of the estimate it acts on: the module's, on depth
+      # only (:mod:`policy.command_bend`).
+      if belief is None:
+        belief = estimate_with_ball(out, ball_pos)
+      proprio = self.actor.told_proprio(proprio, belief)
+    return self.actor.action_mean(proprio, z)
 
   def estimates(self):
     return self._estimates

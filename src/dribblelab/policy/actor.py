@@ -108,31 +108,40 @@ class PrivilegedEncoderModel(MLPModel):
       COMMAND_BEND_KEY,
       torch.tensor([command_bend_m, command_bend_near_m], dtype=torch.float64),
     )
+    # Its values as Python floats, read on every forward without touching the
+    # buffer's device; kept equal to it by set_command_bend and by loading.
+    self._bend = (float(command_bend_m), float(command_bend_near_m))
 
   def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs) -> None:
     # ``state_dict`` is load_state_dict's own copy: the caller's stays as it was.
     state_dict.setdefault(prefix + COMMAND_BEND_KEY, getattr(self, COMMAND_BEND_KEY))
     super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+    clearance, near = getattr(self, COMMAND_BEND_KEY).tolist()
+    self._bend = (clearance, near)
 
   @property
   def command_bend(self) -> tuple[float, float]:
     """(clearance, near) in metres of the planning layer in front of the MLP
     (:mod:`policy.command_bend`); (0, 0): none, the paper's straight command."""
-    clearance, near = getattr(self, COMMAND_BEND_KEY).tolist()
-    return clearance, near
+    return self._bend
+
+  @property
+  def bends(self) -> bool:
+    """Whether this actor bends its command at all."""
+    return self._bend[0] > 0.0
 
   def set_command_bend(self, clearance_m: float, near_m: float) -> None:
     buffer = getattr(self, COMMAND_BEND_KEY)
     buffer.copy_(torch.tensor([clearance_m, near_m], dtype=buffer.dtype))
+    self._bend = (float(clearance_m), float(near_m))
 
   def told_proprio(self, proprio: torch.Tensor, belief: torch.Tensor) -> torch.Tensor:
     """The proprioception the MLP reads: ``proprio`` with its command bent around
     the obstacle of ``belief`` [B, 11] (the truth, or the visual module's estimate,
     in the privileged layout) where this actor bends it; else ``proprio``."""
-    clearance, near = self.command_bend
-    if clearance <= 0.0:
+    if not self.bends:
       return proprio
-    return bent_proprio(proprio, belief, clearance, near)
+    return bent_proprio(proprio, belief, *self._bend)
 
   def _get_latent_dim(self) -> int:
     return self.proprio_dim + self.latent_dim

@@ -73,11 +73,13 @@ class LatentDistillation:
     )
     truth = obs["privileged"]
     z = torch.where(use_teacher, self.actor.encode(truth), z_student)
-    # A bending actor bends around what drives it: the truth for the teacher's
-    # rows, the student's estimate (as evaluation gives it) for the others.
-    belief = torch.where(use_teacher, truth, estimate_with_ball(out, aim[0]))
-    told = self.actor.told_proprio(obs["actor"], belief)
-    return self.actor.action_mean(told, z), out, tuple(aim)
+    proprio = obs["actor"]
+    if self.actor.bends:
+      # Around what drives it: the truth for the teacher's rows, the student's
+      # estimate (as evaluation gives it) for the others.
+      belief = torch.where(use_teacher, truth, estimate_with_ball(out, aim[0]))
+      proprio = self.actor.told_proprio(proprio, belief)
+    return self.actor.action_mean(proprio, z), out, tuple(aim)
 
   def losses(
     self, out: VisualOutput, privileged: torch.Tensor, visible: torch.Tensor
