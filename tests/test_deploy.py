@@ -15,7 +15,13 @@ import torch
 from dribblelab.checkpoints import load_checkpoint
 from dribblelab.cli import main
 from dribblelab.configs import BenchConfig, PlayConfig
-from dribblelab.deploy.export import DEPLOYABLE_INPUTS, ExportConfig, export
+from dribblelab.deploy.export import (
+  DEPLOYABLE_INPUTS,
+  DEPLOYABLE_OUTPUTS,
+  ExportConfig,
+  export,
+  onnx_export,
+)
 from dribblelab.errors import DribbleError
 from dribblelab.policy.deployable import DeployablePolicy
 from dribblelab.policy.visual import bf16_matmul_in_hardware
@@ -77,35 +83,44 @@ def test_onnx_matches_pytorch_over_a_recurrent_rollout(distilled_run, exported):
   assert [i.name for i in session.get_inputs()] == list(DEPLOYABLE_INPUTS)
 
 
-def test_encoder_latent_source_exports_the_encoder_on_the_estimate(
-  distilled_run, tmp_path
-):
-  """With latent source ``encoder`` the exported graph maps the module's estimate
-  through the phase-1 encoder, as evaluation does, and ONNX runs it alike."""
-  from dribblelab.deploy.export import DEPLOYABLE_OUTPUTS, onnx_export
-  from dribblelab.policy.visual import privileged_estimate
-
-  visual, actor = _distilled_parts(distilled_run)
-  policy = DeployablePolicy(visual, actor, "encoder")
-  generator = torch.Generator().manual_seed(1)
-  inputs = (
+def _one_frame(seed: int) -> tuple[torch.Tensor, ...]:
+  """The deployable graph's inputs for one random frame: proprioception, head
+  angles, depth and a zero recurrent state."""
+  generator = torch.Generator().manual_seed(seed)
+  return (
     torch.randn(1, 73, generator=generator),
     torch.rand(1, 2, generator=generator) - 0.5,
     torch.rand(1, 1, 108, 192, generator=generator),
     torch.zeros(1, 256),
   )
+
+
+def _assert_onnx_runs_alike(policy, inputs, expected_outputs, path) -> None:
+  """Export ``policy`` to ``path`` and check that ONNX Runtime gives its outputs."""
+  onnx_export(policy, inputs, path, DEPLOYABLE_INPUTS, DEPLOYABLE_OUTPUTS)
+  session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+  feed = dict(zip(DEPLOYABLE_INPUTS, (x.numpy() for x in inputs), strict=True))
+  for expected, onnx in zip(expected_outputs, session.run(None, feed), strict=True):
+    np.testing.assert_allclose(onnx, expected.numpy(), atol=1e-4, rtol=0)
+
+
+def test_encoder_latent_source_exports_the_encoder_on_the_estimate(
+  distilled_run, tmp_path
+):
+  """With latent source ``encoder`` the exported graph maps the module's estimate
+  through the phase-1 encoder, as evaluation does, and ONNX runs it alike."""
+  from dribblelab.policy.visual import privileged_estimate
+
+  visual, actor = _distilled_parts(distilled_run)
+  policy = DeployablePolicy(visual, actor, "encoder")
+  inputs = _one_frame(seed=1)
   with torch.no_grad():
     got = policy(*inputs)
     out = visual.step(inputs[2], inputs[1], inputs[3])
     z = actor.encode(privileged_estimate(out))
     torch.testing.assert_close(got[0], actor.mlp(actor.actor_input(inputs[0], z)))
     assert not torch.allclose(got[0], DeployablePolicy(visual, actor)(*inputs)[0])
-  onnx_path = tmp_path / "encoder.onnx"
-  onnx_export(policy, inputs, onnx_path, DEPLOYABLE_INPUTS, DEPLOYABLE_OUTPUTS)
-  session = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
-  feed = dict(zip(DEPLOYABLE_INPUTS, (x.numpy() for x in inputs), strict=True))
-  for expected, onnx in zip(got, session.run(None, feed), strict=True):
-    np.testing.assert_allclose(onnx, expected.numpy(), atol=1e-4, rtol=0)
+  _assert_onnx_runs_alike(policy, inputs, got, tmp_path / "encoder.onnx")
 
 
 def test_a_bending_actor_bends_around_the_modules_estimate_in_the_exported_graph(
@@ -114,7 +129,6 @@ def test_a_bending_actor_bends_around_the_modules_estimate_in_the_exported_graph
   """The ``bent`` variant deployed: the graph bends the command around the
   obstacle of the module's own estimate (never a true one: it has none), as
   evaluation does, and ONNX runs it alike."""
-  from dribblelab.deploy.export import DEPLOYABLE_OUTPUTS, onnx_export
   from dribblelab.policy.command_bend import bent_proprio
   from dribblelab.policy.visual import privileged_estimate
   from dribblelab.spec import BALL_COMMAND
@@ -128,13 +142,7 @@ def test_a_bending_actor_bends_around_the_modules_estimate_in_the_exported_graph
       visual.aux_heads[name].bias.copy_(torch.tensor(value))
   actor.set_command_bend(0.9, 0.9)
   policy = DeployablePolicy(visual, actor, "encoder")
-  generator = torch.Generator().manual_seed(2)
-  inputs = (
-    torch.randn(1, 73, generator=generator),
-    torch.rand(1, 2, generator=generator) - 0.5,
-    torch.rand(1, 1, 108, 192, generator=generator),
-    torch.zeros(1, 256),
-  )
+  inputs = _one_frame(seed=2)
   inputs[0][:, BALL_COMMAND] = torch.tensor([0.6, 0.0])
   with torch.no_grad():
     got = policy(*inputs)
@@ -147,12 +155,7 @@ def test_a_bending_actor_bends_around_the_modules_estimate_in_the_exported_graph
     assert not torch.allclose(
       got[0], DeployablePolicy(visual, actor, "encoder")(*inputs)[0]
     )
-  onnx_path = tmp_path / "bending.onnx"
-  onnx_export(policy, inputs, onnx_path, DEPLOYABLE_INPUTS, DEPLOYABLE_OUTPUTS)
-  session = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
-  feed = dict(zip(DEPLOYABLE_INPUTS, (x.numpy() for x in inputs), strict=True))
-  for expected, onnx in zip(got, session.run(None, feed), strict=True):
-    np.testing.assert_allclose(onnx, expected.numpy(), atol=1e-4, rtol=0)
+  _assert_onnx_runs_alike(policy, inputs, got, tmp_path / "bending.onnx")
 
 
 def test_privileged_onnx_matches_the_actor(distilled_run, exported):
