@@ -13,7 +13,7 @@ import torch
 from dribblelab.checkpoints import DribbleError, final_checkpoint
 from dribblelab.cli import main
 from dribblelab.configs import EvalConfig
-from dribblelab.eval.protocol import evaluate
+from dribblelab.eval.protocol import evaluate, trajectory_trials
 from dribblelab.eval.records import read_records
 from dribblelab.report.metrics import summarize
 
@@ -402,3 +402,21 @@ def test_ablation_writes_table4(smoke_run, tmp_path):
   table = (run / "ablation" / "table4_curriculum.md").read_text()
   assert "Stage 1" in table and "Stage 3" in table and "paper" in table
   assert (run / "ablation" / "ablation_heatmap.png").is_file()
+
+
+def test_trajectories_beyond_one_seeds_trials_come_from_the_next_seeds():
+  cfg = EvalConfig(first_seed=100, seeds=3, trials=4, trajectories=6)
+  assert trajectory_trials(cfg) == {
+    (100, 0),
+    (100, 1),
+    (100, 2),
+    (100, 3),
+    (101, 0),
+    (101, 1),
+  }
+  # More than the condition has: every trial, none past the last seed.
+  every = trajectory_trials(
+    EvalConfig(first_seed=100, seeds=3, trials=4, trajectories=50)
+  )
+  assert len(every) == 12 and max(seed for seed, _ in every) == 102
+  assert trajectory_trials(EvalConfig(trajectories=0)) == set()

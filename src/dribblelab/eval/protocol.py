@@ -225,10 +225,18 @@ def _run_batch(
       condition,
       trials,
       observers,
-      trajectories={(cfg.first_seed, t) for t in range(cfg.trajectories)},
+      trajectories=trajectory_trials(cfg),
     )
   finally:
     env.close()
+
+
+def trajectory_trials(cfg: EvalConfig) -> set[tuple[int, int]]:
+  """The (seed, trial) pairs whose trajectories are kept: the condition's first
+  ``cfg.trajectories`` trials in seed order, so asking for more than one seed's
+  trials takes the next seeds' too."""
+  count = min(cfg.trajectories, cfg.seeds * cfg.trials)
+  return {(cfg.first_seed + k // cfg.trials, k % cfg.trials) for k in range(count)}
 
 
 class _Progress:
