@@ -183,6 +183,19 @@ def test_two_runs_are_compared_block_by_block(tmp_path):
   assert float(rows[2][col["return"]]) == pytest.approx(74.5)  # mean of 50..99
 
 
+def test_robust_fine_tunes_are_compared_with_the_blockers_columns(tmp_path):
+  from dribblelab.report.curves import compare_columns, write_comparison
+
+  for run in ("first", "second"):
+    _log_stage0(tmp_path / run / "robust", 60, lambda it: (1.0, 1.0), 1.0)
+  written = write_comparison([tmp_path / "first", tmp_path / "second"], tmp_path / "c")
+  assert [p.name for p in written] == ["compare_robust.png", "compare_robust.md"]
+  header = [h.strip() for h in written[1].read_text().splitlines()[0].split("|")]
+  assert {"success_share", "imitation", "blocker_contact_share"} <= set(header)
+  assert "obstacle_sensitivity" in compare_columns("stage2")
+  assert "blocker_contact_share" not in compare_columns("stage1")
+
+
 def test_a_comparison_needs_a_shared_stage(tmp_path):
   from dribblelab.report.curves import write_comparison
 

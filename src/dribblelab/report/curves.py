@@ -354,13 +354,21 @@ COMPARE_COLUMNS = {
   ),
   "phase2": ("latent_loss", "ball_pos_error_m", "ball_vel_error_mps", "teacher_mix"),
 }
-"""What a comparison of two runs of a stage puts side by side; stages 1-3 as stage 0
-plus the imitation loss."""
+"""What a comparison of two runs of a stage puts side by side; see
+:func:`compare_columns` for the stages after stage 0."""
+OBSTACLE_STAGES = ("stage2", "stage3", "robust")
+"""The stages with obstacles, whose comparisons also show how the blocker fares."""
 
 
 def compare_columns(stage: str) -> tuple[str, ...]:
-  if stage in ("stage1", "stage2", "stage3"):
-    return (*COMPARE_COLUMNS["stage0"][:-1], "imitation")
+  """Stage 1 as stage 0 with the imitation loss; the obstacle stages (2, 3 and the
+  robust fine-tune) also with the share of episodes that touch the blocker and the
+  actor's logged sensitivity to it (issue 25)."""
+  if stage == "stage1" or stage in OBSTACLE_STAGES:
+    columns = (*COMPARE_COLUMNS["stage0"][:-1], "imitation")
+    if stage in OBSTACLE_STAGES:
+      columns += ("blocker_contact_share", "obstacle_sensitivity")
+    return columns
   return COMPARE_COLUMNS["phase2" if stage in PHASE2_FOLDERS else stage]
 
 
