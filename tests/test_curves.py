@@ -191,9 +191,9 @@ def test_robust_fine_tunes_are_compared_with_the_blockers_columns(tmp_path):
   written = write_comparison([tmp_path / "first", tmp_path / "second"], tmp_path / "c")
   assert [p.name for p in written] == ["compare_robust.png", "compare_robust.md"]
   header = [h.strip() for h in written[1].read_text().splitlines()[0].split("|")]
-  assert {"success_share", "imitation", "blocker_contact_share"} <= set(header)
+  assert {"success_share", "imitation", "robot_obstacle_touched"} <= set(header)
   assert "obstacle_sensitivity" in compare_columns("stage2")
-  assert "blocker_contact_share" not in compare_columns("stage1")
+  assert "robot_obstacle_touched" not in compare_columns("stage1")
 
 
 def test_a_comparison_needs_a_shared_stage(tmp_path):

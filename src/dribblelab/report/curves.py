@@ -367,7 +367,7 @@ def compare_columns(stage: str) -> tuple[str, ...]:
   if stage == "stage1" or stage in OBSTACLE_STAGES:
     columns = (*COMPARE_COLUMNS["stage0"][:-1], "imitation")
     if stage in OBSTACLE_STAGES:
-      columns += ("blocker_contact_share", "obstacle_sensitivity")
+      columns += ("robot_obstacle_touched", "obstacle_sensitivity")
     return columns
   return COMPARE_COLUMNS["phase2" if stage in PHASE2_FOLDERS else stage]
 
