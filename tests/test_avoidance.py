@@ -23,7 +23,13 @@ from dribblelab.policy.probe import (
   obstacle_sensitivity,
   remove_obstacle,
 )
-from dribblelab.spec import BALL_COMMAND, OBSTACLE_POS, OBSTACLE_PRESENT, PROPRIO_DIM
+from dribblelab.spec import (
+  BALL_COMMAND,
+  BALL_POS,
+  OBSTACLE_POS,
+  OBSTACLE_PRESENT,
+  PROPRIO_DIM,
+)
 from dribblelab.tasks.dribble import stages
 from dribblelab.tasks.dribble.avoidance import (
   AVOIDANCE_VARIANTS,
@@ -34,6 +40,7 @@ from dribblelab.tasks.dribble.env_cfg import make_dribble_env_cfg
 from dribblelab.tasks.dribble.mdp.rewards import (
   ball_toward_obstacle,
   obstacle_proximity,
+  robot_ball_yaw,
 )
 from dribblelab.tasks.dribble.mdp.terminations import robot_touched_blocker
 from dribblelab.train.dagger import (
@@ -74,9 +81,12 @@ def _proximity_env(robot_xy, ball_xy, obstacle_xy, present):
   target = SimpleNamespace(
     obstacle_xy_w=torch.tensor(obstacle_xy), obstacle_present=torch.tensor(present)
   )
+  robot = entity(robot_xy)
+  # Facing +x: the heading frame is the world's.
+  robot.data.root_link_quat_w = torch.tensor([[1.0, 0.0, 0.0, 0.0]] * len(robot_xy))
   return SimpleNamespace(
     command_manager=SimpleNamespace(get_term=lambda name: target),
-    scene={"robot": entity(robot_xy), "ball": entity(ball_xy)},
+    scene={"robot": robot, "ball": entity(ball_xy)},
   )
 
 
@@ -110,7 +120,7 @@ def test_the_paper_variant_leaves_the_rewards_as_they_are_and_detour_adds_its_te
   assert robot.params["inner"] > ROBOT_HALF_WIDTH_M
   assert "ball_obstacle_proximity" in detour.rewards
   with pytest.raises(KeyError, match="unknown avoidance variant"):
-    apply_avoidance(detour, "around")
+    apply_avoidance(detour, "sideways")
 
 
 def _stage2_under(variant: str):
@@ -455,3 +465,77 @@ def test_the_bent_variant_is_firm_with_the_actor_bending_as_the_teacher_is_told(
     # The teacher is told the same bend the student reads.
     assert cfg["algorithm"]["imitation_detour_m"] == firm.detour_clearance_m == 0.9
     assert cfg["algorithm"]["imitation_detour_near_m"] == firm.detour_near_m
+
+
+def test_the_robot_faces_a_waypoint_beside_a_blocker_on_its_way_to_the_ball():
+  env = _proximity_env(
+    robot_xy=[[0.0, 0.0]] * 4,
+    ball_xy=[[1.0, 0.0]] * 4,
+    # On the way, 0.1 m to the left; 0.9 m to the side; absent; beyond the ball.
+    obstacle_xy=[[0.5, 0.1], [0.5, 0.9], [0.5, 0.0], [1.5, 0.0]],
+    present=[True, True, False, True],
+  )
+  std = 0.6
+  yaw = robot_ball_yaw(env, std, detour_clearance=0.8)
+  # Row 0: pass on the right, facing (0.5, 0.1 - 0.8) rather than the ball.
+  error = math.atan2(-0.7, 0.5)
+  assert yaw[0].item() == pytest.approx(math.exp(-(error**2) / std**2), rel=1e-6)
+  # The others face the ball, as the paper's term pays everywhere.
+  assert torch.allclose(yaw[1:], torch.ones(3))
+  assert torch.allclose(robot_ball_yaw(env, std), torch.ones(4))
+
+
+def test_the_imitation_term_can_skip_samples_whose_way_to_the_ball_is_blocked():
+  obs, student, _ = make_models(seed=0)
+  _, teacher, _ = make_models(seed=1)
+  obs = obs.clone()
+  privileged = obs["privileged"]
+  privileged[:, BALL_POS] = torch.tensor([1.0, 0.0, 0.0])
+  # Blocking; to the side; absent; behind the robot; beyond the ball; the rest
+  # blocking (0.3 m to the right of the way).
+  obstacles = [(0.5, 0.1), (0.5, 0.9), (0.5, 0.0), (-0.5, 0.0), (1.5, 0.0)]
+  obstacles += [(0.6, -0.3)] * (NUM_ENVS - len(obstacles))
+  privileged[:, OBSTACLE_POS] = torch.tensor(obstacles)
+  privileged[:, OBSTACLE_PRESENT] = 1.0
+  privileged[2, OBSTACLE_PRESENT] = 0.0
+  term = ImitationTerm(teacher, coef=1.0, gate_robot_way=True)
+  kept = term.sample_weight(privileged)
+  assert kept.tolist() == [0.0, 1.0, 1.0, 1.0, 1.0] + [0.0] * (NUM_ENVS - 5)
+  assert ImitationTerm(teacher, coef=1.0).sample_weight(privileged) is None
+
+  class Batch:
+    observations = obs
+
+  student(obs, stochastic_output=True)
+  loss = term.compute_loss(student, Batch(), NUM_ENVS)
+  with torch.no_grad():
+    error = ((student(obs) - teacher(without_obstacle(obs))) ** 2).sum(-1)
+  assert loss.item() == pytest.approx(error[kept > 0].mean().item(), rel=1e-6)
+
+
+def test_the_around_variant_is_firm_with_the_robots_own_way_round(tmp_path):
+  firm, around = AVOIDANCE_VARIANTS["firm"], AVOIDANCE_VARIANTS["around"]
+  assert around == replace(
+    firm, robot_detour_clearance_m=0.8, imitation_gate_robot_way=True
+  )
+  firm_cfg, around_cfg = _stage2_under("firm"), _stage2_under("around")
+  yaw = around_cfg.rewards["robot_ball_yaw"]
+  assert yaw.params.pop("detour_clearance") == pytest.approx(0.8)
+  assert around_cfg.rewards.keys() == firm_cfg.rewards.keys()
+  for name, term in firm_cfg.rewards.items():
+    assert around_cfg.rewards[name].weight == term.weight
+    assert around_cfg.rewards[name].params == term.params
+  init, teacher = tmp_path / "stage1.pt", tmp_path / "stage0.pt"
+  init.touch(), teacher.touch()
+  for name, gated in (("firm", False), ("around", True)):
+    stage = resolve_stage(
+      TrainConfig(
+        run_dir=tmp_path / "run",
+        device="cpu",
+        stage=2,
+        avoidance=name,
+        init=init,
+        teacher=teacher,
+      )
+    )
+    assert runner_cfg_dict(stage)["algorithm"]["imitation_gate_robot_way"] is gated

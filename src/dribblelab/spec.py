@@ -35,6 +35,7 @@ AvoidanceName = Literal[
   "steer",
   "halt",
   "bent",
+  "around",
 ]
 """Named obstacle-avoidance variants of stages 2-3 (``tasks.dribble.avoidance``):
 ``paper`` is the paper's 25 reward terms and our imitation term, unchanged."""

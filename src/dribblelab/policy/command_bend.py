@@ -72,6 +72,34 @@ def detour_velocity(
   return torch.where(blocked[:, None], bent, cmd_w)
 
 
+def robot_way_blocked(
+  ball_xy: torch.Tensor, obstacle_xy: torch.Tensor, present: torch.Tensor
+) -> torch.Tensor:
+  """[B] True where the obstacle blocks the robot's own straight way to the ball:
+  the paper's blocked predicate with the robot (the origin of these robot-frame
+  positions [B, 2]) in the ball's place and the ball in the target's.
+
+  Measured (issue 25, session 22): in the static trials where the robot touched
+  the blocker, the ball was beside it or past it and the robot, 0.3-0.5 m short of
+  it, walked straight at the ball through the blocker's edge."""
+  return is_blocked(torch.zeros_like(ball_xy), ball_xy, obstacle_xy, present)
+
+
+def robot_way_to_ball(
+  ball_xy: torch.Tensor,
+  obstacle_xy: torch.Tensor,
+  present: torch.Tensor,
+  clearance: float,
+) -> torch.Tensor:
+  """The direction [B, 2] (unit, robot frame) the robot should walk to reach the
+  ball: straight at it, or, while the obstacle blocks that way
+  (:func:`robot_way_blocked`), at a waypoint ``clearance`` metres beside the
+  obstacle on the shorter way round (the bend of :func:`detour_velocity`)."""
+  to_ball = ball_xy / torch.norm(ball_xy, dim=-1, keepdim=True).clamp(min=1e-6)
+  origin = torch.zeros_like(ball_xy)
+  return detour_velocity(to_ball, origin, ball_xy, obstacle_xy, present, clearance)
+
+
 def bent_proprio(
   proprio: torch.Tensor,
   privileged: torch.Tensor,

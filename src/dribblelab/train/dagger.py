@@ -31,9 +31,14 @@ from dribblelab.policy.actor import (
   privileged_slice,
 )
 from dribblelab.policy.build import check_matches
-from dribblelab.policy.command_bend import bent_proprio
+from dribblelab.policy.command_bend import bent_proprio, robot_way_blocked
 from dribblelab.policy.probe import obstacle_near, obstacle_sensitivity
-from dribblelab.spec import IMITATION_COEF_DEFAULT
+from dribblelab.spec import (
+  BALL_POS,
+  IMITATION_COEF_DEFAULT,
+  OBSTACLE_POS,
+  OBSTACLE_PRESENT,
+)
 from dribblelab.train.mixed_precision import bf16_except_outputs
 from dribblelab.train.phase1 import widen_unseen_inputs
 
@@ -98,6 +103,7 @@ class ImitationTerm:
     student_masked: bool = False,
     detour_clearance_m: float | None = None,
     detour_near_m: float = 0.0,
+    gate_robot_way: bool = False,
   ) -> None:
     self.teacher = teacher
     self.mirror_loss_coeff = coef
@@ -105,6 +111,7 @@ class ImitationTerm:
     self.student_masked = student_masked
     self.detour_clearance_m = detour_clearance_m
     self.detour_near_m = detour_near_m
+    self.gate_robot_way = gate_robot_way
     self.teacher.eval()
     for parameter in self.teacher.parameters():
       parameter.requires_grad_(False)
@@ -131,13 +138,30 @@ class ImitationTerm:
       # dribble like the teacher where there is no obstacle, and says nothing of how
       # it should answer one, so matching it no longer pays for ignoring obstacles.
       return imitation_loss(actor(masked), teacher_mean)
-    weight = None
+    return imitation_loss(
+      actor.output_mean[:original_batch_size],
+      teacher_mean,
+      self.sample_weight(observations[PRIVILEGED_GROUP]),
+    )
+
+  def sample_weight(self, privileged: torch.Tensor) -> torch.Tensor | None:
+    """[B] 1 on the samples the term imitates on, 0 on those left to PPO alone;
+    None: all of them."""
+    kept = None
     if self.gate_m is not None:
       # The teacher never saw an obstacle: near one, imitating it teaches the
-      # student to ignore the obstacle, so those samples are left to PPO alone.
-      near = obstacle_near(observations[PRIVILEGED_GROUP], self.gate_m)
-      weight = (~near).float()
-    return imitation_loss(actor.output_mean[:original_batch_size], teacher_mean, weight)
+      # student to ignore the obstacle.
+      kept = ~obstacle_near(privileged, self.gate_m)
+    if self.gate_robot_way:
+      # The teacher walks straight at the ball, also where that way runs through
+      # the blocker: the touches of issue 25's static trials.
+      way_clear = ~robot_way_blocked(
+        privileged[..., BALL_POS][..., :2],
+        privileged[..., OBSTACLE_POS],
+        privileged[..., OBSTACLE_PRESENT].squeeze(-1) > 0.5,
+      )
+      kept = way_clear if kept is None else kept & way_clear
+    return None if kept is None else kept.float()
 
 
 class DaggerPPO(PPO):
@@ -151,6 +175,7 @@ class DaggerPPO(PPO):
     imitation_student_masked: bool = False,
     imitation_detour_m: float | None = None,
     imitation_detour_near_m: float = 0.0,
+    imitation_gate_robot_way: bool = False,
     imitation_warmup_iterations: int = 0,
     imitation_warmup_lr: float = 5.0e-4,
     init_checkpoint: str | None = None,
@@ -170,6 +195,7 @@ class DaggerPPO(PPO):
     self.imitation_student_masked = imitation_student_masked
     self.imitation_detour_m = imitation_detour_m
     self.imitation_detour_near_m = imitation_detour_near_m
+    self.imitation_gate_robot_way = imitation_gate_robot_way
     self.imitation_warmup_iterations = imitation_warmup_iterations
     self.imitation_warmup_lr = imitation_warmup_lr
     self.iteration = 0
@@ -233,6 +259,7 @@ class DaggerPPO(PPO):
       self.imitation_student_masked,
       self.imitation_detour_m,
       self.imitation_detour_near_m,
+      self.imitation_gate_robot_way,
     )
 
   def update(self) -> dict[str, float]:

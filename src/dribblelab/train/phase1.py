@@ -286,6 +286,7 @@ def runner_cfg_dict(stage: ResolvedStage) -> dict[str, Any]:
     variant.detour_clearance_m if variant.imitation_detour else None
   )
   cfg.algorithm.imitation_detour_near_m = variant.detour_near_m
+  cfg.algorithm.imitation_gate_robot_way = variant.imitation_gate_robot_way
   if variant.actor_bends_command:
     cfg.actor.command_bend_m = variant.detour_clearance_m
     cfg.actor.command_bend_near_m = variant.detour_near_m

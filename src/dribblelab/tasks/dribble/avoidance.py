@@ -65,6 +65,15 @@ blocker. Each variant changes one or both of those causes:
   round is in the input and the actor has only to follow it; the imitation term
   then compares student and teacher on one and the same command. Deployed, the
   bend is taken around the visual module's obstacle estimate.
+- ``around``: ``firm``, and the robot's own way to the ball goes around the blocker:
+  while the blocker stands on the robot's straight way to the ball, the term that
+  makes the robot face the ball (``robot_ball_yaw``) pays for facing a waypoint
+  0.8 m beside the blocker instead, and the imitation term is off on those samples
+  (the stage-0 teacher would walk straight at the ball). Measured before it (issue
+  25, session 22, development seeds): in every static trial where the robot
+  touched the blocker, with or without a bent command, the ball was beside or past
+  the blocker and the robot, 0.3-0.5 m short of it, walked at the ball through the
+  blocker's edge: the ball went around, the robot cut the corner.
 """
 
 from __future__ import annotations
@@ -124,7 +133,19 @@ class AvoidanceVariant:
   (``detour_clearance_m``, ``detour_near_m``), around the obstacle it is given: the
   truth in phase 1, the visual module's estimate once deployed
   (:mod:`policy.command_bend`)."""
+  robot_detour_clearance_m: float = 0.0
+  """> 0: while the obstacle blocks the robot's own straight way to the ball, the
+  robot-ball yaw term pays for facing a waypoint this far beside the obstacle's
+  centre (:func:`policy.command_bend.robot_way_to_ball`)."""
+  imitation_gate_robot_way: bool = False
+  """The imitation term is off on samples where the obstacle blocks the robot's own
+  straight way to the ball (:func:`policy.command_bend.robot_way_blocked`)."""
 
+
+ROBOT_DETOUR_CLEARANCE_M = OBSTACLE_RADIUS + ROBOT_HALF_WIDTH_M + 0.33
+"""The ``around`` variant's waypoint for the robot: 0.8 m from the blocker's centre,
+a third of a metre outside touching (the touching trials' robots passed at
+0.41-0.55 m)."""
 
 _GUIDED_NEAR = AvoidanceVariant(
   imitation_detour=True,
@@ -154,6 +175,11 @@ AVOIDANCE_VARIANTS: dict[str, AvoidanceVariant] = {
   "steer": replace(_FIRM, heading_weight=-6.0),
   "halt": replace(_FIRM, blocker_contact_ends=True),
   "bent": replace(_FIRM, actor_bends_command=True),
+  "around": replace(
+    _FIRM,
+    robot_detour_clearance_m=ROBOT_DETOUR_CLEARANCE_M,
+    imitation_gate_robot_way=True,
+  ),
 }
 assert tuple(AVOIDANCE_VARIANTS) == AVOIDANCE_NAMES, "one row per name of spec"
 
@@ -173,6 +199,10 @@ def apply_avoidance(cfg: ManagerBasedRlEnvCfg, name: AvoidanceName | str) -> Non
     for term in ("ball_velocity_tracking", "ball_heading_tracking"):
       cfg.rewards[term].params["detour_clearance"] = variant.detour_clearance_m
       cfg.rewards[term].params["detour_near"] = variant.detour_near_m
+  if variant.robot_detour_clearance_m > 0.0:
+    cfg.rewards["robot_ball_yaw"].params["detour_clearance"] = (
+      variant.robot_detour_clearance_m
+    )
   if variant.proximity_weight != 0.0:
     robot_touch = OBSTACLE_RADIUS + ROBOT_HALF_WIDTH_M
     ball_touch = OBSTACLE_RADIUS + BALL_RADIUS

@@ -47,6 +47,9 @@ class DaggerPpoCfg(RslRlPpoAlgorithmCfg):
   obstacle (an avoidance variant); None: the command as it is."""
   imitation_detour_near_m: float = 0.0
   """The teacher's bend also holds while the ball is this near the obstacle."""
+  imitation_gate_robot_way: bool = False
+  """The imitation term is off on samples where the obstacle blocks the robot's own
+  straight way to the ball (an avoidance variant)."""
   imitation_warmup_iterations: int = 0
   """The stage's first iterations update the actor by the imitation term alone
   (DAgger's supervised update) and the critic by its value loss."""

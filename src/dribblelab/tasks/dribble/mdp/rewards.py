@@ -14,6 +14,7 @@ from mjlab.managers.scene_entity_config import SceneEntityCfg
 from mjlab.sensor import ContactSensor
 from mjlab.utils.lab_api.math import wrap_to_pi
 
+from dribblelab.policy.command_bend import robot_way_to_ball
 from dribblelab.spec import is_blocked
 from dribblelab.tasks.dribble.mdp import geometry
 from dribblelab.tasks.dribble.stages import SUCCESS_RADIUS
@@ -76,13 +77,26 @@ def ball_heading_tracking(
   return torch.exp(-(angle**2) / std**2) * moving.float()
 
 
-def robot_ball_yaw(env: ManagerBasedRlEnv, std: float) -> torch.Tensor:
-  """exp(-yaw_error^2 / std^2): the robot faces the ball."""
+def robot_ball_yaw(
+  env: ManagerBasedRlEnv, std: float, detour_clearance: float = 0.0
+) -> torch.Tensor:
+  """exp(-yaw_error^2 / std^2): the robot faces the ball. With
+  ``detour_clearance`` > 0 (the ``around`` avoidance variant, not the paper's),
+  while the obstacle blocks the robot's own straight way to the ball it faces a
+  waypoint that far beside the obstacle instead
+  (:func:`policy.command_bend.robot_way_to_ball`)."""
   to_ball = geometry.to_yaw_frame(
     env,
     geometry.ball(env).data.root_link_pos_w[:, :2]
     - geometry.robot(env).data.root_link_pos_w[:, :2],
   )
+  if detour_clearance > 0.0:
+    to_ball = robot_way_to_ball(
+      to_ball,
+      geometry.obstacle_pos_yaw(env),
+      geometry.target_term(env).obstacle_present,
+      detour_clearance,
+    )
   yaw_error = torch.atan2(to_ball[:, 1], to_ball[:, 0])
   return torch.exp(-(yaw_error**2) / std**2)
 
