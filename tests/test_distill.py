@@ -200,6 +200,38 @@ def test_bf16_cnn_follows_fp32_and_chunks_change_nothing():
   assert set(cnn.state_dict()) == set(weights)  # nothing of the mode is saved
 
 
+def _out_of_place(cnn: DepthCNN) -> DepthCNN:
+  """A copy of ``cnn`` whose ELUs write new tensors (torch's default)."""
+  copy_ = copy.deepcopy(cnn)
+  for layers in (copy_.conv, copy_.head):
+    for index, layer in enumerate(layers):
+      if isinstance(layer, torch.nn.ELU):
+        assert layer.inplace
+        layers[index] = torch.nn.ELU()
+  return copy_
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_in_place_elus_give_the_out_of_place_embeddings_and_gradients(precision):
+  torch.manual_seed(0)
+  cnn = DepthCNN().set_compute(precision, FAST_FRAMES_PER_CALL)
+  reference = _out_of_place(cnn)
+  depth = torch.rand(80, 1, H, W)
+
+  def outputs(model: DepthCNN) -> tuple[torch.Tensor, torch.Tensor]:
+    model.zero_grad()
+    out = model(depth)
+    out.pow(2).sum().backward()
+    return out.detach(), torch.cat([p.grad.flatten() for p in model.parameters()])
+
+  (out, grad), (out_ref, grad_ref) = outputs(cnn), outputs(reference)
+  # The forward pass computes the same values; the ELU's backward reads its output
+  # in place of its input, so gradients agree to the precision's rounding.
+  assert torch.equal(out, out_ref)
+  tolerance = 1e-5 if precision == "fp32" else 2e-2
+  assert (grad - grad_ref).norm() / grad_ref.norm() < tolerance
+
+
 def test_cnn_precision_names_resolve_per_device(monkeypatch):
   import dribblelab.policy.visual as visual_module
 

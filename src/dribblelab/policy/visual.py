@@ -103,13 +103,20 @@ class DepthCNN(nn.Module):
 
   def __init__(self) -> None:
     super().__init__()
+    # In-place ELUs: no layer's backward needs the output an ELU overwrites (a
+    # convolution and a linear layer keep their inputs), and the ELU's own backward
+    # reads its output instead of its input. The same values, one feature map less
+    # written and read per layer: phase 2's update took 14% less time (issue 28,
+    # session 22, docs/benchmarks.md).
     layers: list[nn.Module] = []
     for c_in, c_out, kernel, stride, padding in CONV_LAYERS:
-      layers += [nn.Conv2d(c_in, c_out, kernel, stride, padding), nn.ELU()]
+      layers += [nn.Conv2d(c_in, c_out, kernel, stride, padding), nn.ELU(inplace=True)]
     self.conv = nn.Sequential(*layers).to(memory_format=torch.channels_last)
     with torch.no_grad():
       flat = self.conv(torch.zeros(1, 1, DEPTH_HEIGHT, DEPTH_WIDTH)).numel()
-    self.head = nn.Sequential(nn.Flatten(), nn.Linear(flat, EMBED_DIM), nn.ELU())
+    self.head = nn.Sequential(
+      nn.Flatten(), nn.Linear(flat, EMBED_DIM), nn.ELU(inplace=True)
+    )
     self.precision: CnnPrecision = "fp32"
     """How the layers compute (not saved with the weights, which stay fp32):
     fp32, or bf16 under CPU autocast (fp32 weights, bf16 products)."""
