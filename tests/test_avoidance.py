@@ -518,6 +518,10 @@ def test_the_around_variant_is_firm_with_the_robots_own_way_round(tmp_path):
   assert around == replace(
     firm, robot_detour_clearance_m=0.8, imitation_gate_robot_way=True
   )
+  bent = AVOIDANCE_VARIANTS["bent"]
+  assert AVOIDANCE_VARIANTS["bent-around"] == replace(
+    bent, robot_detour_clearance_m=0.8, imitation_gate_robot_way=True
+  )
   firm_cfg, around_cfg = _stage2_under("firm"), _stage2_under("around")
   yaw = around_cfg.rewards["robot_ball_yaw"]
   assert yaw.params.pop("detour_clearance") == pytest.approx(0.8)

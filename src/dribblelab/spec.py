@@ -36,6 +36,7 @@ AvoidanceName = Literal[
   "halt",
   "bent",
   "around",
+  "bent-around",
 ]
 """Named obstacle-avoidance variants of stages 2-3 (``tasks.dribble.avoidance``):
 ``paper`` is the paper's 25 reward terms and our imitation term, unchanged."""

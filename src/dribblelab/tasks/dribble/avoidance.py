@@ -74,6 +74,10 @@ blocker. Each variant changes one or both of those causes:
   touched the blocker, with or without a bent command, the ball was beside or past
   the blocker and the robot, 0.3-0.5 m short of it, walked at the ball through the
   blocker's edge: the ball went around, the robot cut the corner.
+- ``bent-around``: ``bent`` and ``around`` together. Told the bent command, the
+  actor takes the ball wide, and then the robot's straight way to the ball ran
+  within touching of the blocker in 15 of 15 touching trials (session 22): the
+  corner ``around`` pays to walk round.
 """
 
 from __future__ import annotations
@@ -177,6 +181,12 @@ AVOIDANCE_VARIANTS: dict[str, AvoidanceVariant] = {
   "bent": replace(_FIRM, actor_bends_command=True),
   "around": replace(
     _FIRM,
+    robot_detour_clearance_m=ROBOT_DETOUR_CLEARANCE_M,
+    imitation_gate_robot_way=True,
+  ),
+  "bent-around": replace(
+    _FIRM,
+    actor_bends_command=True,
     robot_detour_clearance_m=ROBOT_DETOUR_CLEARANCE_M,
     imitation_gate_robot_way=True,
   ),
