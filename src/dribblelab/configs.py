@@ -368,7 +368,8 @@ class EvalConfig(SimConfig):
   num_envs: Annotated[int, COUNT] = 50
   """Most trials run in parallel (one env per trial)."""
   trajectories: Annotated[int, NON_NEGATIVE] = 3
-  """Trials per condition whose top-down trajectories are saved for plots."""
+  """Trials per condition whose top-down trajectories are saved for plots: the
+  first ones in seed order, across seeds."""
   video: Annotated[int, NON_NEGATIVE] = 0
   """Write an MP4 of the first N trials per condition."""
   verbose: bool = False
