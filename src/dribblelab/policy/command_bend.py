@@ -80,8 +80,8 @@ def robot_way_blocked(
   positions [B, 2]) in the ball's place and the ball in the target's.
 
   Measured (issue 25, session 22): in the static trials where the robot touched
-  the blocker, the ball was beside it or past it and the robot, 0.3-0.5 m short of
-  it, walked straight at the ball through the blocker's edge."""
+  the blocker the ball was beside it or past it, and with the ball bent wide the
+  robot's straight way to it ran within touching of the blocker in 15 of 16."""
   return is_blocked(torch.zeros_like(ball_xy), ball_xy, obstacle_xy, present)
 
 

@@ -70,13 +70,13 @@ blocker. Each variant changes one or both of those causes:
   makes the robot face the ball (``robot_ball_yaw``) pays for facing a waypoint
   0.8 m beside the blocker instead, and the imitation term is off on those samples
   (the stage-0 teacher would walk straight at the ball). Measured before it (issue
-  25, session 22, development seeds): in every static trial where the robot
-  touched the blocker, with or without a bent command, the ball was beside or past
-  the blocker and the robot, 0.3-0.5 m short of it, walked at the ball through the
-  blocker's edge: the ball went around, the robot cut the corner.
+  25, session 22, development seeds): in the static trials where the robot touched
+  the blocker, the ball was beside it or past it in all 16, and the robot's straight
+  way to the ball ran within touching of it in 9 (in 15 of 16 with the ball bent
+  wide): the ball went around, the robot cut the corner.
 - ``bent-around``: ``bent`` and ``around`` together. Told the bent command, the
   actor takes the ball wide, and then the robot's straight way to the ball ran
-  within touching of the blocker in 15 of 15 touching trials (session 22): the
+  within touching of the blocker in 15 of its 15 touching trials (session 22): the
   corner ``around`` pays to walk round.
 """
 
