@@ -106,7 +106,7 @@ class DepthCNN(nn.Module):
     # In-place ELUs: no layer's backward needs the output an ELU overwrites (a
     # convolution and a linear layer keep their inputs), and the ELU's own backward
     # reads its output instead of its input. The same values, one feature map less
-    # written and read per layer: phase 2's update took 11-19% less time (issue 28,
+    # written and read per layer: phase 2's update took 6-19% less time (issue 28,
     # session 22, docs/benchmarks.md).
     layers: list[nn.Module] = []
     for c_in, c_out, kernel, stride, padding in CONV_LAYERS:
