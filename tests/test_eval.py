@@ -115,10 +115,10 @@ def test_first_seed_draws_fresh_scenes(tmp_path):
   )
   assert set(_by_trial(read_records(out / "trials.jsonl"))) == {(7, 0), (8, 0)}
   assert json.loads((out / "protocol.json").read_text())["first_seed"] == 7
-  # Trajectories come from the first seed evaluated, here seed 7.
-  assert [p.name.split("_t")[0] for p in (out / "trajectories").glob("*.npz")] == [
-    "no_obstacle_s7"
-  ]
+  # Trajectories are the first trials in seed order from the first seed evaluated:
+  # three asked for (the default), one trial per seed, so seed 7's and seed 8's.
+  kept = sorted(p.name for p in (out / "trajectories").glob("*.npz"))
+  assert kept == ["no_obstacle_s7_t0.npz", "no_obstacle_s8_t0.npz"]
 
 
 def test_bad_input_fails_clearly_and_keeps_records(tmp_path):
