@@ -37,6 +37,7 @@ AvoidanceName = Literal[
   "bent",
   "around",
   "bent-around",
+  "around-strong",
 ]
 """Named obstacle-avoidance variants of stages 2-3 (``tasks.dribble.avoidance``):
 ``paper`` is the paper's 25 reward terms and our imitation term, unchanged."""

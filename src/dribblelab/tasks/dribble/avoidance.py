@@ -78,6 +78,12 @@ blocker. Each variant changes one or both of those causes:
   actor takes the ball wide, and then the robot's straight way to the ball ran
   within touching of the blocker in 15 of its 15 touching trials (session 22): the
   corner ``around`` pays to walk round.
+- ``around-strong``: ``around``, and a term of its own (``rewards.robot_way_round``,
+  weight 10) pays for facing the waypoint on the steps where the robot's way to
+  the ball is blocked: ``around``'s bend of the yaw term changed its pay by about
+  1.4 per 30 s of static scenes (session 22), too little to move PPO. On the
+  shipped actor's static states this term pays up to 14 per 30 s for facing the
+  waypoint, where ``around``'s bent yaw term pays up to 2.7.
 """
 
 from __future__ import annotations
@@ -144,6 +150,9 @@ class AvoidanceVariant:
   imitation_gate_robot_way: bool = False
   """The imitation term is off on samples where the obstacle blocks the robot's own
   straight way to the ball (:func:`policy.command_bend.robot_way_blocked`)."""
+  robot_way_weight: float = 0.0
+  """> 0: weight of ``rewards.robot_way_round``, paid for facing the waypoint while
+  the obstacle blocks the robot's way to the ball; 0: none."""
 
 
 ROBOT_DETOUR_CLEARANCE_M = OBSTACLE_RADIUS + ROBOT_HALF_WIDTH_M + 0.33
@@ -190,6 +199,12 @@ AVOIDANCE_VARIANTS: dict[str, AvoidanceVariant] = {
     robot_detour_clearance_m=ROBOT_DETOUR_CLEARANCE_M,
     imitation_gate_robot_way=True,
   ),
+  "around-strong": replace(
+    _FIRM,
+    robot_detour_clearance_m=ROBOT_DETOUR_CLEARANCE_M,
+    imitation_gate_robot_way=True,
+    robot_way_weight=10.0,
+  ),
 }
 assert tuple(AVOIDANCE_VARIANTS) == AVOIDANCE_NAMES, "one row per name of spec"
 
@@ -212,6 +227,15 @@ def apply_avoidance(cfg: ManagerBasedRlEnvCfg, name: AvoidanceName | str) -> Non
   if variant.robot_detour_clearance_m > 0.0:
     cfg.rewards["robot_ball_yaw"].params["detour_clearance"] = (
       variant.robot_detour_clearance_m
+    )
+  if variant.robot_way_weight > 0.0:
+    cfg.rewards["robot_way_round"] = RewardTermCfg(
+      func=rewards.robot_way_round,
+      weight=variant.robot_way_weight,
+      params={
+        "clearance": variant.robot_detour_clearance_m,
+        "std": cfg.rewards["robot_ball_yaw"].params["std"],
+      },
     )
   if variant.proximity_weight != 0.0:
     robot_touch = OBSTACLE_RADIUS + ROBOT_HALF_WIDTH_M

@@ -14,7 +14,7 @@ from mjlab.managers.scene_entity_config import SceneEntityCfg
 from mjlab.sensor import ContactSensor
 from mjlab.utils.lab_api.math import wrap_to_pi
 
-from dribblelab.policy.command_bend import robot_way_to_ball
+from dribblelab.policy.command_bend import robot_way_blocked, robot_way_to_ball
 from dribblelab.spec import is_blocked
 from dribblelab.tasks.dribble.mdp import geometry
 from dribblelab.tasks.dribble.stages import SUCCESS_RADIUS
@@ -99,6 +99,31 @@ def robot_ball_yaw(
     )
   yaw_error = torch.atan2(to_ball[:, 1], to_ball[:, 0])
   return torch.exp(-(yaw_error**2) / std**2)
+
+
+def robot_way_round(
+  env: ManagerBasedRlEnv, clearance: float, std: float
+) -> torch.Tensor:
+  """In [0, 1]: while the obstacle blocks the robot's own straight way to the ball
+  (:func:`policy.command_bend.robot_way_blocked`), exp(-yaw_error^2 / std^2) of the
+  robot's heading against the waypoint ``clearance`` beside the obstacle
+  (:func:`policy.command_bend.robot_way_to_ball`); 0 on every other step.
+
+  An avoidance variant (``around-strong``), not the paper's. ``around`` bends the
+  paper's yaw term on those steps, which changed its pay by about 1.4 per 30 s of
+  static scenes against returns of about 100 (issue 25, session 22); this term is
+  paid on those steps alone, at a weight of its own."""
+  to_ball = geometry.to_yaw_frame(
+    env,
+    geometry.ball(env).data.root_link_pos_w[:, :2]
+    - geometry.robot(env).data.root_link_pos_w[:, :2],
+  )
+  obstacle = geometry.obstacle_pos_yaw(env)
+  present = geometry.target_term(env).obstacle_present
+  way = robot_way_to_ball(to_ball, obstacle, present, clearance)
+  yaw_error = torch.atan2(way[:, 1], way[:, 0])
+  blocked = robot_way_blocked(to_ball, obstacle, present)
+  return torch.exp(-(yaw_error**2) / std**2) * blocked.float()
 
 
 class _DistanceProgress:
