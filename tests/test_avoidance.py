@@ -546,21 +546,6 @@ def test_the_around_variant_is_firm_with_the_robots_own_way_round(tmp_path):
     assert runner_cfg_dict(stage)["algorithm"]["imitation_gate_robot_way"] is gated
 
 
-def test_the_way_round_term_pays_only_while_the_robots_way_is_blocked():
-  env = _proximity_env(
-    robot_xy=[[0.0, 0.0]] * 3,
-    ball_xy=[[1.0, 0.0]] * 3,
-    obstacle_xy=[[0.5, 0.1], [0.5, 0.9], [0.5, 0.0]],
-    present=[True, True, False],
-  )
-  pay = robot_way_round(env, clearance=0.8, std=0.6)
-  # Facing +x, the waypoint (0.5, -0.7) off to the right; nothing where the way is
-  # clear or no obstacle is present.
-  error = math.atan2(-0.7, 0.5)
-  assert pay[0].item() == pytest.approx(math.exp(-(error**2) / 0.36), rel=1e-6)
-  assert pay[1:].tolist() == [0.0, 0.0]
-
-
 def test_the_around_strong_variant_is_around_with_the_way_round_term():
   around, strong = _stage2_under("around"), _stage2_under("around-strong")
   term = strong.rewards.pop("robot_way_round")

@@ -510,6 +510,33 @@ def test_ball_toward_obstacle_pays_for_a_ball_rolling_at_a_blocking_obstacle():
   )
 
 
+def test_robot_way_round_pays_for_facing_the_way_round_a_blocker_on_the_way():
+  env = _MockEnv(4)
+  # The robot at the origin, the ball 1 m ahead in the world's +x; the robot faces
+  # +x in rows 0 and 2-3 and the waypoint itself in row 1 (yaw atan2(-0.7, 0.5)).
+  waypoint_yaw = math.degrees(math.atan2(-0.7, 0.5))
+  env.robot.data.root_link_quat_w = _quat([0.0, waypoint_yaw, 0.0, 0.0])
+  env.ball.data.root_link_pos_w = _xyz([(1.0, 0.0)] * 4)
+  # The blocker 0.5 m ahead and 0.1 m to the left (on the way: pass it on the
+  # right, at (0.5, 0.1 - 0.8)), except 0.9 m to the side in row 2 and absent in
+  # row 3.
+  env.target.obstacle_xy_w = torch.tensor(
+    [[0.5, 0.1], [0.5, 0.1], [0.5, 0.9], [0.5, 0.1]]
+  )
+  env.target.obstacle_present = torch.tensor([True, True, True, False])
+  std = 0.6
+  facing_ball = math.exp(-(math.radians(waypoint_yaw) ** 2) / std**2)
+  _close(
+    rewards.robot_way_round(env, clearance=0.8, std=std), [facing_ball, 1.0, 0.0, 0.0]
+  )
+  # The around variant's yaw term pays the same on the way, and the paper's
+  # (facing the ball) elsewhere.
+  _close(
+    rewards.robot_ball_yaw(env, std, detour_clearance=0.8),
+    [facing_ball, 1.0, 1.0, 1.0],
+  )
+
+
 TESTED = {
   "ball_velocity_tracking",
   "ball_speed_tracking",
@@ -527,6 +554,7 @@ TESTED = {
   "face_command_direction",
   "obstacle_proximity",
   "ball_toward_obstacle",
+  "robot_way_round",
 }
 
 

@@ -77,6 +77,15 @@ def ball_heading_tracking(
   return torch.exp(-(angle**2) / std**2) * moving.float()
 
 
+def _ball_from_robot_yaw(env: ManagerBasedRlEnv) -> torch.Tensor:
+  """The ball relative to the robot, planar, in the robot's heading frame [B, 2]."""
+  return geometry.to_yaw_frame(
+    env,
+    geometry.ball(env).data.root_link_pos_w[:, :2]
+    - geometry.robot(env).data.root_link_pos_w[:, :2],
+  )
+
+
 def robot_ball_yaw(
   env: ManagerBasedRlEnv, std: float, detour_clearance: float = 0.0
 ) -> torch.Tensor:
@@ -85,11 +94,7 @@ def robot_ball_yaw(
   while the obstacle blocks the robot's own straight way to the ball it faces a
   waypoint that far beside the obstacle instead
   (:func:`policy.command_bend.robot_way_to_ball`)."""
-  to_ball = geometry.to_yaw_frame(
-    env,
-    geometry.ball(env).data.root_link_pos_w[:, :2]
-    - geometry.robot(env).data.root_link_pos_w[:, :2],
-  )
+  to_ball = _ball_from_robot_yaw(env)
   if detour_clearance > 0.0:
     to_ball = robot_way_to_ball(
       to_ball,
@@ -113,11 +118,7 @@ def robot_way_round(
   paper's yaw term on those steps, which changed its pay by about 1.4 per 30 s of
   static scenes against returns of about 100 (issue 25, session 22); this term is
   paid on those steps alone, at a weight of its own."""
-  to_ball = geometry.to_yaw_frame(
-    env,
-    geometry.ball(env).data.root_link_pos_w[:, :2]
-    - geometry.robot(env).data.root_link_pos_w[:, :2],
-  )
+  to_ball = _ball_from_robot_yaw(env)
   obstacle = geometry.obstacle_pos_yaw(env)
   present = geometry.target_term(env).obstacle_present
   way = robot_way_to_ball(to_ball, obstacle, present, clearance)
