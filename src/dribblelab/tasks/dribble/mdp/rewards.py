@@ -86,6 +86,13 @@ def _ball_from_robot_yaw(env: ManagerBasedRlEnv) -> torch.Tensor:
   )
 
 
+def _facing(direction: torch.Tensor, std: float) -> torch.Tensor:
+  """exp(-yaw_error^2 / std^2) of the robot's heading against ``direction`` [B, 2]
+  (heading frame)."""
+  yaw_error = torch.atan2(direction[:, 1], direction[:, 0])
+  return torch.exp(-(yaw_error**2) / std**2)
+
+
 def robot_ball_yaw(
   env: ManagerBasedRlEnv, std: float, detour_clearance: float = 0.0
 ) -> torch.Tensor:
@@ -102,8 +109,7 @@ def robot_ball_yaw(
       geometry.target_term(env).obstacle_present,
       detour_clearance,
     )
-  yaw_error = torch.atan2(to_ball[:, 1], to_ball[:, 0])
-  return torch.exp(-(yaw_error**2) / std**2)
+  return _facing(to_ball, std)
 
 
 def robot_way_round(
@@ -122,9 +128,8 @@ def robot_way_round(
   obstacle = geometry.obstacle_pos_yaw(env)
   present = geometry.target_term(env).obstacle_present
   way = robot_way_to_ball(to_ball, obstacle, present, clearance)
-  yaw_error = torch.atan2(way[:, 1], way[:, 0])
   blocked = robot_way_blocked(to_ball, obstacle, present)
-  return torch.exp(-(yaw_error**2) / std**2) * blocked.float()
+  return _facing(way, std) * blocked.float()
 
 
 class _DistanceProgress:
@@ -188,11 +193,9 @@ def face_command_direction(
   the robot turns to walk forward, as it must turn to face a ball. A standing
   command (speed under MOVING_BALL_SPEED) pays 1 for any heading."""
   command = env.command_manager.get_command(command_name)[:, :2]
-  bearing = torch.atan2(command[:, 1], command[:, 0])
+  facing = _facing(command, std)
   moving = torch.norm(command, dim=-1) > MOVING_BALL_SPEED
-  return torch.where(
-    moving, torch.exp(-(bearing**2) / std**2), torch.ones_like(bearing)
-  )
+  return torch.where(moving, facing, torch.ones_like(facing))
 
 
 def _gait(env: ManagerBasedRlEnv, command_name: str) -> GaitCommand:
