@@ -130,6 +130,32 @@ def _stage2_under(variant: str):
   return cfg
 
 
+def _assert_same_rewards(cfg, reference) -> None:
+  """``cfg``'s reward table is ``reference``'s: the same terms, weights and params."""
+  assert cfg.rewards.keys() == reference.rewards.keys()
+  for name, term in reference.rewards.items():
+    assert cfg.rewards[name].weight == term.weight
+    assert cfg.rewards[name].params == term.params
+
+
+def _stage2_runner_cfg(tmp_path, avoidance: str) -> dict:
+  """The rsl_rl runner config of stage 2 under ``avoidance`` (resolving a stage
+  only checks that its init and teacher checkpoints exist)."""
+  init, teacher = tmp_path / "stage1.pt", tmp_path / "stage0.pt"
+  init.touch(), teacher.touch()
+  stage = resolve_stage(
+    TrainConfig(
+      run_dir=tmp_path / "run",
+      device="cpu",
+      stage=2,
+      avoidance=avoidance,
+      init=init,
+      teacher=teacher,
+    )
+  )
+  return runner_cfg_dict(stage)
+
+
 def _assert_costs_scaled(base, scaled, factor: float) -> None:
   """Both proximity costs of ``scaled`` weigh ``factor`` times ``base``'s and
   reach their full value at the same (touching) distance."""
@@ -351,10 +377,7 @@ def test_the_steer_variant_is_firm_with_the_heading_cost():
   assert "ball_toward_obstacle" not in firm.rewards
   heading = steer.rewards.pop("ball_toward_obstacle")
   assert heading.func is ball_toward_obstacle and heading.weight < 0
-  assert steer.rewards.keys() == firm.rewards.keys()
-  for name, term in firm.rewards.items():
-    assert steer.rewards[name].weight == term.weight
-    assert steer.rewards[name].params == term.params
+  _assert_same_rewards(steer, firm)
 
 
 def test_the_halt_variant_is_firm_with_an_end_on_touching_a_static_blocker():
@@ -365,10 +388,7 @@ def test_the_halt_variant_is_firm_with_an_end_on_touching_a_static_blocker():
   assert end.params == {"sensor_name": "robot_obstacle_contact"}
   # Nothing else differs: the same reward table and the same other ends.
   assert halt.terminations.keys() == firm.terminations.keys()
-  assert halt.rewards.keys() == firm.rewards.keys()
-  for name, term in firm.rewards.items():
-    assert halt.rewards[name].weight == term.weight
-    assert halt.rewards[name].params == term.params
+  _assert_same_rewards(halt, firm)
 
 
 def _bending_actor(obs: TensorDict, bend: tuple[float, float] = (0.0, 0.0)):
@@ -447,20 +467,8 @@ def test_the_bent_variant_is_firm_with_the_actor_bending_as_the_teacher_is_told(
 ):
   firm, bent = AVOIDANCE_VARIANTS["firm"], AVOIDANCE_VARIANTS["bent"]
   assert bent == replace(firm, actor_bends_command=True)
-  init, teacher = tmp_path / "stage1.pt", tmp_path / "stage0.pt"
-  init.touch(), teacher.touch()  # resolving a stage only checks they exist
   for name, want in (("firm", (0.0, 0.0)), ("bent", (0.9, 0.9))):
-    stage = resolve_stage(
-      TrainConfig(
-        run_dir=tmp_path / "run",
-        device="cpu",
-        stage=2,
-        avoidance=name,
-        init=init,
-        teacher=teacher,
-      )
-    )
-    cfg = runner_cfg_dict(stage)
+    cfg = _stage2_runner_cfg(tmp_path, name)
     actor = (cfg["actor"]["command_bend_m"], cfg["actor"]["command_bend_near_m"])
     assert actor == want
     # The teacher is told the same bend the student reads.
@@ -526,24 +534,10 @@ def test_the_around_variant_is_firm_with_the_robots_own_way_round(tmp_path):
   firm_cfg, around_cfg = _stage2_under("firm"), _stage2_under("around")
   yaw = around_cfg.rewards["robot_ball_yaw"]
   assert yaw.params.pop("detour_clearance") == pytest.approx(0.8)
-  assert around_cfg.rewards.keys() == firm_cfg.rewards.keys()
-  for name, term in firm_cfg.rewards.items():
-    assert around_cfg.rewards[name].weight == term.weight
-    assert around_cfg.rewards[name].params == term.params
-  init, teacher = tmp_path / "stage1.pt", tmp_path / "stage0.pt"
-  init.touch(), teacher.touch()
+  _assert_same_rewards(around_cfg, firm_cfg)
   for name, gated in (("firm", False), ("around", True)):
-    stage = resolve_stage(
-      TrainConfig(
-        run_dir=tmp_path / "run",
-        device="cpu",
-        stage=2,
-        avoidance=name,
-        init=init,
-        teacher=teacher,
-      )
-    )
-    assert runner_cfg_dict(stage)["algorithm"]["imitation_gate_robot_way"] is gated
+    cfg = _stage2_runner_cfg(tmp_path, name)
+    assert cfg["algorithm"]["imitation_gate_robot_way"] is gated
 
 
 def test_the_around_strong_variant_is_around_with_the_way_round_term():
@@ -551,7 +545,4 @@ def test_the_around_strong_variant_is_around_with_the_way_round_term():
   term = strong.rewards.pop("robot_way_round")
   assert term.func is robot_way_round and term.weight == 10.0
   assert term.params == {"clearance": pytest.approx(0.8), "std": 0.6}
-  assert strong.rewards.keys() == around.rewards.keys()
-  for name, reference in around.rewards.items():
-    assert strong.rewards[name].weight == reference.weight
-    assert strong.rewards[name].params == reference.params
+  _assert_same_rewards(strong, around)
