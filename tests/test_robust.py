@@ -11,6 +11,7 @@ from conftest import run_with_stages_0_and_3
 
 from dribblelab.checkpoints import DribbleError, load_checkpoint
 from dribblelab.configs import DistillConfig, TrainConfig
+from dribblelab.policy.build import latent_source_of
 from dribblelab.policy.visual import VisualAdaptationModule
 from dribblelab.sim.env import task_cfg
 from dribblelab.spec import (
@@ -173,6 +174,37 @@ def test_phase2_continues_under_the_fine_tuned_actor(robust_run, distilled_run):
   for key, value in robust["actor_state_dict"].items():
     assert torch.equal(paired["actor_state_dict"][key], value)
   assert paired["infos"]["dribblelab"]["stage3"]["stage"] == "robust"
+
+
+def test_a_module_pairs_with_another_encoders_actor_through_the_encoder(
+  distilled_run, tmp_path
+):
+  """--latent-source encoder: the actor's own encoder reads the module's estimate,
+  so --init-visual may pair a module with an actor of another encoder (a retrained
+  stage 3, issue 25), its weights and the actor's carried unchanged."""
+  from dribblelab.train.distill import distill
+
+  trained = load_checkpoint(distilled_run / "phase2" / "final.pt")
+  actor = distilled_run / "stage0" / "final.pt"  # another encoder
+  paired = load_checkpoint(
+    distill(
+      DistillConfig(
+        checkpoint=actor,
+        init_visual=distilled_run / "phase2" / "final.pt",
+        out_dir=tmp_path / "paired",
+        iterations=int(trained["iter"]) + 1,
+        latent_source="encoder",
+        preset="smoke",
+        device="cpu",
+      )
+    )
+  )
+  assert paired["iter"] == trained["iter"]
+  for key, value in trained["visual_state_dict"].items():
+    assert torch.equal(paired["visual_state_dict"][key], value)
+  for key, value in load_checkpoint(actor)["actor_state_dict"].items():
+    assert torch.equal(paired["actor_state_dict"][key], value)
+  assert latent_source_of(paired, actor) == "encoder"
 
 
 def test_phase2_continues_from_weights_without_optimizer_state(

@@ -238,7 +238,8 @@ class DistillConfig(SimConfig):
   module is paired with the new actor as it is). A shipped policy's weights
   (models/shipped-deployable.pt) work too; Adam then starts afresh. Refused
   unless the two actors share the privileged encoder, whose latent the module
-  was trained to produce."""
+  was trained to produce, or --latent-source is encoder (the actor's own encoder
+  then reads the module's estimate, never its latent)."""
   warm_start_visual: Annotated[Path | None, INPUT_FILE] = None
   """Start a fresh phase 2 (iteration 0, Adam afresh, the preset's teacher
   schedule) from the visual module's weights in this phase-2 checkpoint or shipped

@@ -166,11 +166,16 @@ def _init_visual(
   if cfg.init_visual is None:
     return None
   data = read_phase2_checkpoint(cfg.init_visual, "--init-visual")
-  if not module_fits_encoder(data, teacher_data):
+  # With the encoder as the latent source the actor reads the module's estimate of
+  # ball and obstacle through its own encoder, never the module's latent: a module
+  # then drives an actor of any encoder, and its estimates do not depend on which.
+  if cfg.latent_source != "encoder" and not module_fits_encoder(data, teacher_data):
     raise DribbleError(
       f"--init-visual '{cfg.init_visual}' was trained to produce another encoder's "
       f"latent than the actor of '{source}' reads: pair it only with a fine-tune "
-      "whose encoder was frozen (dribble train --stage robust)."
+      "whose encoder was frozen (dribble train --stage robust), or with "
+      "--latent-source encoder, where the actor's own encoder reads the module's "
+      "estimate."
     )
   first = int(data["iter"]) + 1
   if cfg.iterations is not None and cfg.iterations < first:
