@@ -14,7 +14,6 @@ from mjlab.envs import mdp as envs_mdp
 from dribblelab.checkpoints import DribbleError, load_checkpoint
 from dribblelab.configs import TrainConfig
 from dribblelab.policy.visual import privileged_estimate
-from dribblelab.shipped import SHIPPED_DIR
 from dribblelab.sim import env as sim_env
 from dribblelab.sim.mujoco_c import on_all_cores
 from dribblelab.tasks.dribble.env_cfg import (
@@ -130,6 +129,35 @@ def test_the_fine_tune_trains_the_actor_on_the_estimate_and_keeps_the_encoder(
     )
 
 
+def test_the_loop_fine_tunes_an_actor_of_another_encoder(
+  smoke_run, distilled_run, module_path, tmp_path
+):
+  """The loop hands the actor the module's estimate, which the actor's own encoder
+  maps to its latent: a module distilled beside another encoder's actor drives it
+  (issue 25: an actor whose stages 2-3 were retrained)."""
+  from dribblelab.train.phase1 import train_stage
+
+  run = run_with_stages_0_and_3(smoke_run, tmp_path / "run")
+  other = distilled_run / "stage0" / "final.pt"  # not the module's actor's encoder
+  before = load_checkpoint(other)["actor_state_dict"]
+  smoke = load_checkpoint(run / "stage3" / "final.pt")["actor_state_dict"]
+  encoder = [key for key in before if key.startswith("encoder.")]
+  assert encoder and not all(torch.equal(before[k], smoke[k]) for k in encoder)
+  final = train_stage(
+    TrainConfig(
+      stage="robust",
+      run_dir=run,
+      preset="smoke",
+      device="cpu",
+      module_in_loop=module_path,
+      init=other,
+    )
+  )
+  after = load_checkpoint(final)["actor_state_dict"]
+  assert all(torch.equal(before[k], after[k]) for k in encoder)
+  assert not torch.equal(before["mlp.0.weight"], after["mlp.0.weight"])
+
+
 def test_module_in_loop_is_refused_where_it_does_not_apply(
   smoke_run, module_path, tmp_path
 ):
@@ -152,16 +180,6 @@ def test_module_in_loop_is_refused_where_it_does_not_apply(
   with pytest.raises(DribbleError, match="not a phase-2 checkpoint"):
     train_stage(
       TrainConfig(stage="robust", module_in_loop=run / "stage3" / "final.pt", **common)
-    )
-  # The shipped actor's encoder is not the smoke run's, for which the module trained.
-  with pytest.raises(DribbleError, match="another encoder"):
-    train_stage(
-      TrainConfig(
-        stage="robust",
-        module_in_loop=module_path,
-        init=SHIPPED_DIR / "shipped-privileged.pt",
-        **common,
-      )
     )
   assert not (run / "robust").exists()  # nothing written by a refused request
   with pytest.raises(DribbleError, match="only to the task"):

@@ -151,7 +151,8 @@ class TrainConfig(SimConfig):
   the actor's privileged inputs from depth at every step, the head aimed from its
   ball estimate (task Dribble-T1-Robust-Module): the actor trains on the inputs
   the deployable policy with ``--latent-source encoder`` gives it on a robot.
-  Our addition; the module must have been trained for the --init actor's encoder.
+  Our addition; the module may have been distilled beside another actor: the
+  --init actor's own encoder maps its estimate, and its latent is not read.
   It renders depth and runs the module in fp32 at every step: about 1,200
   samples/s at 512 envs on two cores, against 4,800 at 1,024 for the privileged
   fine-tune (docs/training.md)."""

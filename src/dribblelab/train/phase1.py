@@ -32,11 +32,7 @@ from dribblelab.console import LOG_NAME, append_log, captured_stdout
 from dribblelab.device import resolve_device
 from dribblelab.errors import require_positive
 from dribblelab.files import atomic_write_text
-from dribblelab.policy.build import (
-  check_matches,
-  module_fits_encoder,
-  read_phase2_checkpoint,
-)
+from dribblelab.policy.build import check_matches, read_phase2_checkpoint
 from dribblelab.sim import resolve_backend
 from dribblelab.sim.env import build_env, task_cfg
 from dribblelab.spec import AVOIDANCE_NAMES
@@ -208,7 +204,8 @@ def resolve_stage(cfg: TrainConfig) -> ResolvedStage:
 
 def require_module_in_loop_applies(cfg: TrainConfig) -> None:
   """Refuse --module-in-loop where it means nothing, before anything is written
-  (a missing or foreign file is refused where it is read, :func:`require_module_fits`)."""
+  (a missing or foreign file is refused where it is read,
+  :func:`require_phase2_module`)."""
   if cfg.stage != ROBUST:
     raise DribbleError(
       f"--module-in-loop applies to the robust fine-tune only, not to stage "
@@ -239,19 +236,14 @@ def require_same_training(resume_data: dict[str, Any], stage: ResolvedStage) -> 
     )
 
 
-def require_module_fits(
-  module_path: Path, actor_data: dict[str, Any] | None, stage: ResolvedStage
-) -> None:
-  """Refuse a --module-in-loop checkpoint whose module was trained for another
-  encoder than the actor being fine-tuned reads (its latent would mean nothing)."""
-  module_data = read_phase2_checkpoint(module_path, "--module-in-loop")
-  if actor_data is not None and not module_fits_encoder(module_data, actor_data):
-    actor = stage.resume_from or stage.init
-    raise DribbleError(
-      f"--module-in-loop '{module_path}' was trained for another encoder than the "
-      f"actor of '{actor}' reads: pass the module distilled for this actor's stage 3 "
-      "(or a robust fine-tune of it, whose encoder is frozen)."
-    )
+def require_phase2_module(module_path: Path) -> None:
+  """Refuse a --module-in-loop file that is missing or not a phase-2 checkpoint.
+
+  Its module may have been distilled beside an actor of another encoder: the loop
+  gives the actor the module's estimate of ball and obstacle, which the actor's
+  own encoder maps to its latent, and never the module's latent (as the deployable
+  policy with latent source ``encoder`` acts)."""
+  read_phase2_checkpoint(module_path, "--module-in-loop")
 
 
 def inherited_learning_rate(init: dict[str, Any]) -> float | None:
@@ -378,7 +370,7 @@ def train_stage(cfg: TrainConfig) -> Path:
   if resume_data is not None:
     require_same_training(resume_data, stage)
   if stage.module_in_loop is not None:
-    require_module_fits(stage.module_in_loop, init_data or resume_data, stage)
+    require_phase2_module(stage.module_in_loop)
   here = stage_dir(stage.run_dir, stage.stage)
   # Quiet, the env's manager tables and the runner's model printout are kept for
   # train.log, written once the stage's folder exists.
