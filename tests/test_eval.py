@@ -115,8 +115,8 @@ def test_first_seed_draws_fresh_scenes(tmp_path):
   )
   assert set(_by_trial(read_records(out / "trials.jsonl"))) == {(7, 0), (8, 0)}
   assert json.loads((out / "protocol.json").read_text())["first_seed"] == 7
-  # Trajectories are the first trials in seed order from the first seed evaluated:
-  # three asked for (the default), one trial per seed, so seed 7's and seed 8's.
+  # Trajectories are the first trials in seed order, across seeds: three asked
+  # for (the default) and one trial per seed run, so seed 7's and seed 8's.
   kept = sorted(p.name for p in (out / "trajectories").glob("*.npz"))
   assert kept == ["no_obstacle_s7_t0.npz", "no_obstacle_s8_t0.npz"]
 

@@ -204,8 +204,8 @@ def resolve_stage(cfg: TrainConfig) -> ResolvedStage:
 
 def require_module_in_loop_applies(cfg: TrainConfig) -> None:
   """Refuse --module-in-loop where it means nothing, before anything is written
-  (a missing or foreign file is refused where it is read,
-  :func:`require_phase2_module`)."""
+  (a missing or foreign file is refused where it is read, in
+  :func:`train_stage`)."""
   if cfg.stage != ROBUST:
     raise DribbleError(
       f"--module-in-loop applies to the robust fine-tune only, not to stage "
@@ -234,16 +234,6 @@ def require_same_training(resume_data: dict[str, Any], stage: ResolvedStage) -> 
       f"{stage.resume_from} was trained with --module-in-loop {module}: resume "
       "with the same, or train afresh into another --run-dir."
     )
-
-
-def require_phase2_module(module_path: Path) -> None:
-  """Refuse a --module-in-loop file that is missing or not a phase-2 checkpoint.
-
-  Its module may have been distilled beside an actor of another encoder: the loop
-  gives the actor the module's estimate of ball and obstacle, which the actor's
-  own encoder maps to its latent, and never the module's latent (as the deployable
-  policy with latent source ``encoder`` acts)."""
-  read_phase2_checkpoint(module_path, "--module-in-loop")
 
 
 def inherited_learning_rate(init: dict[str, Any]) -> float | None:
@@ -370,7 +360,11 @@ def train_stage(cfg: TrainConfig) -> Path:
   if resume_data is not None:
     require_same_training(resume_data, stage)
   if stage.module_in_loop is not None:
-    require_phase2_module(stage.module_in_loop)
+    # Refused if missing or not a phase-2 checkpoint. Its module may have been
+    # distilled beside an actor of another encoder: the loop hands the actor the
+    # module's estimate, which the actor's own encoder maps to its latent, and never
+    # the module's latent (as latent source ``encoder`` acts).
+    read_phase2_checkpoint(stage.module_in_loop, "--module-in-loop")
   here = stage_dir(stage.run_dir, stage.stage)
   # Quiet, the env's manager tables and the runner's model printout are kept for
   # train.log, written once the stage's folder exists.
