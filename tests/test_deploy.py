@@ -24,7 +24,7 @@ from dribblelab.deploy.export import (
 )
 from dribblelab.errors import DribbleError
 from dribblelab.policy.deployable import DeployablePolicy
-from dribblelab.policy.visual import bf16_matmul_in_hardware
+from dribblelab.policy.visual import VisualAdaptationModule, bf16_matmul_in_hardware
 from dribblelab.robots import t1
 
 pytestmark = pytest.mark.slow
@@ -102,6 +102,42 @@ def _assert_onnx_runs_alike(policy, inputs, expected_outputs, path) -> None:
   feed = dict(zip(DEPLOYABLE_INPUTS, (x.numpy() for x in inputs), strict=True))
   for expected, onnx in zip(expected_outputs, session.run(None, feed), strict=True):
     np.testing.assert_allclose(onnx, expected.numpy(), atol=1e-4, rtol=0)
+
+
+def test_a_relu_modules_export_runs_relu_as_its_checkpoint_says(
+  distilled_run, exported, tmp_path
+):
+  """Activations hold no weights: the export must build the module with the
+  activation its phase 2 recorded, or the robot would run another network."""
+  import onnx
+
+  from dribblelab.checkpoints import atomic_save
+  from dribblelab.deploy.export import export_checkpoint
+
+  visual, actor = _distilled_parts(distilled_run)
+  data = load_checkpoint(distilled_run / "phase2" / "final.pt")
+  data["infos"]["dribblelab"]["config"]["cnn_activation"] = "relu"
+  path = tmp_path / "relu.pt"
+  atomic_save(data, path)
+  onnx_path = export_checkpoint(path, tmp_path / "out")[0]
+
+  def ops(path) -> list[str]:
+    return [node.op_type for node in onnx.load(str(path)).graph.node]
+
+  # The CNN's five ELUs became ReLUs; the projection's and the actor's stay ELUs.
+  elu_ops, relu_ops = ops(exported / "deployable.onnx"), ops(onnx_path)
+  assert elu_ops.count("Relu") == 0 and relu_ops.count("Relu") == 5
+  assert relu_ops.count("Elu") == elu_ops.count("Elu") - 5 > 0
+  relu_visual = VisualAdaptationModule("relu")
+  relu_visual.load_state_dict(visual.state_dict())
+  relu = DeployablePolicy(relu_visual, actor)
+  inputs = _one_frame(seed=2)
+  session = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
+  feed = dict(zip(DEPLOYABLE_INPUTS, (x.numpy() for x in inputs), strict=True))
+  with torch.no_grad():
+    expected = relu(*inputs)
+  for want, got in zip(expected, session.run(None, feed), strict=True):
+    np.testing.assert_allclose(got, want.numpy(), atol=1e-4, rtol=0)
 
 
 def test_encoder_latent_source_exports_the_encoder_on_the_estimate(
@@ -367,7 +403,7 @@ def test_bench_runs_at_its_smallest_size(tmp_path):
   # ratios' base), and the CNN in both layouts and both precisions, all measured.
   phase2 = text.split("Training throughput, phase 2")[1].split("visual module's CNN")[0]
   for sim in ("mujoco", "warp"):
-    for precision in ("fp32, the batch in one call", "bf16, 64 frames/call"):
+    for precision in ("fp32, the batch in one call, elu", "bf16, 64 frames/call, elu"):
       cells = _row_cells(phase2, f"| {sim} | 2 | {precision} | 1 |")
       # The cpu preset's 8 env groups, capped at the 2 envs: one step per env.
       assert cells[4] == "2"
@@ -389,7 +425,7 @@ def test_bench_runs_at_its_smallest_size(tmp_path):
     assert all(float(c) > 0 for c in row.strip("|").split("|")[1:])
 
 
-def test_bench_times_phase_2_at_each_depth_stride_on_mujoco_c(tmp_path):
+def test_bench_times_phase_2_at_each_depth_stride_and_cnn_activation(tmp_path):
   from dribblelab.bench import bench
 
   strided = dict(distill_envs=2, distill_iterations=1, distill_precisions=("bf16",))
@@ -406,12 +442,15 @@ def test_bench_times_phase_2_at_each_depth_stride_on_mujoco_c(tmp_path):
       sims=["mujoco"],
       tasks=["Dribble-T1-Stage0"],
       distill_depth_strides=(1, 2),
+      distill_activations=("elu", "relu"),
       **strided,
     )
   )
-  assert "--distill-depth-strides 1 2" in text
+  assert "--distill-depth-strides 1 2 --distill-activations elu relu" in text
   phase2 = text.split("Training throughput, phase 2")[1].split("visual module's CNN")[0]
   for stride in (1, 2):
-    cells = _row_cells(phase2, f"| mujoco | 2 | bf16, 64 frames/call | {stride} |")
-    rollout, rendering = float(cells[6]), float(cells[9])
-    assert 0 < rendering < rollout
+    for activation in ("elu", "relu"):
+      cnn = f"bf16, 64 frames/call, {activation}"
+      cells = _row_cells(phase2, f"| mujoco | 2 | {cnn} | {stride} |")
+      rollout, rendering, update = float(cells[6]), float(cells[9]), float(cells[7])
+      assert 0 < rendering < rollout and update > 0

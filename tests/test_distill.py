@@ -201,20 +201,23 @@ def test_bf16_cnn_follows_fp32_and_chunks_change_nothing():
 
 
 def _out_of_place(cnn: DepthCNN) -> DepthCNN:
-  """A copy of ``cnn`` whose ELUs write new tensors (torch's default)."""
+  """A copy of ``cnn`` whose activations write new tensors (torch's default)."""
   copy_ = copy.deepcopy(cnn)
   for layers in (copy_.conv, copy_.head):
     for index, layer in enumerate(layers):
-      if isinstance(layer, torch.nn.ELU):
+      if isinstance(layer, (torch.nn.ELU, torch.nn.ReLU)):
         assert layer.inplace
-        layers[index] = torch.nn.ELU()
+        layers[index] = type(layer)()
   return copy_
 
 
+@pytest.mark.parametrize("activation", ["elu", "relu"])
 @pytest.mark.parametrize("precision", ["fp32", "bf16"])
-def test_in_place_elus_give_the_out_of_place_embeddings_and_gradients(precision):
+def test_in_place_activations_give_the_out_of_place_embeddings_and_gradients(
+  precision, activation
+):
   torch.manual_seed(0)
-  cnn = DepthCNN().set_compute(precision, FAST_FRAMES_PER_CALL)
+  cnn = DepthCNN(activation).set_compute(precision, FAST_FRAMES_PER_CALL)
   reference = _out_of_place(cnn)
   depth = torch.rand(80, 1, H, W)
 
@@ -225,11 +228,59 @@ def test_in_place_elus_give_the_out_of_place_embeddings_and_gradients(precision)
     return out.detach(), torch.cat([p.grad.flatten() for p in model.parameters()])
 
   (out, grad), (out_ref, grad_ref) = outputs(cnn), outputs(reference)
-  # The forward pass computes the same values; the ELU's backward reads its output
-  # in place of its input, so gradients agree to the precision's rounding.
+  # The forward pass computes the same values; the activation's backward reads its
+  # output in place of its input, so gradients agree to the precision's rounding.
   assert torch.equal(out, out_ref)
   tolerance = 1e-5 if precision == "fp32" else 2e-2
   assert (grad - grad_ref).norm() / grad_ref.norm() < tolerance
+
+
+def _phase2_data(visual: VisualAdaptationModule, config: dict) -> dict:
+  """A phase-2 checkpoint's contents as load_visual reads them."""
+  return {
+    "visual_state_dict": visual.state_dict(),
+    "infos": {"dribblelab": {"phase": 2, "config": config}},
+  }
+
+
+def test_a_module_is_rebuilt_with_the_cnn_activation_its_checkpoint_names(tmp_path):
+  from dribblelab.policy.build import load_visual
+
+  torch.manual_seed(0)
+  relu = VisualAdaptationModule("relu").eval()
+  assert not any(isinstance(m, torch.nn.ELU) for m in relu.cnn.modules())
+  assert sum(isinstance(m, torch.nn.ReLU) for m in relu.cnn.modules()) == 5
+  depth, head = torch.rand(3, 1, H, W), torch.zeros(3, 2)
+  hidden = relu.initial_hidden(3)
+  with torch.no_grad():
+    expected = relu.step(depth, head, hidden).z
+    path = tmp_path / "final.pt"
+    loaded = load_visual(_phase2_data(relu, {"cnn_activation": "relu"}), path, "cpu")
+    assert torch.equal(loaded.eval().step(depth, head, hidden).z, expected)
+    # The weights alone load into either activation, which gives other outputs:
+    # a checkpoint from before the setting reads as the ELU it was trained with.
+    old = load_visual(_phase2_data(relu, {"seed": 42}), path, "cpu").eval()
+    assert old.cnn.activation == "elu"
+    assert not torch.allclose(old.step(depth, head, hidden).z, expected)
+  with pytest.raises(DribbleError, match="CNN activation 'gelu'"):
+    load_visual(_phase2_data(relu, {"cnn_activation": "gelu"}), path, "cpu")
+  with pytest.raises(ValueError, match="unknown CNN activation 'gelu'"):
+    DepthCNN("gelu")  # type: ignore[arg-type]
+
+
+def test_phase_2_trains_the_activation_of_the_module_it_continues(tmp_path):
+  from dribblelab.train.distill import _cnn_activation
+
+  path = tmp_path / "model_10.pt"
+  relu = _phase2_data(VisualAdaptationModule("relu"), {"cnn_activation": "relu"})
+  unused = (tmp_path / "none.pt", None)
+  seeds = {"--resume": unused, "--init-visual": (path, relu)}
+  assert _cnn_activation(DistillConfig(), {"--resume": unused}) == "elu"
+  assert _cnn_activation(DistillConfig(cnn_activation="relu"), {}) == "relu"
+  assert _cnn_activation(DistillConfig(), seeds) == "relu"
+  assert _cnn_activation(DistillConfig(cnn_activation="relu"), seeds) == "relu"
+  with pytest.raises(DribbleError, match="--init-visual .* CNN activation 'relu'"):
+    _cnn_activation(DistillConfig(cnn_activation="elu"), seeds)
 
 
 def test_cnn_precision_names_resolve_per_device(monkeypatch):
@@ -727,6 +778,7 @@ def test_distill_smoke_writes_a_deployable_checkpoint(distilled_run):
   # The precision the CNN ran at is the resolved one, never "auto".
   config = json.loads((distilled_run / "phase2" / "distill_config.json").read_text())
   assert config["cnn_precision"] == resolve_cnn_compute("auto", "cpu")[0]
+  assert config["cnn_activation"] == "elu"
   # The curves read phase 2's training time and losses from these logs.
   from dribblelab.report.curves import stage_curve
 
@@ -782,3 +834,29 @@ def test_visual_module_of_another_architecture_is_refused(distilled_run, tmp_pat
   data["visual_state_dict"]["cnn.conv.0.weight"] = torch.zeros(8, 1, 5, 5)
   with pytest.raises(DribbleError, match="another architecture"):
     load_visual(data, tmp_path / "x.pt", "cpu")
+
+
+@pytest.mark.slow
+def test_distill_refuses_an_activation_other_than_its_init_visuals(
+  distilled_run, tmp_path
+):
+  from dribblelab.checkpoints import atomic_save
+
+  data = load_checkpoint(distilled_run / "phase2" / "final.pt")
+  data["infos"]["dribblelab"]["config"]["cnn_activation"] = "relu"
+  relu = tmp_path / "relu.pt"
+  atomic_save(data, relu)
+  out = tmp_path / "continued"
+  with pytest.raises(DribbleError, match="CNN activation 'relu', not --cnn-activation"):
+    distill(
+      DistillConfig(
+        run_dir=distilled_run,
+        init_visual=relu,
+        out_dir=out,
+        iterations=int(data["iter"]) + 2,
+        preset="smoke",
+        device="cpu",
+        cnn_activation="elu",
+      )
+    )
+  assert not out.exists()

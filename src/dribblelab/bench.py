@@ -50,6 +50,7 @@ from dribblelab.sim.mujoco_c import physics_threads
 from dribblelab.spec import (
   PRIVILEGED_DIM,
   PROPRIO_DIM,
+  CnnActivation,
   CnnPrecisionName,
   UpdatePrecisionName,
 )
@@ -234,7 +235,8 @@ class DistillRate:
   sim: str
   num_envs: int
   precision: str
-  """The CNN's precision and frames per call, e.g. ``bf16, 64 frames/call``."""
+  """The CNN's precision, frames per call and activation, e.g. ``bf16, 64
+  frames/call, elu``."""
   samples_per_s: float
   rollout_s: float
   """Seconds per iteration in the rollout (physics, depth, the module acting)."""
@@ -263,9 +265,11 @@ def distill_rate(
   sim: str,
   precision: CnnPrecisionName = "fp32",
   depth_stride: int = 1,
+  activation: CnnActivation = "elu",
 ) -> DistillRate:
   """Phase 2 at ``num_envs``: rollout and update as `dribble distill` runs them
-  with the CNN at ``precision`` and the head camera at ``depth_stride``, after one
+  with the CNN at ``precision`` and ``activation`` and the head camera at
+  ``depth_stride``, after one
   warm-up iteration, on a freshly initialised actor and visual module (the rate
   does not depend on the weights)."""
   # The env groups per window of the preset that trains on this device (cpu on a
@@ -281,7 +285,7 @@ def distill_rate(
       env.observation_manager.compute(), env.action_manager.total_action_dim
     ).to(device)
     actor.requires_grad_(False)
-    visual = VisualAdaptationModule().to(device)
+    visual = VisualAdaptationModule(activation).to(device)
     compute = resolve_cnn_compute(precision, device)
     visual.cnn.set_compute(*compute)
     trainer = DistillTrainer(
@@ -318,7 +322,7 @@ def distill_rate(
   return DistillRate(
     sim,
     num_envs,
-    _compute_text(*compute),
+    f"{_compute_text(*compute)}, {activation}",
     samples / wall,
     timings["rollout"] / iterations,
     timings["update"] / iterations,
@@ -612,6 +616,7 @@ def bench(cfg: BenchConfig) -> str:
   train_envs, train_iterations = cfg.train_envs, cfg.train_iterations
   distill_envs, distill_iterations = cfg.distill_envs, cfg.distill_iterations
   precisions, strides = cfg.distill_precisions, cfg.distill_depth_strides
+  activations = cfg.distill_activations
   if not env_counts or min(env_counts) <= 0 or steps <= 0 or repeats <= 0:
     raise DribbleError("--env-counts, --steps and --repeats must all be positive.")
   if train_envs is not None and (train_envs <= 0 or train_iterations <= 0):
@@ -638,6 +643,7 @@ def bench(cfg: BenchConfig) -> str:
       f" --distill-envs {distill_envs} --distill-iterations {distill_iterations}"
       f" --distill-precisions {' '.join(precisions)}"
       f" --distill-depth-strides {' '.join(map(str, strides))}"
+      f" --distill-activations {' '.join(activations)}"
     )
   speed_at_start = machine_speed(device)
   results = env_throughput(env_counts, steps, device, sims, tasks)
@@ -647,10 +653,13 @@ def bench(cfg: BenchConfig) -> str:
     for precision in cfg.train_precisions
   ]
   distilling = [
-    distill_rate(distill_envs, distill_iterations, device, sim, precision, stride)
+    distill_rate(
+      distill_envs, distill_iterations, device, sim, precision, stride, activation
+    )
     for sim in (sims if distill_envs is not None else [])
     for stride in strides
     for precision in precisions
+    for activation in activations
   ]
   layouts = cnn_layouts(CNN_BENCH_BATCH) if distill_envs is not None else None
   latency = policy_latency(repeats)

@@ -32,6 +32,7 @@ from dribblelab.spec import (
   CONDITIONS,
   IMITATION_COEF_DEFAULT,
   AvoidanceName,
+  CnnActivation,
   CnnPrecisionName,
   Condition,
   LatentSource,
@@ -296,6 +297,12 @@ class DistillConfig(SimConfig):
   faster forward and backward on this project's CPU, docs/benchmarks.md) or auto
   (bf16 where the CPU multiplies bf16 in hardware: AMX or AVX512-BF16; fp32
   elsewhere and on CUDA). Evaluation and export always run fp32."""
+  cnn_activation: CnnActivation | None = None
+  """The CNN's nonlinearity: elu (every shipped module) or relu (the same layers;
+  phase 2 costs less per iteration on a CPU, docs/benchmarks.md, issue 28). Default:
+  that of the checkpoint the module continues (--init-visual, --warm-start-visual,
+  --resume), elu for a fresh module. Saved in the checkpoint, which every later use
+  (evaluation, export) builds with."""
   out_of_view: OutOfView = "ground-truth"
   """How the student acts while the ball is out of the camera's view, as evaluation
   runs it: ground-truth (the paper's protocol) puts the true ball position in place
@@ -588,6 +595,9 @@ class BenchConfig:
   distill_precisions: tuple[CnnPrecisionName, ...] = ("fp32", "bf16")
   """CNN precisions to time phase 2 at, side by side in the same run (fp32 is the
   path of sessions 1-11)."""
+  distill_activations: tuple[CnnActivation, ...] = ("elu",)
+  """CNN activations to time phase 2 with (``dribble distill --cnn-activation``;
+  elu is the path of sessions 1-23)."""
   distill_depth_strides: tuple[int, ...] = (1,)
   """Head-camera strides to time phase 2 at (``dribble distill --depth-stride``;
   1 is the path of sessions 1-17), MuJoCo C only."""

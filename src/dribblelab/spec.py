@@ -49,6 +49,13 @@ CnnPrecisionName = Literal["auto", "fp32", "bf16"]
 where the CPU multiplies bf16 in hardware, fp32 elsewhere and on CUDA)."""
 CNN_PRECISION_NAMES: tuple[CnnPrecisionName, ...] = get_args(CnnPrecisionName)
 
+CnnActivation = Literal["elu", "relu"]
+"""The nonlinearity after each of the visual module's CNN layers: ``elu`` (the
+project's module of sessions 1-23, every shipped one) or ``relu`` (the same layers;
+phase 2's update and acting pass cost less on a CPU, issue 28). A phase-2
+checkpoint records its own, and every later use of it builds that one."""
+CNN_ACTIVATIONS: tuple[CnnActivation, ...] = get_args(CnnActivation)
+
 UpdatePrecisionName = CnnPrecisionName
 """The same three names for how phase 1's PPO update computes its MLPs: ``fp32``
 (the path of sessions 1-14), ``bf16`` (CPU autocast on fp32 weights, each model's

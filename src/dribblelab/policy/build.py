@@ -22,7 +22,12 @@ from dribblelab.policy.actor import (
   PrivilegedEncoderModel,
   action_distribution_cfg,
 )
-from dribblelab.spec import LATENT_SOURCES, LatentSource
+from dribblelab.spec import (
+  CNN_ACTIVATIONS,
+  LATENT_SOURCES,
+  CnnActivation,
+  LatentSource,
+)
 
 
 def check_matches(
@@ -94,8 +99,25 @@ def module_fits_encoder(
   )
 
 
+def cnn_activation_of(data: dict[str, Any], path: Path) -> CnnActivation:
+  """The CNN activation a phase-2 checkpoint's module was trained with: its phase
+  2's ``cnn_activation`` (``elu`` for checkpoints from before the setting existed).
+  Activations hold no weights, so the state dict alone cannot tell."""
+  config = checkpoint_meta(data).get("config") or {}
+  activation = config.get("cnn_activation", "elu")
+  if activation not in CNN_ACTIVATIONS:
+    raise DribbleError(
+      f"'{path}' names CNN activation '{activation}', which this version does not "
+      f"know ({', '.join(CNN_ACTIVATIONS)}): use a checkpoint of this version's "
+      "phase 2."
+    )
+  return activation
+
+
 def load_visual(data: dict[str, Any], path: Path, device: str):
-  visual = visual_module.VisualAdaptationModule()
+  """The visual module of phase-2 checkpoint ``data``, with the CNN activation it
+  was trained with."""
+  visual = visual_module.VisualAdaptationModule(cnn_activation_of(data, path))
   try:
     visual.load_state_dict(data["visual_state_dict"])
   except (RuntimeError, KeyError) as exc:

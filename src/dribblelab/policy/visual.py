@@ -23,10 +23,12 @@ import torch.nn as nn
 from dribblelab.robots.t1 import DEPTH_HEIGHT, DEPTH_WIDTH
 from dribblelab.spec import (
   BALL_POS,
+  CNN_ACTIVATIONS,
   LATENT_SOURCES,
   OBSTACLE_PRESENT,
   ORACLE_NONE,
   PRIVILEGED_LAYOUT,
+  CnnActivation,
   CnnPrecisionName,
   LatentSource,
   privileged_slice,
@@ -92,8 +94,20 @@ def resolve_cnn_compute(
   return "bf16", FAST_FRAMES_PER_CALL if on_cpu else None
 
 
+def cnn_nonlinearity(activation: CnnActivation) -> nn.Module:
+  """The layer after each convolution and after the CNN's linear layer, in place."""
+  if activation == "elu":
+    return nn.ELU(inplace=True)
+  if activation == "relu":
+    return nn.ReLU(inplace=True)
+  raise ValueError(
+    f"unknown CNN activation '{activation}': {' or '.join(CNN_ACTIVATIONS)}."
+  )
+
+
 class DepthCNN(nn.Module):
-  """f_cnn: four strided convolutions (ELU) and a linear layer to R^64.
+  """f_cnn: four strided convolutions (ELU, or ReLU where asked) and a linear layer
+  to R^64.
 
   On a 1 x 108 x 192 frame the feature maps are 16x54x96, 32x27x48, 64x14x24 and
   64x7x12; the flattened 5376 values feed the linear layer. Cost per frame:
@@ -101,21 +115,25 @@ class DepthCNN(nn.Module):
   (344,128) in the linear layer, which keeps where in the image the ball is.
   """
 
-  def __init__(self) -> None:
+  def __init__(self, activation: CnnActivation = "elu") -> None:
     super().__init__()
-    # In-place ELUs: no layer's backward needs the output an ELU overwrites (a
-    # convolution and a linear layer keep their inputs), and the ELU's own backward
-    # reads its output instead of its input. The same values, one feature map less
-    # written and read per layer: phase 2's update took 6-19% less time (issue 28,
-    # session 22, docs/benchmarks.md).
+    # In place: no layer's backward needs the output an activation overwrites (a
+    # convolution and a linear layer keep their inputs), and ELU's and ReLU's own
+    # backward read their output instead of their input. The same values, one
+    # feature map less written and read per layer: phase 2's update took 6-19%
+    # less time with ELUs in place (issue 28, session 22, docs/benchmarks.md).
+    # Neither has weights, so the state dict is the same for both: the activation
+    # travels in the checkpoint's config (build.load_visual reads it).
+    self.activation: CnnActivation = activation
     layers: list[nn.Module] = []
     for c_in, c_out, kernel, stride, padding in CONV_LAYERS:
-      layers += [nn.Conv2d(c_in, c_out, kernel, stride, padding), nn.ELU(inplace=True)]
+      conv = nn.Conv2d(c_in, c_out, kernel, stride, padding)
+      layers += [conv, cnn_nonlinearity(activation)]
     self.conv = nn.Sequential(*layers).to(memory_format=torch.channels_last)
     with torch.no_grad():
       flat = self.conv(torch.zeros(1, 1, DEPTH_HEIGHT, DEPTH_WIDTH)).numel()
     self.head = nn.Sequential(
-      nn.Flatten(), nn.Linear(flat, EMBED_DIM), nn.ELU(inplace=True)
+      nn.Flatten(), nn.Linear(flat, EMBED_DIM), cnn_nonlinearity(activation)
     )
     self.precision: CnnPrecision = "fp32"
     """How the layers compute (not saved with the weights, which stay fp32):
@@ -178,9 +196,9 @@ class VisualOutput:
 class VisualAdaptationModule(nn.Module):
   """CNN + GRU + projection, with auxiliary ball and obstacle heads."""
 
-  def __init__(self) -> None:
+  def __init__(self, cnn_activation: CnnActivation = "elu") -> None:
     super().__init__()
-    self.cnn = DepthCNN()
+    self.cnn = DepthCNN(cnn_activation)
     self.gru = nn.GRUCell(EMBED_DIM + HEAD_DIM, HIDDEN_DIM)
     self.proj = nn.Sequential(
       nn.Linear(HIDDEN_DIM, 128), nn.ELU(), nn.Linear(128, LATENT_DIM)

@@ -45,6 +45,7 @@ from dribblelab.errors import require_positive
 from dribblelab.files import atomic_write_text
 from dribblelab.policy.build import (
   actor_from_checkpoint,
+  cnn_activation_of,
   load_visual,
   module_fits_encoder,
   read_phase2_checkpoint,
@@ -58,6 +59,7 @@ from dribblelab.spec import (
   ENDS_PREFIX,
   STUDENT_ENDS_PREFIX,
   TERMINATIONS,
+  CnnActivation,
 )
 from dribblelab.tasks.dribble.env_cfg import (
   HEAD_GROUP,
@@ -198,6 +200,27 @@ def _warm_start(cfg: DistillConfig) -> dict[str, Any] | None:
   return read_phase2_checkpoint(cfg.warm_start_visual, "--warm-start-visual")
 
 
+def _cnn_activation(
+  cfg: DistillConfig, seeds: dict[str, tuple[Path, dict[str, Any] | None]]
+) -> CnnActivation:
+  """The CNN activation of the module this run trains: that of the checkpoint it
+  continues (``seeds``: option name to path and contents, contents None where the
+  option is unused), else ``--cnn-activation``, else elu. A checkpoint's weights
+  were trained through its own activation: another one is refused, not applied."""
+  for option, (path, data) in seeds.items():
+    if data is None:
+      continue
+    trained = cnn_activation_of(data, path)
+    if cfg.cnn_activation not in (None, trained):
+      raise DribbleError(
+        f"{option} '{path}' holds a module trained with CNN activation "
+        f"'{trained}', not --cnn-activation '{cfg.cnn_activation}': drop "
+        f"--cnn-activation (it follows the checkpoint) or pass '{trained}'."
+      )
+    return trained
+  return cfg.cnn_activation or "elu"
+
+
 def distill(cfg: DistillConfig) -> Path:
   """Train phase 2 to its budget; returns RUN/phase2/final.pt."""
   require_positive(
@@ -226,6 +249,14 @@ def distill(cfg: DistillConfig) -> Path:
   # --warm-start-visual only seed a new one (both are checked either way).
   warm_data = _warm_start(cfg)
   init_data = None if resume_data else _init_visual(cfg, teacher_data, source)
+  activation = _cnn_activation(
+    cfg,
+    {
+      "--resume": (resume_from or out_dir, resume_data),
+      "--init-visual": (Path(str(cfg.init_visual)), init_data),
+      "--warm-start-visual": (Path(str(cfg.warm_start_visual)), warm_data),
+    },
+  )
 
   seed = cfg.seed + data_parallel.rank()  # each process its own scenes
   torch.manual_seed(seed)
@@ -243,7 +274,7 @@ def distill(cfg: DistillConfig) -> Path:
     actor = actor_from_checkpoint(teacher_data, env, source)
     for parameter in actor.parameters():
       parameter.requires_grad_(False)
-    visual = VisualAdaptationModule().to(device)
+    visual = VisualAdaptationModule(activation).to(device)
     if warm_data is not None and resume_data is None:
       assert cfg.warm_start_visual is not None
       visual = load_visual(warm_data, cfg.warm_start_visual, device)
@@ -271,6 +302,7 @@ def distill(cfg: DistillConfig) -> Path:
     data_parallel.broadcast_module(visual)
     config = _run_config(cfg, budget, source, device, sim)
     config["cnn_precision"] = precision
+    config["cnn_activation"] = activation
     config["processes"] = data_parallel.world_size()
     if main:
       if cfg.overwrite and out_dir.exists():
