@@ -269,9 +269,10 @@ def distill_rate(
 ) -> DistillRate:
   """Phase 2 at ``num_envs``: rollout and update as `dribble distill` runs them
   with the CNN at ``precision`` and ``activation`` and the head camera at
-  ``depth_stride``, after one
-  warm-up iteration, on a freshly initialised actor and visual module (the rate
-  does not depend on the weights)."""
+  ``depth_stride``, after one warm-up iteration, on a freshly initialised actor and
+  visual module (the arithmetic's cost does not depend on the weights; in the
+  student-driven half of the episodes what the robot does, and so what the camera
+  renders, does)."""
   # The env groups per window of the preset that trains on this device (cpu on a
   # CPU, paper on CUDA), as `dribble distill` splits them.
   preset = "cpu" if torch.device(device).type == "cpu" else "paper"
