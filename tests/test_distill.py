@@ -268,19 +268,96 @@ def test_a_module_is_rebuilt_with_the_cnn_activation_its_checkpoint_names(tmp_pa
     DepthCNN("gelu")  # type: ignore[arg-type]
 
 
-def test_phase_2_trains_the_activation_of_the_module_it_continues(tmp_path):
-  from dribblelab.train.distill import _cnn_activation
+def test_a_module_with_ego_motion_reads_the_robots_motion_but_not_the_command():
+  from dribblelab.spec import BALL_COMMAND, EGO_MOTION
+
+  torch.manual_seed(0)
+  ego = VisualAdaptationModule(ego_motion=True).eval()
+  plain = VisualAdaptationModule().eval()
+  assert ego.gru.input_size == plain.gru.input_size + EGO_MOTION.stop
+  depth, head = torch.rand(4, 1, H, W), torch.rand(4, 2) - 0.5
+  hidden = ego.initial_hidden(4)
+  proprio = torch.randn(4, 73)
+  moved, commanded = proprio.clone(), proprio.clone()
+  moved[:, 2] += 1.0  # the gyro's yaw rate
+  commanded[:, BALL_COMMAND] += 1.0  # the command reads the true ball: never read
+  with torch.no_grad():
+    z = ego.step(depth, head, hidden, proprio).z
+    assert not torch.allclose(ego.step(depth, head, hidden, moved).z, z)
+    assert torch.equal(ego.step(depth, head, hidden, commanded).z, z)
+    # The paper's module reads no proprioception at all.
+    assert torch.equal(
+      plain.step(depth, head, hidden, proprio).z, plain.step(depth, head, hidden).z
+    )
+    # A window through the GRU gives what frame-by-frame steps give.
+    frames, heads = torch.rand(3, 4, 1, H, W), torch.rand(3, 4, 2) - 0.5
+    proprios = torch.randn(3, 4, 73)
+    starts = torch.zeros(3, 4, dtype=torch.bool)
+    window = ego.sequence(frames, heads, hidden, starts, proprios)
+    state = hidden
+    for t in range(3):
+      out = ego.step(frames[t], heads[t], state, proprios[t])
+      state = out.hidden
+      torch.testing.assert_close(window.z[t], out.z, atol=1e-5, rtol=1e-5)
+  with pytest.raises(ValueError, match="pass the actor's proprioception"):
+    ego.step(depth, head, hidden)
+  assert "ego_normalizer._mean" in ego.state_dict()
+  assert not any(key.startswith("ego_normalizer") for key in plain.state_dict())
+
+
+def test_the_ego_motion_statistics_are_learned_in_training_only():
+  from dribblelab.spec import EGO_MOTION
+
+  module = VisualAdaptationModule(ego_motion=True)
+  proprio = 3.0 + 2.0 * torch.randn(512, 73)
+  module.eval().learn_ego_motion_statistics(proprio)
+  assert int(module.ego_normalizer.count) == 0
+  module.train().learn_ego_motion_statistics(proprio)
+  assert int(module.ego_normalizer.count) == 512
+  expected = proprio[:, EGO_MOTION].mean(0)
+  torch.testing.assert_close(module.ego_normalizer.mean, expected)
+  VisualAdaptationModule().learn_ego_motion_statistics(proprio)  # nothing to learn
+
+
+def test_a_module_is_rebuilt_with_ego_motion_where_its_checkpoint_says(tmp_path):
+  from dribblelab.policy.build import load_visual
+
+  torch.manual_seed(0)
+  ego = VisualAdaptationModule(ego_motion=True).train()
+  ego.learn_ego_motion_statistics(torch.randn(64, 73) * 5.0)
+  ego.eval()
+  path = tmp_path / "final.pt"
+  loaded = load_visual(_phase2_data(ego, {"module_ego_motion": True}), path, "cpu")
+  assert loaded.eval().ego_motion
+  depth, head, proprio = torch.rand(2, 1, H, W), torch.zeros(2, 2), torch.randn(2, 73)
+  hidden = ego.initial_hidden(2)
+  with torch.no_grad():
+    got = loaded.step(depth, head, hidden, proprio).z
+    torch.testing.assert_close(got, ego.step(depth, head, hidden, proprio).z)
+  # Read as the paper's module (a config without the setting), the weights do not fit.
+  with pytest.raises(DribbleError, match="another architecture"):
+    load_visual(_phase2_data(ego, {}), path, "cpu")
+
+
+def test_phase_2_builds_the_module_as_the_checkpoint_it_continues(tmp_path):
+  from dribblelab.train.distill import _module_build
 
   path = tmp_path / "model_10.pt"
-  relu = _phase2_data(VisualAdaptationModule("relu"), {"cnn_activation": "relu"})
+  relu = _phase2_data(
+    VisualAdaptationModule("relu", ego_motion=True),
+    {"cnn_activation": "relu", "module_ego_motion": True},
+  )
   unused = (tmp_path / "none.pt", None)
   seeds = {"--resume": unused, "--init-visual": (path, relu)}
-  assert _cnn_activation(DistillConfig(), {"--resume": unused}) == "elu"
-  assert _cnn_activation(DistillConfig(cnn_activation="relu"), {}) == "relu"
-  assert _cnn_activation(DistillConfig(), seeds) == "relu"
-  assert _cnn_activation(DistillConfig(cnn_activation="relu"), seeds) == "relu"
-  with pytest.raises(DribbleError, match="--init-visual .* CNN activation 'relu'"):
-    _cnn_activation(DistillConfig(cnn_activation="elu"), seeds)
+  assert _module_build(DistillConfig(), {"--resume": unused}) == ("elu", False)
+  fresh = DistillConfig(cnn_activation="relu", module_ego_motion=True)
+  assert _module_build(fresh, {}) == ("relu", True)
+  assert _module_build(DistillConfig(), seeds) == ("relu", True)
+  assert _module_build(fresh, seeds) == ("relu", True)
+  with pytest.raises(DribbleError, match="--init-visual .* --cnn-activation relu"):
+    _module_build(DistillConfig(cnn_activation="elu"), seeds)
+  with pytest.raises(DribbleError, match="trained with --module-ego-motion True"):
+    _module_build(DistillConfig(module_ego_motion=False), seeds)
 
 
 def test_cnn_precision_names_resolve_per_device(monkeypatch):
@@ -847,7 +924,7 @@ def test_distill_refuses_an_activation_other_than_its_init_visuals(
   relu = tmp_path / "relu.pt"
   atomic_save(data, relu)
   out = tmp_path / "continued"
-  with pytest.raises(DribbleError, match="CNN activation 'relu', not --cnn-activation"):
+  with pytest.raises(DribbleError, match="--cnn-activation relu, not elu"):
     distill(
       DistillConfig(
         run_dir=distilled_run,
@@ -860,3 +937,52 @@ def test_distill_refuses_an_activation_other_than_its_init_visuals(
       )
     )
   assert not out.exists()
+
+
+@pytest.mark.slow
+def test_phase_2_trains_and_exports_a_module_with_ego_motion(distilled_run, tmp_path):
+  """End to end: phase 2 with --module-ego-motion records it, learns the input's
+  statistics from its rollouts, and the exported graph feeds the module from its
+  proprio input as PyTorch does."""
+  import numpy as np
+  import onnxruntime as ort
+
+  from dribblelab.deploy.export import DEPLOYABLE_INPUTS, export_checkpoint
+  from dribblelab.policy.build import load_visual
+
+  out = tmp_path / "ego"
+  final = distill(
+    DistillConfig(
+      checkpoint=distilled_run / "stage3" / "final.pt",
+      out_dir=out,
+      preset="smoke",
+      device="cpu",
+      iterations=1,
+      module_ego_motion=True,
+    )
+  )
+  data = load_checkpoint(final)
+  assert json.loads((out / "distill_config.json").read_text())["module_ego_motion"]
+  visual = load_visual(data, final, "cpu").eval()
+  assert visual.ego_motion and int(visual.ego_normalizer.count) > 0
+  onnx_path = export_checkpoint(final, tmp_path / "export")[0]
+  session = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
+  generator = torch.Generator().manual_seed(3)
+  proprio = torch.randn(1, 73, generator=generator)
+  inputs = [proprio, torch.zeros(1, 2), torch.rand(1, 1, H, W), torch.zeros(1, 256)]
+  turned = [proprio.clone(), *inputs[1:]]
+  turned[0][0, 2] += 2.0  # a yaw rate: the module's estimate, and so its outputs, move
+
+  def onnx(feed):
+    names = dict(zip(DEPLOYABLE_INPUTS, (x.numpy() for x in feed), strict=True))
+    return session.run(None, names)
+
+  got, got_turned = onnx(inputs), onnx(turned)
+  with torch.no_grad():
+    out = visual.step(inputs[2], inputs[1], inputs[3], proprio)
+  # The graph's outputs after the action: the GRU state, then the ball's and the
+  # obstacle's estimates, as the module computes them in PyTorch.
+  expected = [out.hidden, *(out.aux[k] for k in ("ball_pos", "ball_vel"))]
+  for want, have in zip(expected, got[1:4], strict=True):
+    np.testing.assert_allclose(have, want.numpy(), atol=1e-4, rtol=0)
+  assert np.abs(got_turned[1] - got[1]).max() > 1e-3

@@ -11,7 +11,7 @@ import torch
 from conftest import run_with_stages_0_and_3
 from mjlab.envs import mdp as envs_mdp
 
-from dribblelab.checkpoints import DribbleError, load_checkpoint
+from dribblelab.checkpoints import DribbleError, atomic_save, load_checkpoint
 from dribblelab.configs import TrainConfig
 from dribblelab.policy.visual import privileged_estimate
 from dribblelab.sim import env as sim_env
@@ -180,6 +180,13 @@ def test_module_in_loop_is_refused_where_it_does_not_apply(
   with pytest.raises(DribbleError, match="not a phase-2 checkpoint"):
     train_stage(
       TrainConfig(stage="robust", module_in_loop=run / "stage3" / "final.pt", **common)
+    )
+  ego = load_checkpoint(module_path)
+  ego["infos"]["dribblelab"]["config"]["module_ego_motion"] = True
+  atomic_save(ego, tmp_path / "ego.pt")
+  with pytest.raises(DribbleError, match="reads the robot's own motion"):
+    train_stage(
+      TrainConfig(stage="robust", module_in_loop=tmp_path / "ego.pt", **common)
     )
   assert not (run / "robust").exists()  # nothing written by a refused request
   with pytest.raises(DribbleError, match="only to the task"):

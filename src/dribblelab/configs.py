@@ -303,6 +303,12 @@ class DistillConfig(SimConfig):
   that of the checkpoint the module continues (--init-visual, --warm-start-visual,
   --resume), elu for a fresh module. Saved in the checkpoint, which every later use
   (evaluation, export) builds with."""
+  module_ego_motion: bool | None = None
+  """Ours, off in the paper's module: the GRU also reads how the robot itself moves
+  (the actor's proprioception without its ball-velocity command), so that it can
+  carry a blocker it has walked past and no longer sees (issue 25). Default: as the
+  checkpoint the module continues, off for a fresh module. Saved in the
+  checkpoint; the exported graph feeds it from its proprio input."""
   out_of_view: OutOfView = "ground-truth"
   """How the student acts while the ball is out of the camera's view, as evaluation
   runs it: ground-truth (the paper's protocol) puts the true ball position in place

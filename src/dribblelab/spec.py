@@ -110,6 +110,13 @@ BALL_COMMAND = slice(PROPRIO_DIM - 2, PROPRIO_DIM)
 """Where the commanded ball velocity (heading frame, m/s) lies in the actor's
 proprioceptive group: its last term (a test holds it to the task)."""
 
+EGO_MOTION = slice(0, BALL_COMMAND.start)
+"""The part of the actor's proprioceptive group that says only how the robot itself
+moves (gyro, projected gravity, joint positions and velocities, last action, gait
+clock): all of it but the ball-velocity command, which reads the true ball. What a
+visual module with ``ego_motion`` reads beside its frames."""
+EGO_MOTION_DIM = BALL_COMMAND.start
+
 BALL_POS = privileged_slice("ball_pos")
 BALL_VEL = privileged_slice("ball_vel")
 OBSTACLE_POS = privileged_slice("obstacle_pos")

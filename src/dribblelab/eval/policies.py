@@ -150,7 +150,7 @@ class DeployableEvalPolicy:
     depth = obs["depth"]
     if self.hidden is None:
       self.hidden = self.visual.initial_hidden(depth.shape[0], depth.device)
-    out = self.visual.step(depth, obs[HEAD_GROUP], self.hidden)
+    out = self.visual.step(depth, obs[HEAD_GROUP], self.hidden, obs["actor"])
     self.hidden = out.hidden
     truth = obs["privileged"]
     if self.oracle:

@@ -114,10 +114,20 @@ def cnn_activation_of(data: dict[str, Any], path: Path) -> CnnActivation:
   return activation
 
 
+def ego_motion_of(data: dict[str, Any]) -> bool:
+  """Whether a phase-2 checkpoint's module reads the robot's own motion beside its
+  frames: its phase 2's ``module_ego_motion`` (no for checkpoints from before the
+  setting existed)."""
+  config = checkpoint_meta(data).get("config") or {}
+  return bool(config.get("module_ego_motion", False))
+
+
 def load_visual(data: dict[str, Any], path: Path, device: str):
-  """The visual module of phase-2 checkpoint ``data``, with the CNN activation it
-  was trained with."""
-  visual = visual_module.VisualAdaptationModule(cnn_activation_of(data, path))
+  """The visual module of phase-2 checkpoint ``data``, built as it was trained:
+  its CNN activation, and whether it reads the robot's own motion."""
+  visual = visual_module.VisualAdaptationModule(
+    cnn_activation_of(data, path), ego_motion_of(data)
+  )
   try:
     visual.load_state_dict(data["visual_state_dict"])
   except (RuntimeError, KeyError) as exc:

@@ -56,7 +56,9 @@ class DeployablePolicy(nn.Module):
     depth: torch.Tensor,
     hidden: torch.Tensor,
   ) -> tuple[torch.Tensor, ...]:
-    out = self.visual.step(depth, head_joint_pos, hidden)
+    # The module reads the raw proprioception where it reads ego motion (its own
+    # normaliser inside), as evaluation gives it.
+    out = self.visual.step(depth, head_joint_pos, hidden, proprio)
     estimate = privileged_estimate(out)
     # The depth-only latent of policy.visual.acting_estimate, in one graph.
     z = out.z if self.encoder is None else self.encoder(estimate)

@@ -19,11 +19,14 @@ from typing import Literal
 
 import torch
 import torch.nn as nn
+from rsl_rl.modules import EmpiricalNormalization
 
 from dribblelab.robots.t1 import DEPTH_HEIGHT, DEPTH_WIDTH
 from dribblelab.spec import (
   BALL_POS,
   CNN_ACTIVATIONS,
+  EGO_MOTION,
+  EGO_MOTION_DIM,
   LATENT_SOURCES,
   OBSTACLE_PRESENT,
   ORACLE_NONE,
@@ -194,12 +197,23 @@ class VisualOutput:
 
 
 class VisualAdaptationModule(nn.Module):
-  """CNN + GRU + projection, with auxiliary ball and obstacle heads."""
+  """CNN + GRU + projection, with auxiliary ball and obstacle heads.
 
-  def __init__(self, cnn_activation: CnnActivation = "elu") -> None:
+  With ``ego_motion`` (ours, off in the paper's module) the GRU also reads how the
+  robot itself moves, the actor's proprioception without its command
+  (``spec.EGO_MOTION``), normalised by running statistics the module keeps: a
+  blocker the robot has walked past is out of the camera's view, and without its
+  own motion the GRU cannot carry it along (issue 25, docs/training.md)."""
+
+  def __init__(
+    self, cnn_activation: CnnActivation = "elu", ego_motion: bool = False
+  ) -> None:
     super().__init__()
     self.cnn = DepthCNN(cnn_activation)
-    self.gru = nn.GRUCell(EMBED_DIM + HEAD_DIM, HIDDEN_DIM)
+    self.ego_motion = ego_motion
+    self.ego_normalizer = EmpiricalNormalization(EGO_MOTION_DIM) if ego_motion else None
+    gru_inputs = EMBED_DIM + HEAD_DIM + (EGO_MOTION_DIM if ego_motion else 0)
+    self.gru = nn.GRUCell(gru_inputs, HIDDEN_DIM)
     self.proj = nn.Sequential(
       nn.Linear(HIDDEN_DIM, 128), nn.ELU(), nn.Linear(128, LATENT_DIM)
     )
@@ -216,6 +230,28 @@ class VisualAdaptationModule(nn.Module):
   ) -> torch.Tensor:
     return torch.zeros(batch, HIDDEN_DIM, device=device)
 
+  def learn_ego_motion_statistics(self, proprio: torch.Tensor) -> None:
+    """Fold a batch of the actor's proprioception [B, 73] into the running
+    statistics the ego-motion input is normalised by (in training mode only, as
+    rsl_rl's normaliser; nothing for a module without ego motion)."""
+    if self.ego_normalizer is not None:
+      self.ego_normalizer.update(proprio[..., EGO_MOTION].reshape(-1, EGO_MOTION_DIM))
+
+  def _gru_inputs(
+    self, embedding: torch.Tensor, head: torch.Tensor, proprio: torch.Tensor | None
+  ) -> torch.Tensor:
+    """[..., 66] (embedding, head angles), plus the normalised ego motion [..., 71]
+    where the module reads it from ``proprio`` [..., 73]."""
+    if self.ego_normalizer is None:
+      return torch.cat([embedding, head], dim=-1)
+    if proprio is None:
+      raise ValueError(
+        "this visual module reads the robot's own motion: pass the actor's "
+        "proprioception beside the frames."
+      )
+    ego = self.ego_normalizer(proprio[..., EGO_MOTION])
+    return torch.cat([embedding, head, ego], dim=-1)
+
   def _outputs(self, states: torch.Tensor, hidden: torch.Tensor) -> VisualOutput:
     """Every head on GRU states [..., 256]; ``hidden`` is the last one [B, 256]."""
     z = self.proj(states)
@@ -228,10 +264,16 @@ class VisualAdaptationModule(nn.Module):
     )
 
   def step(
-    self, depth: torch.Tensor, head: torch.Tensor, hidden: torch.Tensor
+    self,
+    depth: torch.Tensor,
+    head: torch.Tensor,
+    hidden: torch.Tensor,
+    proprio: torch.Tensor | None = None,
   ) -> VisualOutput:
-    """One frame per env: depth [B, 1, H, W], head angles [B, 2], hidden [B, 256]."""
-    hidden = self.gru(torch.cat([self.cnn(depth), head], dim=-1), hidden)
+    """One frame per env: depth [B, 1, H, W], head angles [B, 2], hidden [B, 256]
+    and, for a module with ego motion, the actor's proprioception [B, 73]."""
+    inputs = self._gru_inputs(self.cnn(depth), head, proprio)
+    hidden = self.gru(inputs, hidden)
     return self._outputs(hidden, hidden)
 
   def sequence(
@@ -240,13 +282,15 @@ class VisualAdaptationModule(nn.Module):
     head: torch.Tensor,
     hidden: torch.Tensor,
     episode_start: torch.Tensor,
+    proprio: torch.Tensor | None = None,
   ) -> VisualOutput:
-    """Frames [T, B, 1, H, W] and head angles [T, B, 2] from state ``hidden``;
-    ``episode_start`` [T, B] marks frames that begin a new episode, where the GRU
-    state is zeroed first."""
+    """Frames [T, B, 1, H, W], head angles [T, B, 2] (and proprioception [T, B,
+    73] for a module with ego motion) from state ``hidden``; ``episode_start``
+    [T, B] marks frames that begin a new episode, where the GRU state is zeroed
+    first."""
     steps, batch = depth.shape[:2]
     embeddings = self.cnn(depth.flatten(0, 1)).view(steps, batch, EMBED_DIM)
-    inputs = torch.cat([embeddings, head], dim=-1)  # [T, B, 66]
+    inputs = self._gru_inputs(embeddings, head, proprio)  # [T, B, 66 or 137]
     states = []
     for t in range(steps):
       hidden = hidden * (~episode_start[t]).float().unsqueeze(-1)

@@ -46,6 +46,7 @@ from dribblelab.files import atomic_write_text
 from dribblelab.policy.build import (
   actor_from_checkpoint,
   cnn_activation_of,
+  ego_motion_of,
   load_visual,
   module_fits_encoder,
   read_phase2_checkpoint,
@@ -200,25 +201,29 @@ def _warm_start(cfg: DistillConfig) -> dict[str, Any] | None:
   return read_phase2_checkpoint(cfg.warm_start_visual, "--warm-start-visual")
 
 
-def _cnn_activation(
+def _module_build(
   cfg: DistillConfig, seeds: dict[str, tuple[Path, dict[str, Any] | None]]
-) -> CnnActivation:
-  """The CNN activation of the module this run trains: that of the checkpoint it
-  continues (``seeds``: option name to path and contents, contents None where the
-  option is unused), else ``--cnn-activation``, else elu. A checkpoint's weights
-  were trained through its own activation: another one is refused, not applied."""
+) -> tuple[CnnActivation, bool]:
+  """How the module this run trains is built, its CNN activation and whether it
+  reads ego motion: as the checkpoint it continues (``seeds``: option name to path
+  and contents, contents None where the option is unused), else as the config
+  says, else ELU without ego motion. A checkpoint's weights were trained in its
+  own build: another one is refused, not applied."""
   for option, (path, data) in seeds.items():
     if data is None:
       continue
-    trained = cnn_activation_of(data, path)
-    if cfg.cnn_activation not in (None, trained):
-      raise DribbleError(
-        f"{option} '{path}' holds a module trained with CNN activation "
-        f"'{trained}', not --cnn-activation '{cfg.cnn_activation}': drop "
-        f"--cnn-activation (it follows the checkpoint) or pass '{trained}'."
-      )
+    trained = (cnn_activation_of(data, path), ego_motion_of(data))
+    asked = (cfg.cnn_activation, cfg.module_ego_motion)
+    for flag, want, have in zip(
+      ("--cnn-activation", "--module-ego-motion"), asked, trained, strict=True
+    ):
+      if want is not None and want != have:
+        raise DribbleError(
+          f"{option} '{path}' holds a module trained with {flag} {have}, not "
+          f"{want}: drop {flag} (it follows the checkpoint) or pass {have}."
+        )
     return trained
-  return cfg.cnn_activation or "elu"
+  return cfg.cnn_activation or "elu", bool(cfg.module_ego_motion)
 
 
 def distill(cfg: DistillConfig) -> Path:
@@ -249,7 +254,7 @@ def distill(cfg: DistillConfig) -> Path:
   # --warm-start-visual only seed a new one (both are checked either way).
   warm_data = _warm_start(cfg)
   init_data = None if resume_data else _init_visual(cfg, teacher_data, source)
-  activation = _cnn_activation(
+  activation, ego_motion = _module_build(
     cfg,
     {
       "--resume": (resume_from or out_dir, resume_data),
@@ -274,7 +279,7 @@ def distill(cfg: DistillConfig) -> Path:
     actor = actor_from_checkpoint(teacher_data, env, source)
     for parameter in actor.parameters():
       parameter.requires_grad_(False)
-    visual = VisualAdaptationModule(activation).to(device)
+    visual = VisualAdaptationModule(activation, ego_motion).to(device)
     if warm_data is not None and resume_data is None:
       assert cfg.warm_start_visual is not None
       visual = load_visual(warm_data, cfg.warm_start_visual, device)
@@ -303,6 +308,7 @@ def distill(cfg: DistillConfig) -> Path:
     config = _run_config(cfg, budget, source, device, sim)
     config["cnn_precision"] = precision
     config["cnn_activation"] = activation
+    config["module_ego_motion"] = ego_motion
     config["processes"] = data_parallel.world_size()
     if main:
       if cfg.overwrite and out_dir.exists():
@@ -588,6 +594,7 @@ class DistillTrainer:
         "head": obs[HEAD_GROUP],
         "privileged": obs["privileged"],
         "visible": obs[VISIBILITY_GROUP],
+        "proprio": obs["actor"],
         "starts": self.episode_start,
         "teacher": self.use_teacher,
       }
@@ -620,6 +627,7 @@ class DistillTrainer:
       frames["head"][t].copy_(obs[HEAD_GROUP])
       frames["privileged"][t].copy_(obs["privileged"])
       frames["visible"][t].copy_(obs[VISIBILITY_GROUP])
+      frames["proprio"][t].copy_(obs["actor"])
       frames["starts"][t].copy_(self.episode_start)
       frames["teacher"][t].copy_(self.use_teacher)
       length = self.env.episode_length_buf + 1

@@ -29,8 +29,9 @@ from dribblelab.train import data_parallel
 
 Frames = dict[str, torch.Tensor]
 """A rollout's frames [T, B, ...] by name: ``depth``, ``head``, ``privileged``,
-``visible`` (ball in view), ``starts`` (an episode begins at this frame) and
-``teacher`` (the teacher's latent drove this frame)."""
+``visible`` (ball in view), ``proprio`` (the actor's proprioception), ``starts``
+(an episode begins at this frame) and ``teacher`` (the teacher's latent drove this
+frame)."""
 
 
 class LatentDistillation:
@@ -62,7 +63,10 @@ class LatentDistillation:
     [B]). With ``out_of_view = ground-truth`` the student acts as evaluation runs
     it: on frames where the ball is out of view its latent and the head's aim take
     the true ball position in place of its estimate."""
-    out = self.visual.step(obs["depth"], obs[HEAD_GROUP], hidden)
+    # A module with ego motion learns its input's statistics from the rollouts, as
+    # rsl_rl's actors do their observations' (each process from its own envs).
+    self.visual.learn_ego_motion_statistics(obs["actor"])
+    out = self.visual.step(obs["depth"], obs[HEAD_GROUP], hidden, obs["actor"])
     z_student, *aim = acting_estimate(
       out,
       self.cfg.out_of_view,
@@ -152,6 +156,7 @@ class LatentDistillation:
           frames["head"][window][:, envs],
           window_starts[w][envs],
           frames["starts"][window][:, envs],
+          frames["proprio"][window][:, envs],
         )
         privileged = frames["privileged"][window][:, envs]
         terms = self.losses(out, privileged, frames["visible"][window][:, envs])

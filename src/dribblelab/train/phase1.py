@@ -32,7 +32,11 @@ from dribblelab.console import LOG_NAME, append_log, captured_stdout
 from dribblelab.device import resolve_device
 from dribblelab.errors import require_positive
 from dribblelab.files import atomic_write_text
-from dribblelab.policy.build import check_matches, read_phase2_checkpoint
+from dribblelab.policy.build import (
+  check_matches,
+  ego_motion_of,
+  read_phase2_checkpoint,
+)
 from dribblelab.sim import resolve_backend
 from dribblelab.sim.env import build_env, task_cfg
 from dribblelab.spec import AVOIDANCE_NAMES
@@ -364,7 +368,15 @@ def train_stage(cfg: TrainConfig) -> Path:
     # distilled beside an actor of another encoder: the loop hands the actor the
     # module's estimate, which the actor's own encoder maps to its latent, and never
     # the module's latent (as latent source ``encoder`` acts).
-    read_phase2_checkpoint(stage.module_in_loop, "--module-in-loop")
+    module = read_phase2_checkpoint(stage.module_in_loop, "--module-in-loop")
+    if ego_motion_of(module):
+      # The loop's term runs inside the observation manager, before this step's
+      # proprioception exists: it has none to give the module.
+      raise DribbleError(
+        f"--module-in-loop '{stage.module_in_loop}' holds a visual module that "
+        "reads the robot's own motion (phase 2's --module-ego-motion), which the "
+        "loop cannot give it: pass a module trained without it."
+      )
   here = stage_dir(stage.run_dir, stage.stage)
   # Quiet, the env's manager tables and the runner's model printout are kept for
   # train.log, written once the stage's folder exists.
