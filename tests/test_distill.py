@@ -556,9 +556,9 @@ def test_env_groups_give_one_step_each_and_every_env_its_own_state(monkeypatch):
   seen: list[tuple[int, float]] = []
   sequence = visual.sequence
 
-  def spy(depth, head, start_hidden, starts):
+  def spy(depth, head, start_hidden, starts, proprio=None):
     seen.append((depth.shape[1], float(start_hidden.mean())))
-    return sequence(depth, head, start_hidden, starts)
+    return sequence(depth, head, start_hidden, starts, proprio)
 
   monkeypatch.setattr(visual, "sequence", spy)
   optimizer_steps = []

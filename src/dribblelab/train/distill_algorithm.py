@@ -29,9 +29,9 @@ from dribblelab.train import data_parallel
 
 Frames = dict[str, torch.Tensor]
 """A rollout's frames [T, B, ...] by name: ``depth``, ``head``, ``privileged``,
-``visible`` (ball in view), ``proprio`` (the actor's proprioception), ``starts``
-(an episode begins at this frame) and ``teacher`` (the teacher's latent drove this
-frame)."""
+``visible`` (ball in view), ``proprio`` (the actor's proprioception; read only by a
+module with ego motion), ``starts`` (an episode begins at this frame) and
+``teacher`` (the teacher's latent drove this frame)."""
 
 
 class LatentDistillation:
@@ -141,6 +141,8 @@ class LatentDistillation:
     over 15 iterations) while the teacher's share of episodes fell. Groups of envs
     give more steps from the same frames at the same cost per frame."""
     seq_len = self.seq_len
+    # Only a module with ego motion reads it; frames without it suit the others.
+    proprio = frames.get("proprio")
     windows = frames["depth"].shape[0] // seq_len
     num_envs = frames["depth"].shape[1]
     sums: dict[str, float] = {}
@@ -156,7 +158,7 @@ class LatentDistillation:
           frames["head"][window][:, envs],
           window_starts[w][envs],
           frames["starts"][window][:, envs],
-          frames["proprio"][window][:, envs],
+          None if proprio is None else proprio[window][:, envs],
         )
         privileged = frames["privileged"][window][:, envs]
         terms = self.losses(out, privileged, frames["visible"][window][:, envs])
