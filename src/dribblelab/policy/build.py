@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import torch
 from tensordict import TensorDict
@@ -99,27 +99,48 @@ def module_fits_encoder(
   )
 
 
+def _phase2_config(data: dict[str, Any]) -> dict[str, Any]:
+  """The config a phase-2 checkpoint's run was trained with ({} for none)."""
+  return checkpoint_meta(data).get("config") or {}
+
+
+def _named_phase2_setting(
+  data: dict[str, Any],
+  path: Path,
+  key: str,
+  default: str,
+  known: tuple[str, ...],
+  what: str,
+) -> str:
+  """Setting ``key`` of a phase-2 checkpoint's config, one of ``known`` names
+  (``default`` for checkpoints from before the setting existed); a name this
+  version does not know is refused."""
+  value = _phase2_config(data).get(key, default)
+  if value not in known:
+    raise DribbleError(
+      f"'{path}' names {what} '{value}', which this version does not know "
+      f"({', '.join(known)}): use a checkpoint of this version's phase 2."
+    )
+  return value
+
+
 def cnn_activation_of(data: dict[str, Any], path: Path) -> CnnActivation:
   """The CNN activation a phase-2 checkpoint's module was trained with: its phase
   2's ``cnn_activation`` (``elu`` for checkpoints from before the setting existed).
   Activations hold no weights, so the state dict alone cannot tell."""
-  config = checkpoint_meta(data).get("config") or {}
-  activation = config.get("cnn_activation", "elu")
-  if activation not in CNN_ACTIVATIONS:
-    raise DribbleError(
-      f"'{path}' names CNN activation '{activation}', which this version does not "
-      f"know ({', '.join(CNN_ACTIVATIONS)}): use a checkpoint of this version's "
-      "phase 2."
-    )
-  return activation
+  return cast(
+    CnnActivation,
+    _named_phase2_setting(
+      data, path, "cnn_activation", "elu", CNN_ACTIVATIONS, "CNN activation"
+    ),
+  )
 
 
 def ego_motion_of(data: dict[str, Any]) -> bool:
   """Whether a phase-2 checkpoint's module reads the robot's own motion beside its
   frames: its phase 2's ``module_ego_motion`` (no for checkpoints from before the
   setting existed)."""
-  config = checkpoint_meta(data).get("config") or {}
-  return bool(config.get("module_ego_motion", False))
+  return bool(_phase2_config(data).get("module_ego_motion", False))
 
 
 def load_visual(data: dict[str, Any], path: Path, device: str):
@@ -142,19 +163,16 @@ def latent_source_of(data: dict[str, Any], path: Path) -> LatentSource:
   """Where a distilled checkpoint's deployable policy takes its latent from: the
   ``latent_source`` its phase 2 was configured with (``module`` for checkpoints
   from before the setting existed)."""
-  config = checkpoint_meta(data).get("config") or {}
-  source = config.get("latent_source", "module")
-  if source not in LATENT_SOURCES:
-    raise DribbleError(
-      f"'{path}' names latent source '{source}', which this version does not know "
-      f"({', '.join(LATENT_SOURCES)}): use a checkpoint of this version's phase 2."
-    )
-  return source
+  return cast(
+    LatentSource,
+    _named_phase2_setting(
+      data, path, "latent_source", "module", LATENT_SOURCES, "latent source"
+    ),
+  )
 
 
 def head_aim_offset_of(data: dict[str, Any]) -> float:
   """How far above the module's ball estimate (rad) a distilled checkpoint's
   deployable policy aims the head: its phase 2's ``head_aim_offset_deg`` (0 for
   checkpoints from before the setting existed)."""
-  config = checkpoint_meta(data).get("config") or {}
-  return math.radians(float(config.get("head_aim_offset_deg", 0.0)))
+  return math.radians(float(_phase2_config(data).get("head_aim_offset_deg", 0.0)))
