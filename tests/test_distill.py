@@ -340,24 +340,39 @@ def test_a_module_is_rebuilt_with_ego_motion_where_its_checkpoint_says(tmp_path)
 
 
 def test_phase_2_builds_the_module_as_the_checkpoint_it_continues(tmp_path):
-  from dribblelab.train.distill import _module_build
+  from dribblelab.train.distill import _module_build, _module_seed
 
   path = tmp_path / "model_10.pt"
   relu = _phase2_data(
     VisualAdaptationModule("relu", ego_motion=True),
     {"cnn_activation": "relu", "module_ego_motion": True},
   )
-  unused = (tmp_path / "none.pt", None)
-  seeds = {"--resume": unused, "--init-visual": (path, relu)}
-  assert _module_build(DistillConfig(), {"--resume": unused}) == ("elu", False)
+  elu = _phase2_data(VisualAdaptationModule(), {})
+  # One seed, in the order phase 2 loads it: its own run, then --init-visual.
+  init = DistillConfig(init_visual=path)
+  seed = _module_seed(init, (None, None), relu, None)
+  assert seed is not None and (seed.option, seed.continues) == ("--init-visual", True)
+  resumed = _module_seed(init, (tmp_path / "model_20.pt", elu), relu, None)
+  assert resumed is not None and resumed.option == "--resume"
+  warm = _module_seed(DistillConfig(warm_start_visual=path), (None, None), None, relu)
+  assert warm is not None and (warm.option, warm.continues) == (
+    "--warm-start-visual",
+    False,
+  )
+  assert _module_seed(DistillConfig(), (None, None), None, None) is None
+
+  assert _module_build(DistillConfig(), None) == ("elu", False)
   fresh = DistillConfig(cnn_activation="relu", module_ego_motion=True)
-  assert _module_build(fresh, {}) == ("relu", True)
-  assert _module_build(DistillConfig(), seeds) == ("relu", True)
-  assert _module_build(fresh, seeds) == ("relu", True)
+  assert _module_build(fresh, None) == ("relu", True)
+  assert _module_build(DistillConfig(), seed) == ("relu", True)
+  assert _module_build(fresh, seed) == ("relu", True)
+  assert _module_build(DistillConfig(), resumed) == ("elu", False)
   with pytest.raises(DribbleError, match="--init-visual .* --cnn-activation relu"):
-    _module_build(DistillConfig(cnn_activation="elu"), seeds)
+    _module_build(DistillConfig(cnn_activation="elu"), seed)
   with pytest.raises(DribbleError, match="trained with --module-ego-motion True"):
-    _module_build(DistillConfig(module_ego_motion=False), seeds)
+    _module_build(DistillConfig(module_ego_motion=False), seed)
+  with pytest.raises(DribbleError, match="--resume .* --cnn-activation elu"):
+    _module_build(fresh, resumed)
 
 
 def test_cnn_precision_names_resolve_per_device(monkeypatch):

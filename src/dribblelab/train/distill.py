@@ -201,29 +201,59 @@ def _warm_start(cfg: DistillConfig) -> dict[str, Any] | None:
   return read_phase2_checkpoint(cfg.warm_start_visual, "--warm-start-visual")
 
 
+@dataclass(frozen=True)
+class _ModuleSeed:
+  """The checkpoint this run's module starts from."""
+
+  option: str  # the option that named it, for messages
+  path: Path
+  data: dict[str, Any]
+  # --resume and --init-visual carry on its iteration count and Adam's moments;
+  # --warm-start-visual takes only its weights into a fresh run.
+  continues: bool
+
+
+def _module_seed(
+  cfg: DistillConfig,
+  resumed: tuple[Path | None, dict[str, Any] | None],
+  init_data: dict[str, Any] | None,
+  warm_data: dict[str, Any] | None,
+) -> _ModuleSeed | None:
+  """The one checkpoint the module starts from: a resumed run's own, else
+  --init-visual's, else --warm-start-visual's (those two exclude each other),
+  else none."""
+  resume_from, resume_data = resumed
+  if resume_from is not None and resume_data is not None:
+    return _ModuleSeed("--resume", resume_from, resume_data, continues=True)
+  if cfg.init_visual is not None and init_data is not None:
+    return _ModuleSeed("--init-visual", cfg.init_visual, init_data, continues=True)
+  if cfg.warm_start_visual is not None and warm_data is not None:
+    return _ModuleSeed(
+      "--warm-start-visual", cfg.warm_start_visual, warm_data, continues=False
+    )
+  return None
+
+
 def _module_build(
-  cfg: DistillConfig, seeds: dict[str, tuple[Path, dict[str, Any] | None]]
+  cfg: DistillConfig, seed: _ModuleSeed | None
 ) -> tuple[CnnActivation, bool]:
   """How the module this run trains is built, its CNN activation and whether it
-  reads ego motion: as the checkpoint it continues (``seeds``: option name to path
-  and contents, contents None where the option is unused), else as the config
-  says, else ELU without ego motion. A checkpoint's weights were trained in its
-  own build: another one is refused, not applied."""
-  for option, (path, data) in seeds.items():
-    if data is None:
-      continue
-    trained = (cnn_activation_of(data, path), ego_motion_of(data))
-    asked = (cfg.cnn_activation, cfg.module_ego_motion)
-    for flag, want, have in zip(
-      ("--cnn-activation", "--module-ego-motion"), asked, trained, strict=True
-    ):
-      if want is not None and want != have:
-        raise DribbleError(
-          f"{option} '{path}' holds a module trained with {flag} {have}, not "
-          f"{want}: drop {flag} (it follows the checkpoint) or pass {have}."
-        )
-    return trained
-  return cfg.cnn_activation or "elu", bool(cfg.module_ego_motion)
+  reads ego motion: as the checkpoint it starts from, else as the config says,
+  else ELU without ego motion. A checkpoint's weights were trained in its own
+  build: another one is refused, not applied."""
+  if seed is None:
+    return cfg.cnn_activation or "elu", bool(cfg.module_ego_motion)
+  trained = (cnn_activation_of(seed.data, seed.path), ego_motion_of(seed.data))
+  asked = (cfg.cnn_activation, cfg.module_ego_motion)
+  for flag, want, have in zip(
+    ("--cnn-activation", "--module-ego-motion"), asked, trained, strict=True
+  ):
+    if want is not None and want != have:
+      raise DribbleError(
+        f"{seed.option} '{seed.path}' holds a module trained with {flag} {have}, "
+        f"not {want}: drop {flag} (it follows the checkpoint) or pass {have}."
+      )
+  return trained
 
 
 def distill(cfg: DistillConfig) -> Path:
@@ -254,14 +284,8 @@ def distill(cfg: DistillConfig) -> Path:
   # --warm-start-visual only seed a new one (both are checked either way).
   warm_data = _warm_start(cfg)
   init_data = None if resume_data else _init_visual(cfg, teacher_data, source)
-  activation, ego_motion = _module_build(
-    cfg,
-    {
-      "--resume": (resume_from or out_dir, resume_data),
-      "--init-visual": (Path(str(cfg.init_visual)), init_data),
-      "--warm-start-visual": (Path(str(cfg.warm_start_visual)), warm_data),
-    },
-  )
+  module_seed = _module_seed(cfg, (resume_from, resume_data), init_data, warm_data)
+  activation, ego_motion = _module_build(cfg, module_seed)
 
   seed = cfg.seed + data_parallel.rank()  # each process its own scenes
   torch.manual_seed(seed)
@@ -279,29 +303,23 @@ def distill(cfg: DistillConfig) -> Path:
     actor = actor_from_checkpoint(teacher_data, env, source)
     for parameter in actor.parameters():
       parameter.requires_grad_(False)
-    visual = VisualAdaptationModule(activation, ego_motion).to(device)
-    if warm_data is not None and resume_data is None:
-      assert cfg.warm_start_visual is not None
-      visual = load_visual(warm_data, cfg.warm_start_visual, device)
+    if module_seed is None:
+      visual = VisualAdaptationModule(activation, ego_motion).to(device)
+    else:
+      visual = load_visual(module_seed.data, module_seed.path, device)
     optimizer = torch.optim.Adam(visual.parameters(), lr=cfg.learning_rate)
     start = 0
-    seed_data, seed_path = (
-      (resume_data, resume_from) if resume_data else (init_data, cfg.init_visual)
-    )
-    if seed_data is not None:
-      assert seed_path is not None
-      visual = load_visual(seed_data, seed_path, device)
-      optimizer = torch.optim.Adam(visual.parameters(), lr=cfg.learning_rate)
-      if "optimizer_state_dict" in seed_data:
-        optimizer.load_state_dict(seed_data["optimizer_state_dict"])
+    if module_seed is not None and module_seed.continues:
+      if "optimizer_state_dict" in module_seed.data:
+        optimizer.load_state_dict(module_seed.data["optimizer_state_dict"])
       else:
         # An inference checkpoint (a shipped policy, or one carried without
         # Adam's moments to keep the repository small) still seeds the module.
         print(
-          f"[distill] '{seed_path}' holds no optimizer state: Adam's moments "
-          "start afresh."
+          f"[distill] '{module_seed.path}' holds no optimizer state: Adam's "
+          "moments start afresh."
         )
-      start = int(seed_data["iter"]) + 1
+      start = int(module_seed.data["iter"]) + 1
     precision, frames_per_call = resolve_cnn_compute(cfg.cnn_precision, device)
     visual.cnn.set_compute(precision, frames_per_call)
     data_parallel.broadcast_module(visual)
@@ -333,7 +351,8 @@ def distill(cfg: DistillConfig) -> Path:
     samples_per_iteration = (
       budget.num_steps_per_env * env.num_envs * data_parallel.world_size()
     )
-    totals = _Totals.resumed(seed_data, start, samples_per_iteration)
+    continued = module_seed.data if module_seed and module_seed.continues else None
+    totals = _Totals.resumed(continued, start, samples_per_iteration)
     _learn(cfg, trainer, out_dir, start, budget, save if main else None, totals)
     final = out_dir / "final.pt"
     if main:
