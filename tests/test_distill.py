@@ -24,6 +24,7 @@ from dribblelab.policy.visual import (
   VisualAdaptationModule,
   cnn_cost,
   resolve_cnn_compute,
+  with_ego_motion,
 )
 from dribblelab.train.distill import (
   DistillTrainer,
@@ -319,6 +320,33 @@ def test_the_ego_motion_statistics_are_learned_in_training_only():
   VisualAdaptationModule().learn_ego_motion_statistics(proprio)  # nothing to learn
 
 
+def test_a_trained_module_gains_ego_motion_computing_what_it_did():
+  """with_ego_motion: the same outputs on any motion until training moves the new
+  weights, every other weight as it was, and a gradient on the new inputs."""
+  torch.manual_seed(0)
+  plain = VisualAdaptationModule("relu")
+  widened = with_ego_motion(plain)
+  assert widened.ego_motion and widened.cnn.activation == "relu"
+  depth, head = torch.rand(4, 1, H, W), torch.rand(4, 2) - 0.5
+  hidden, proprio = plain.initial_hidden(4), 5.0 * torch.randn(4, 73)
+  with torch.no_grad():
+    before = plain.eval().step(depth, head, hidden)
+    after = widened.eval().step(depth, head, hidden, proprio)
+  torch.testing.assert_close(after.z, before.z, atol=1e-5, rtol=0)
+  torch.testing.assert_close(after.hidden, before.hidden, atol=1e-5, rtol=0)
+  old, new = plain.state_dict(), widened.state_dict()
+  for key, value in old.items():
+    if key != "gru.weight_ih":
+      assert torch.equal(new[key], value), key
+  columns = old["gru.weight_ih"].shape[1]
+  assert torch.equal(new["gru.weight_ih"][:, :columns], old["gru.weight_ih"])
+  assert not new["gru.weight_ih"][:, columns:].any()
+  widened.train().step(depth, head, hidden, proprio).z.square().sum().backward()
+  assert widened.gru.weight_ih.grad[:, columns:].abs().sum() > 0
+  with pytest.raises(ValueError, match="already reads"):
+    with_ego_motion(widened)
+
+
 def test_a_module_is_rebuilt_with_ego_motion_where_its_checkpoint_says(tmp_path):
   from dribblelab.policy.build import load_visual
 
@@ -373,6 +401,23 @@ def test_phase_2_builds_the_module_as_the_checkpoint_it_continues(tmp_path):
     _module_build(DistillConfig(module_ego_motion=False), seed)
   with pytest.raises(DribbleError, match="--resume .* --cnn-activation elu"):
     _module_build(fresh, resumed)
+  # A module without ego motion gains it where asked, except on --resume.
+  widen = DistillConfig(init_visual=path, module_ego_motion=True)
+  plain_seed = _module_seed(widen, (None, None), elu, None)
+  assert _module_build(widen, plain_seed) == ("elu", True)
+  warm_plain = _module_seed(
+    DistillConfig(warm_start_visual=path), (None, None), None, elu
+  )
+  assert _module_build(DistillConfig(module_ego_motion=True), warm_plain) == (
+    "elu",
+    True,
+  )
+  with pytest.raises(DribbleError, match="--resume .* --module-ego-motion False"):
+    _module_build(DistillConfig(module_ego_motion=True), resumed)
+  with pytest.raises(DribbleError, match="--cnn-activation elu, not relu"):
+    _module_build(
+      DistillConfig(module_ego_motion=True, cnn_activation="relu"), plain_seed
+    )
 
 
 def test_cnn_precision_names_resolve_per_device(monkeypatch):
@@ -952,6 +997,36 @@ def test_distill_refuses_an_activation_other_than_its_init_visuals(
       )
     )
   assert not out.exists()
+
+
+@pytest.mark.slow
+def test_phase_2_gives_a_trained_module_ego_motion(distilled_run, tmp_path, capsys):
+  """--init-visual with a module without ego motion and --module-ego-motion True:
+  the run continues that module's iterations, widened, and records the setting."""
+  from dribblelab.policy.build import load_visual
+
+  source = distilled_run / "phase2" / "final.pt"
+  data = load_checkpoint(source)
+  out = tmp_path / "widened"
+  final = distill(
+    DistillConfig(
+      run_dir=distilled_run,
+      init_visual=source,
+      out_dir=out,
+      iterations=int(data["iter"]) + 2,
+      preset="smoke",
+      device="cpu",
+      module_ego_motion=True,
+    )
+  )
+  assert "its GRU's weights on those inputs start at zero" in capsys.readouterr().out
+  trained = load_checkpoint(final)
+  assert int(trained["iter"]) == int(data["iter"]) + 1
+  assert json.loads((out / "distill_config.json").read_text())["module_ego_motion"]
+  visual = load_visual(trained, final, "cpu")
+  assert visual.ego_motion and int(visual.ego_normalizer.count) > 0
+  columns = data["visual_state_dict"]["gru.weight_ih"].shape[1]
+  assert visual.gru.weight_ih[:, columns:].abs().sum() > 0  # trained from zero
 
 
 @pytest.mark.slow

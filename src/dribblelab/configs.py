@@ -307,8 +307,11 @@ class DistillConfig(SimConfig):
   """Ours, off in the paper's module: the GRU also reads how the robot itself moves
   (the actor's proprioception without its ball-velocity command), so that it can
   carry a blocker it has walked past and no longer sees (issue 25). Default: as the
-  checkpoint the module continues, off for a fresh module. Saved in the
-  checkpoint; the exported graph feeds it from its proprio input."""
+  checkpoint the module continues, off for a fresh module. True with an
+  --init-visual or --warm-start-visual module that lacks it widens that module:
+  its GRU's weights on the new inputs start at zero, so it first computes what it
+  did. Saved in the checkpoint; the exported graph feeds it from its proprio
+  input."""
   out_of_view: OutOfView = "ground-truth"
   """How the student acts while the ball is out of the camera's view, as evaluation
   runs it: ground-truth (the paper's protocol) puts the true ball position in place

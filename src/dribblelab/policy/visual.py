@@ -299,6 +299,26 @@ class VisualAdaptationModule(nn.Module):
     return self._outputs(torch.stack(states), hidden)
 
 
+def with_ego_motion(module: VisualAdaptationModule) -> VisualAdaptationModule:
+  """``module`` given the ego-motion inputs (issue 25): every weight as it was and
+  the GRU's weights on the new inputs zero, so the widened module computes what
+  ``module`` does until training moves them, and a trained module can learn to use
+  the robot's motion without starting over. The inputs' running statistics start
+  empty; a fresh module of its own is the other way in."""
+  if module.ego_motion:
+    raise ValueError("this visual module already reads the robot's own motion.")
+  widened = VisualAdaptationModule(module.cnn.activation, ego_motion=True)
+  old = module.state_dict()
+  weight_ih = old.pop("gru.weight_ih")
+  missing, unexpected = widened.load_state_dict(old, strict=False)
+  assert not unexpected, unexpected
+  assert all(k == "gru.weight_ih" or k.startswith("ego_normalizer.") for k in missing)
+  with torch.no_grad():
+    widened.gru.weight_ih.zero_()
+    widened.gru.weight_ih[:, : weight_ih.shape[1]] = weight_ih
+  return widened.to(weight_ih.device)
+
+
 def head_estimate(out: VisualOutput) -> tuple[torch.Tensor, torch.Tensor]:
   """What the head aims at: the ball estimate [B, 3] (trunk frame) and whether the
   module sees the ball [B] (its visibility logit above 0)."""

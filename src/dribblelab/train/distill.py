@@ -51,7 +51,11 @@ from dribblelab.policy.build import (
   module_fits_encoder,
   read_phase2_checkpoint,
 )
-from dribblelab.policy.visual import VisualAdaptationModule, resolve_cnn_compute
+from dribblelab.policy.visual import (
+  VisualAdaptationModule,
+  resolve_cnn_compute,
+  with_ego_motion,
+)
 from dribblelab.robots import t1
 from dribblelab.sim import resolve_backend
 from dribblelab.sim.mujoco_c import on_all_cores
@@ -240,10 +244,14 @@ def _module_build(
   """How the module this run trains is built, its CNN activation and whether it
   reads ego motion: as the checkpoint it starts from, else as the config says,
   else ELU without ego motion. A checkpoint's weights were trained in its own
-  build: another one is refused, not applied."""
+  build: another one is refused, not applied, but for one widening: a module
+  without ego motion that --init-visual or --warm-start-visual names gains it
+  where --module-ego-motion True asks (``with_ego_motion``)."""
   if seed is None:
     return cfg.cnn_activation or "elu", bool(cfg.module_ego_motion)
   trained = (cnn_activation_of(seed.data, seed.path), ego_motion_of(seed.data))
+  if _widens(cfg, seed):
+    return trained[0], True
   asked = (cfg.cnn_activation, cfg.module_ego_motion)
   for flag, want, have in zip(
     ("--cnn-activation", "--module-ego-motion"), asked, trained, strict=True
@@ -254,6 +262,17 @@ def _module_build(
         f"not {want}: drop {flag} (it follows the checkpoint) or pass {have}."
       )
   return trained
+
+
+def _widens(cfg: DistillConfig, seed: _ModuleSeed) -> bool:
+  """Whether this run gives ``seed``'s module the ego-motion inputs it lacks: asked
+  with --module-ego-motion True, never on --resume (a run keeps its own build)."""
+  return (
+    cfg.module_ego_motion is True
+    and seed.option != "--resume"
+    and not ego_motion_of(seed.data)
+    and cfg.cnn_activation in (None, cnn_activation_of(seed.data, seed.path))
+  )
 
 
 def distill(cfg: DistillConfig) -> Path:
@@ -307,12 +326,21 @@ def distill(cfg: DistillConfig) -> Path:
       visual = VisualAdaptationModule(activation, ego_motion).to(device)
     else:
       visual = load_visual(module_seed.data, module_seed.path, device)
+    widened = module_seed is not None and _widens(cfg, module_seed)
+    if widened:
+      visual = with_ego_motion(visual)
+      print(
+        f"[distill] the module of '{cfg.init_visual or cfg.warm_start_visual}' reads "
+        "the robot's own motion from here on: its GRU's weights on those inputs "
+        "start at zero, and Adam's moments afresh."
+      )
     optimizer = torch.optim.Adam(visual.parameters(), lr=cfg.learning_rate)
     start = 0
     if module_seed is not None and module_seed.continues:
-      if "optimizer_state_dict" in module_seed.data:
-        optimizer.load_state_dict(module_seed.data["optimizer_state_dict"])
-      else:
+      moments = module_seed.data.get("optimizer_state_dict")
+      if moments is not None and not widened:
+        optimizer.load_state_dict(moments)
+      elif moments is None:
         # An inference checkpoint (a shipped policy, or one carried without
         # Adam's moments to keep the repository small) still seeds the module.
         print(
