@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import inspect
 import json
 import math
@@ -1076,3 +1077,66 @@ def test_phase_2_trains_and_exports_a_module_with_ego_motion(distilled_run, tmp_
   for want, have in zip(expected, got[1:4], strict=True):
     np.testing.assert_allclose(have, want.numpy(), atol=1e-4, rtol=0)
   assert np.abs(got_turned[1] - got[1]).max() > 1e-3
+
+
+def _lerp(old: dict, new: dict, decay: float) -> dict:
+  return {k: decay * old[k] + (1 - decay) * new[k] for k in old}
+
+
+def _close(a: dict, b: dict) -> bool:
+  return all(torch.allclose(a[k], b[k], atol=1e-6) for k in a)
+
+
+@pytest.mark.slow
+def test_phase_2_checkpoints_the_average_and_resumes_from_the_raw_weights(
+  distilled_run, tmp_path, monkeypatch
+):
+  """With --module-ema-decay every checkpoint's module is the running average of
+  the raw weights after each iteration, the raw weights beside it; --resume
+  trains on from the raw weights and goes on averaging."""
+  from dribblelab.checkpoints import TRAINING_VISUAL_KEY
+  from dribblelab.train import distill as distill_module
+
+  out = tmp_path / "averaged"
+  run = DistillConfig(
+    checkpoint=distilled_run / "stage3" / "final.pt",
+    out_dir=out,
+    preset="smoke",
+    device="cpu",
+    iterations=3,
+    save_interval=1,
+    module_ema_decay=0.5,
+  )
+  distill(run)
+  saved = [load_checkpoint(out / f"model_{it}.pt") for it in range(3)]
+  raw = [data[TRAINING_VISUAL_KEY] for data in saved]
+  average = [data["visual_state_dict"] for data in saved]
+  assert _close(average[0], raw[0])  # the first iteration is copied
+  assert not _close(raw[1], raw[0])
+  for it in (1, 2):
+    assert _close(average[it], _lerp(average[it - 1], raw[it], 0.5))
+  final = load_checkpoint(out / "final.pt")
+  assert final["infos"]["dribblelab"]["module_average"] == {
+    "decay": 0.5,
+    "iterations": 3,
+  }
+  assert _close(final["visual_state_dict"], average[2])
+
+  (out / "final.pt").unlink()
+  (out / "model_2.pt").unlink()
+  started_from = []
+  original = distill_module.DistillTrainer.iteration
+
+  def spy(self, obs, mix):
+    started_from.append(copy.deepcopy(self.alg.visual.state_dict()))
+    return original(self, obs, mix)
+
+  monkeypatch.setattr(distill_module.DistillTrainer, "iteration", spy)
+  distill(dataclasses.replace(run, resume=True))
+  assert len(started_from) == 1 and _close(started_from[0], raw[1])
+  resumed = load_checkpoint(out / "model_2.pt")
+  assert _close(
+    resumed["visual_state_dict"],
+    _lerp(average[1], resumed[TRAINING_VISUAL_KEY], 0.5),
+  )
+  assert resumed["infos"]["dribblelab"]["module_average"]["iterations"] == 3

@@ -20,7 +20,16 @@ FINAL_NAME = "final.pt"
 _MODEL_RE = re.compile(r"^model_(\d+)\.pt$")
 _REFUSED_GLOBAL_RE = re.compile(r"GLOBAL (\S+)")
 _SHA256_RE = re.compile(r"[0-9a-f]{64}")
-_STATE_DICT_KEYS = ("actor_state_dict", "critic_state_dict", "visual_state_dict")
+TRAINING_VISUAL_KEY = "training_visual_state_dict"
+"""Where a checkpoint of a phase 2 that averages its module's weights keeps the raw
+weights, which Adam's moments belong to; ``visual_state_dict`` holds the average
+(:mod:`dribblelab.train.module_average`)."""
+_STATE_DICT_KEYS = (
+  "actor_state_dict",
+  "critic_state_dict",
+  "visual_state_dict",
+  TRAINING_VISUAL_KEY,
+)
 
 
 def stage_dir(run_dir: Path, stage: int | str) -> Path:

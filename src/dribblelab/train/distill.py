@@ -31,6 +31,7 @@ from tensordict import TensorDict
 from torch.utils.tensorboard import SummaryWriter
 
 from dribblelab.checkpoints import (
+  TRAINING_VISUAL_KEY,
   DribbleError,
   atomic_save,
   checkpoint_meta,
@@ -74,6 +75,11 @@ from dribblelab.tasks.dribble.env_cfg import (
 from dribblelab.tasks.dribble.stages import DEPTH_TASK_ID
 from dribblelab.train import data_parallel
 from dribblelab.train.distill_algorithm import Frames, LatentDistillation
+from dribblelab.train.module_average import (
+  AVERAGE_META_KEY,
+  ModuleAverage,
+  require_decay,
+)
 from dribblelab.train.phase1 import build_vec_env, resolve_preset
 from dribblelab.train.presets import PHASE2_PRESETS as DISTILL_PRESETS
 from dribblelab.train.presets import DistillPreset
@@ -290,6 +296,7 @@ def distill(cfg: DistillConfig) -> Path:
     raise DribbleError("give --run-dir RUN (phase 1's run) or --checkpoint STAGE3.pt.")
   require_out_of_view(cfg.out_of_view)
   require_ball_in_image(cfg.head_aim_offset_deg)
+  require_decay(cfg.module_ema_decay)
   # Several processes (torchrun): each its own envs, one module, rank 0 writes.
   device = data_parallel.init(resolve_device(cfg.device))
   main = data_parallel.is_main()
@@ -326,6 +333,10 @@ def distill(cfg: DistillConfig) -> Path:
       visual = VisualAdaptationModule(activation, ego_motion).to(device)
     else:
       visual = load_visual(module_seed.data, module_seed.path, device)
+      if module_seed.continues and TRAINING_VISUAL_KEY in module_seed.data:
+        # An averaged run's checkpoint: training goes on from the raw weights,
+        # which Adam's moments belong to, not from the average it deploys.
+        visual.load_state_dict(module_seed.data[TRAINING_VISUAL_KEY])
     widened = module_seed is not None and _widens(cfg, module_seed)
     if widened:
       visual = with_ego_motion(visual)
@@ -351,6 +362,7 @@ def distill(cfg: DistillConfig) -> Path:
     precision, frames_per_call = resolve_cnn_compute(cfg.cnn_precision, device)
     visual.cnn.set_compute(precision, frames_per_call)
     data_parallel.broadcast_module(visual)
+    average = _module_average(cfg, visual, module_seed, widened) if main else None
     config = _run_config(cfg, budget, source, device, sim)
     config["cnn_precision"] = precision
     config["cnn_activation"] = activation
@@ -375,19 +387,44 @@ def distill(cfg: DistillConfig) -> Path:
       budget.num_mini_batches,
       networks_on_all_cores=sim == "mujoco",
     )
-    save = _Saver(visual, optimizer, teacher_data, sim, config)
+    save = _Saver(visual, optimizer, teacher_data, sim, config, average)
     samples_per_iteration = (
       budget.num_steps_per_env * env.num_envs * data_parallel.world_size()
     )
     continued = module_seed.data if module_seed and module_seed.continues else None
     totals = _Totals.resumed(continued, start, samples_per_iteration)
-    _learn(cfg, trainer, out_dir, start, budget, save if main else None, totals)
+    _learn(
+      cfg, trainer, out_dir, start, budget, save if main else None, totals, average
+    )
     final = out_dir / "final.pt"
     if main:
       save(final, budget.iterations - 1, totals.as_meta(), finished=True)
     return final
   finally:
     env.close()
+
+
+def _module_average(
+  cfg: DistillConfig,
+  visual: VisualAdaptationModule,
+  seed: _ModuleSeed | None,
+  widened: bool,
+) -> ModuleAverage | None:
+  """The average of the module's weights this run keeps (--module-ema-decay),
+  None without one. A run that continues a checkpoint (--resume, --init-visual)
+  continues its average where it has one, else starts the average from the
+  module it continues; a fresh or warm-started module's first iteration starts it."""
+  if cfg.module_ema_decay == 0.0:
+    return None
+  average = ModuleAverage(visual, cfg.module_ema_decay)
+  if seed is None or not seed.continues:
+    return average
+  saved = checkpoint_meta(seed.data).get(AVERAGE_META_KEY)
+  if saved and not widened:
+    average.restore(seed.data["visual_state_dict"], int(saved["iterations"]))
+  else:
+    average.restore(visual.state_dict(), 1)
+  return average
 
 
 def _run_config(
@@ -459,11 +496,13 @@ def _learn(
   budget: DistillPreset,
   save: _Saver | None,
   totals: _Totals,
+  average: ModuleAverage | None = None,
 ) -> None:
   """Iterations ``start`` to the budget's end: each logged to tensorboard, one
   console line every PROGRESS_EVERY iterations (every one with ``verbose``),
   every ``save_interval``-th saved. ``save`` None: a process other than rank 0
-  of a data-parallel run, which trains and writes nothing."""
+  of a data-parallel run, which trains and writes nothing. ``average``, where
+  kept, folds in the module's weights after each iteration."""
   env, iterations = trainer.env, budget.iterations
   writer = SummaryWriter(log_dir=str(out_dir), flush_secs=10) if save else None
   obs, _ = env.reset()
@@ -481,6 +520,9 @@ def _learn(
     # between sessions (rsl_rl logs its own for phase 1).
     logs["iteration_s"] = time.time() - began
     totals.add(logs["iteration_s"])
+    if average is not None:
+      average.update(trainer.alg.visual)
+      logs["module_average_distance"] = average.distance(trainer.alg.visual)
     if writer is None:
       continue
     for key, value in logs.items():
@@ -508,31 +550,41 @@ class _Saver:
   frozen stage-3 actor, so one file holds the whole deployable policy."""
 
   def __init__(
-    self, visual, optimizer, teacher_data: dict[str, Any], sim: str, config: dict
+    self,
+    visual,
+    optimizer,
+    teacher_data: dict[str, Any],
+    sim: str,
+    config: dict,
+    average: ModuleAverage | None = None,
   ) -> None:
     self.visual, self.optimizer, self.teacher_data = visual, optimizer, teacher_data
-    self.sim, self.config = sim, config
+    self.sim, self.config, self.average = sim, config, average
 
   def __call__(self, path: Path, it: int, progress: dict, finished: bool) -> None:
     """Save iteration ``it``; ``progress`` (iteration, budget) goes into the
     metadata of the interval checkpoints."""
     meta = {"phase": 2, "sim": self.sim, **progress, "config": self.config}
-    atomic_save(
-      {
-        "visual_state_dict": self.visual.state_dict(),
-        "optimizer_state_dict": self.optimizer.state_dict(),
-        "actor_state_dict": self.teacher_data["actor_state_dict"],
-        "iter": it,
-        "infos": {
-          "dribblelab": {
-            **meta,
-            "finished": finished,
-            "stage3": checkpoint_meta(self.teacher_data),
-          }
-        },
-      },
-      path,
-    )
+    data = {
+      "visual_state_dict": self.visual.state_dict(),
+      "optimizer_state_dict": self.optimizer.state_dict(),
+      "actor_state_dict": self.teacher_data["actor_state_dict"],
+      "iter": it,
+    }
+    if self.average is not None:
+      # What every use of the checkpoint runs is the average; the raw weights
+      # stay beside it for training to continue from.
+      data[TRAINING_VISUAL_KEY] = data["visual_state_dict"]
+      data["visual_state_dict"] = self.average.module.state_dict()
+      meta[AVERAGE_META_KEY] = self.average.meta()
+    data["infos"] = {
+      "dribblelab": {
+        **meta,
+        "finished": finished,
+        "stage3": checkpoint_meta(self.teacher_data),
+      }
+    }
+    atomic_save(data, path)
 
 
 class EpisodeEnds:
