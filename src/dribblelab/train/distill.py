@@ -296,7 +296,8 @@ def distill(cfg: DistillConfig) -> Path:
     raise DribbleError("give --run-dir RUN (phase 1's run) or --checkpoint STAGE3.pt.")
   require_out_of_view(cfg.out_of_view)
   require_ball_in_image(cfg.head_aim_offset_deg)
-  require_decay(cfg.module_ema_decay)
+  if cfg.module_ema_decay is not None:
+    require_decay(cfg.module_ema_decay)
   # Several processes (torchrun): each its own envs, one module, rank 0 writes.
   device = data_parallel.init(resolve_device(cfg.device))
   main = data_parallel.is_main()
@@ -312,6 +313,7 @@ def distill(cfg: DistillConfig) -> Path:
   init_data = None if resume_data else _init_visual(cfg, teacher_data, source)
   module_seed = _module_seed(cfg, (resume_from, resume_data), init_data, warm_data)
   activation, ego_motion = _module_build(cfg, module_seed)
+  decay = _average_decay(cfg, module_seed)
 
   seed = cfg.seed + data_parallel.rank()  # each process its own scenes
   torch.manual_seed(seed)
@@ -333,10 +335,8 @@ def distill(cfg: DistillConfig) -> Path:
       visual = VisualAdaptationModule(activation, ego_motion).to(device)
     else:
       visual = load_visual(module_seed.data, module_seed.path, device)
-      if module_seed.continues and TRAINING_VISUAL_KEY in module_seed.data:
-        # An averaged run's checkpoint: training goes on from the raw weights,
-        # which Adam's moments belong to, not from the average it deploys.
-        visual.load_state_dict(module_seed.data[TRAINING_VISUAL_KEY])
+      if module_seed.continues:
+        _load_training_weights(visual, module_seed)
     widened = module_seed is not None and _widens(cfg, module_seed)
     if widened:
       visual = with_ego_motion(visual)
@@ -362,11 +362,14 @@ def distill(cfg: DistillConfig) -> Path:
     precision, frames_per_call = resolve_cnn_compute(cfg.cnn_precision, device)
     visual.cnn.set_compute(precision, frames_per_call)
     data_parallel.broadcast_module(visual)
-    average = _module_average(cfg, visual, module_seed, widened) if main else None
+    average = (
+      _module_average(decay, visual, module_seed, widened, device) if main else None
+    )
     config = _run_config(cfg, budget, source, device, sim)
     config["cnn_precision"] = precision
     config["cnn_activation"] = activation
     config["module_ego_motion"] = ego_motion
+    config["module_ema_decay"] = decay
     config["processes"] = data_parallel.world_size()
     if main:
       if cfg.overwrite and out_dir.exists():
@@ -404,26 +407,70 @@ def distill(cfg: DistillConfig) -> Path:
     env.close()
 
 
+def _average_decay(cfg: DistillConfig, seed: _ModuleSeed | None) -> float:
+  """The decay of the average of the module's weights this run keeps (0: none).
+  A resumed run keeps its own, so that its checkpoints all hold one kind of
+  module: another one is refused. Any other run: as asked, else 0."""
+  if seed is None or seed.option != "--resume":
+    return cfg.module_ema_decay or 0.0
+  config = checkpoint_meta(seed.data).get("config") or {}
+  kept = float(config.get("module_ema_decay") or 0.0)
+  if cfg.module_ema_decay is not None and cfg.module_ema_decay != kept:
+    held = (
+      f"an average of the module (--module-ema-decay {kept:g})"
+      if kept
+      else "the raw module (--module-ema-decay 0)"
+    )
+    raise DribbleError(
+      f"--resume continues a run whose checkpoints hold {held}, not "
+      f"--module-ema-decay {cfg.module_ema_decay:g}: drop --module-ema-decay (it "
+      "follows the run), or start a new run from its last checkpoint with "
+      "--init-visual."
+    )
+  return kept
+
+
+def _load_training_weights(visual: VisualAdaptationModule, seed: _ModuleSeed) -> None:
+  """Where ``seed`` is a checkpoint of an averaged run, put its raw weights into
+  ``visual``: training goes on from them, which Adam's moments belong to, not from
+  the average it deploys."""
+  if TRAINING_VISUAL_KEY not in seed.data:
+    return
+  try:
+    visual.load_state_dict(seed.data[TRAINING_VISUAL_KEY])
+  except (RuntimeError, KeyError) as exc:
+    raise DribbleError(
+      f"{seed.option} '{seed.path}': its raw module weights ({TRAINING_VISUAL_KEY}) "
+      f"do not fit the module its average describes ({type(exc).__name__}); the "
+      "file is damaged: continue from another checkpoint of the run."
+    ) from exc
+
+
 def _module_average(
-  cfg: DistillConfig,
+  decay: float,
   visual: VisualAdaptationModule,
   seed: _ModuleSeed | None,
   widened: bool,
+  device: str,
 ) -> ModuleAverage | None:
-  """The average of the module's weights this run keeps (--module-ema-decay),
-  None without one. A run that continues a checkpoint (--resume, --init-visual)
-  continues its average where it has one, else starts the average from the
-  module it continues; a fresh or warm-started module's first iteration starts it."""
-  if cfg.module_ema_decay == 0.0:
+  """The average of the module's weights this run keeps, None at decay 0. A run
+  that continues a checkpoint (--resume, --init-visual) continues its average
+  where it has one (widened with the module where the module is), else starts
+  the average from the module it continues; a fresh or warm-started module's
+  first iteration starts it."""
+  if decay == 0.0:
     return None
-  average = ModuleAverage(visual, cfg.module_ema_decay)
+  average = ModuleAverage(visual, decay)
   if seed is None or not seed.continues:
     return average
   saved = checkpoint_meta(seed.data).get(AVERAGE_META_KEY)
-  if saved and not widened:
-    average.restore(seed.data["visual_state_dict"], int(saved["iterations"]))
-  else:
+  if not saved:
     average.restore(visual.state_dict(), 1)
+    return average
+  state = seed.data["visual_state_dict"]
+  if widened:
+    state = with_ego_motion(load_visual(seed.data, seed.path, device)).state_dict()
+  average.restore(state, int(saved["iterations"]))
   return average
 
 

@@ -2,7 +2,7 @@
 iterations (ours, issue 25): the module that checkpoints, evaluation and export use
 when ``--module-ema-decay`` is above 0.
 
-Why: 20 iterations apart, two checkpoints of one phase-2 run scored 57% and 80% on
+Why: 20 iterations apart, two checkpoints of one phase-2 run scored 57% and 79% on
 the same 100 static-blocker scenes (docs/training.md, sessions 25-26), so the last
 checkpoint of a run stood for nothing but itself. The average of the weights over
 the last ~1 / (1 - decay) iterations changes slowly, while training goes on from
