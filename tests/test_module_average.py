@@ -15,7 +15,7 @@ from dribblelab.train.distill import (
   _ModuleSeed,
   distill,
 )
-from dribblelab.train.module_average import ModuleAverage, require_decay
+from dribblelab.train.module_average import DEFAULT_DECAY, ModuleAverage, require_decay
 
 
 def _set_all(module: torch.nn.Module, value: float) -> None:
@@ -145,10 +145,12 @@ def test_a_resumed_run_keeps_its_own_average(tmp_path):
     _average_decay(DistillConfig(module_ema_decay=0.5), averaged)
   with pytest.raises(DribbleError, match="hold the raw module"):
     _average_decay(DistillConfig(module_ema_decay=0.95), raw)
-  # A new run from a checkpoint takes the decay it is given, or none.
+  # A new run, from a checkpoint or not, takes the decay it is given, else 0.95.
   continued = _seed("--init-visual", averaged.data, tmp_path)
-  assert _average_decay(DistillConfig(), continued) == 0.0
+  assert _average_decay(DistillConfig(), continued) == DEFAULT_DECAY == 0.95
   assert _average_decay(DistillConfig(module_ema_decay=0.5), continued) == 0.5
+  assert _average_decay(DistillConfig(), None) == 0.95
+  assert _average_decay(DistillConfig(module_ema_decay=0.0), None) == 0.0
 
 
 @pytest.mark.parametrize("decay", [1.0, 1.5, -0.1])

@@ -313,13 +313,14 @@ class DistillConfig(SimConfig):
   did. Saved in the checkpoint; the exported graph feeds it from its proprio
   input."""
   module_ema_decay: Annotated[float | None, NON_NEGATIVE] = None
-  """Ours, off in the paper's module: above 0, checkpoints, evaluation and export
+  """Ours (0 is the paper's module): above 0, checkpoints, evaluation and export
   use an exponential moving average of the module's weights, updated once per
   iteration with this decay (0.95: about the last 20 iterations), while training
   goes on from the raw weights, which each checkpoint keeps for --resume and
-  --init-visual (--warm-start-visual takes the average). One run's checkpoints
-  20 iterations apart scored 57 and 79% on the same static scenes (issue 25,
-  docs/training.md). Default: a resumed run's own, else 0 (the raw weights)."""
+  --init-visual (--warm-start-visual takes the average). Without it one run's
+  checkpoints 20 iterations apart scored 57 and 79% on the same static scenes;
+  with 0.95, four of them 81-87% (issue 25, docs/training.md, session 27).
+  Default: a resumed run's own (0 for runs from before the option), else 0.95."""
   out_of_view: OutOfView = "ground-truth"
   """How the student acts while the ball is out of the camera's view, as evaluation
   runs it: ground-truth (the paper's protocol) puts the true ball position in place

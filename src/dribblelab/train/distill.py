@@ -77,6 +77,7 @@ from dribblelab.train import data_parallel
 from dribblelab.train.distill_algorithm import Frames, LatentDistillation
 from dribblelab.train.module_average import (
   AVERAGE_META_KEY,
+  DEFAULT_DECAY,
   ModuleAverage,
   require_decay,
 )
@@ -409,10 +410,11 @@ def distill(cfg: DistillConfig) -> Path:
 
 def _average_decay(cfg: DistillConfig, seed: _ModuleSeed | None) -> float:
   """The decay of the average of the module's weights this run keeps (0: none).
-  A resumed run keeps its own, so that its checkpoints all hold one kind of
-  module: another one is refused. Any other run: as asked, else 0."""
+  A resumed run keeps its own (0 for a run from before the average), so that its
+  checkpoints all hold one kind of module: another one is refused. Any other
+  run: as asked, else ``DEFAULT_DECAY``."""
   if seed is None or seed.option != "--resume":
-    return cfg.module_ema_decay or 0.0
+    return DEFAULT_DECAY if cfg.module_ema_decay is None else cfg.module_ema_decay
   config = checkpoint_meta(seed.data).get("config") or {}
   kept = float(config.get("module_ema_decay") or 0.0)
   if cfg.module_ema_decay is not None and cfg.module_ema_decay != kept:

@@ -1,6 +1,6 @@
 """An exponential moving average of the visual module's weights over phase 2's
 iterations (ours, issue 25): the module that checkpoints, evaluation and export use
-when ``--module-ema-decay`` is above 0.
+unless ``--module-ema-decay 0`` asks for the raw weights.
 
 Why: 20 iterations apart, two checkpoints of one phase-2 run scored 57% and 79% on
 the same 100 static-blocker scenes (docs/training.md, sessions 25-26), so the last
@@ -19,6 +19,11 @@ from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
 from dribblelab.checkpoints import DribbleError
 
+DEFAULT_DECAY = 0.95
+"""Phase 2's decay unless told otherwise: about the last 20 iterations. Chosen by
+rule E of session 27 on development seeds 100-109 (docs/training.md): four
+checkpoints of one run scored 87 / 85 / 83 / 81% static with it, 57 / 79 / 80 /
+65% without."""
 AVERAGE_META_KEY = "module_average"
 """Checkpoint metadata: the decay and how many iterations the average holds."""
 
