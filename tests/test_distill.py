@@ -1132,11 +1132,29 @@ def test_phase_2_checkpoints_the_average_and_resumes_from_the_raw_weights(
     return original(self, obs, mix)
 
   monkeypatch.setattr(distill_module.DistillTrainer, "iteration", spy)
-  distill(dataclasses.replace(run, resume=True))
+  # A step size given on resume replaces the one Adam's saved state carries.
+  distill(dataclasses.replace(run, resume=True, learning_rate=1e-4))
   assert len(started_from) == 1 and _close(started_from[0], raw[1])
   resumed = load_checkpoint(out / "model_2.pt")
+  assert resumed["optimizer_state_dict"]["param_groups"][0]["lr"] == 1e-4
+  assert saved[1]["optimizer_state_dict"]["param_groups"][0]["lr"] == 5e-4
   assert _close(
     resumed["visual_state_dict"],
     _lerp(average[1], resumed[TRAINING_VISUAL_KEY], 0.5),
   )
   assert resumed["infos"]["dribblelab"]["module_average"]["iterations"] == 3
+
+
+def test_phase_2_steps_at_the_rate_asked_else_at_the_continued_runs(tmp_path):
+  from dribblelab.train.distill import LEARNING_RATE, _learning_rate, _ModuleSeed
+
+  saved = {"optimizer_state_dict": {"param_groups": [{"lr": 2e-4}]}}
+  path = tmp_path / "model_9.pt"
+  continued = _ModuleSeed("--init-visual", path, saved, continues=True)
+  warm = _ModuleSeed("--warm-start-visual", path, saved, continues=False)
+  shipped = _ModuleSeed("--init-visual", path, {}, continues=True)
+  assert _learning_rate(DistillConfig(), None) == LEARNING_RATE == 5e-4
+  assert _learning_rate(DistillConfig(), continued) == 2e-4
+  assert _learning_rate(DistillConfig(learning_rate=1e-4), continued) == 1e-4
+  assert _learning_rate(DistillConfig(), warm) == 5e-4  # a fresh run's own
+  assert _learning_rate(DistillConfig(), shipped) == 5e-4  # no optimizer state

@@ -261,8 +261,10 @@ class DistillConfig(SimConfig):
   num_mini_batches: Annotated[int | None, COUNT] = None
   """Groups the envs of each window are split into, one optimizer step each
   (default: the preset's; 8 on cpu and paper)."""
-  learning_rate: Annotated[float, POSITIVE] = 5.0e-4
-  """Adam learning rate of the visual module."""
+  learning_rate: Annotated[float | None, POSITIVE] = None
+  """Adam learning rate of the visual module (default: the step size of the
+  checkpoint a run continues, --resume or --init-visual, else 5e-4). Given, it
+  replaces the step size a continued checkpoint's optimizer state carries."""
   lambda_ball_pos: Annotated[float, NON_NEGATIVE] = 1.0
   """Weight of the ball-position auxiliary loss (m^2)."""
   lambda_ball_vel: Annotated[float, NON_NEGATIVE] = 0.5

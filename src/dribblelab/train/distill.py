@@ -81,11 +81,17 @@ from dribblelab.train.module_average import (
   ModuleAverage,
   require_decay,
 )
-from dribblelab.train.phase1 import build_vec_env, resolve_preset
+from dribblelab.train.phase1 import (
+  build_vec_env,
+  inherited_learning_rate,
+  resolve_preset,
+)
 from dribblelab.train.presets import PHASE2_PRESETS as DISTILL_PRESETS
 from dribblelab.train.presets import DistillPreset
 
 PHASE2_DIR = "phase2"
+LEARNING_RATE = 5.0e-4
+"""Adam's step size for a fresh phase 2."""
 T = TypeVar("T")
 
 
@@ -346,7 +352,8 @@ def distill(cfg: DistillConfig) -> Path:
         "the robot's own motion from here on: its GRU's weights on those inputs "
         "start at zero, and Adam's moments afresh."
       )
-    optimizer = torch.optim.Adam(visual.parameters(), lr=cfg.learning_rate)
+    learning_rate = _learning_rate(cfg, module_seed)
+    optimizer = torch.optim.Adam(visual.parameters(), lr=learning_rate)
     start = 0
     if module_seed is not None and module_seed.continues:
       moments = module_seed.data.get("optimizer_state_dict")
@@ -360,6 +367,10 @@ def distill(cfg: DistillConfig) -> Path:
           "moments start afresh."
         )
       start = int(module_seed.data["iter"]) + 1
+    # Adam's saved state carries the step size it was saved with: the one this
+    # run resolved replaces it, or --learning-rate would go unheard.
+    for group in optimizer.param_groups:
+      group["lr"] = learning_rate
     precision, frames_per_call = resolve_cnn_compute(cfg.cnn_precision, device)
     visual.cnn.set_compute(precision, frames_per_call)
     data_parallel.broadcast_module(visual)
@@ -371,6 +382,7 @@ def distill(cfg: DistillConfig) -> Path:
     config["cnn_activation"] = activation
     config["module_ego_motion"] = ego_motion
     config["module_ema_decay"] = decay
+    config["learning_rate"] = learning_rate
     config["processes"] = data_parallel.world_size()
     if main:
       if cfg.overwrite and out_dir.exists():
@@ -406,6 +418,15 @@ def distill(cfg: DistillConfig) -> Path:
     return final
   finally:
     env.close()
+
+
+def _learning_rate(cfg: DistillConfig, seed: _ModuleSeed | None) -> float:
+  """Adam's step size for this run: as asked, else that of the checkpoint a run
+  continues (where it holds optimizer state), else ``LEARNING_RATE``."""
+  if cfg.learning_rate is not None:
+    return cfg.learning_rate
+  inherited = inherited_learning_rate(seed.data) if seed and seed.continues else None
+  return LEARNING_RATE if inherited is None else inherited
 
 
 def _average_decay(cfg: DistillConfig, seed: _ModuleSeed | None) -> float:
